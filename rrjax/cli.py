@@ -1,0 +1,119 @@
+"""The ``rrjax`` command line.
+
+    rrjax track show A --out track_a.png     bounds, centreline and curvature of a track
+    rrjax track export A --out a.csv         the TUM centreline CSV of a track
+    rrjax track info A                       length, widths and curvature range
+
+Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _load_track(spec: str):
+    """A built-in name (A, B) or a TUM centreline CSV path (built in float64: offline work)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from rrjax.track import builtin, builtin_names
+    from rrjax.track.io import track_from_csv
+
+    if spec.upper() in builtin_names():
+        return builtin(spec)
+    path = Path(spec)
+    if path.suffix.lower() == ".csv" or path.exists():
+        return track_from_csv(path)
+    raise SystemExit(f"rrjax: unknown track {spec!r}: expected {' or '.join(builtin_names())} "
+                     "or a TUM centreline CSV file")
+
+
+def _track_summary(track) -> dict:
+    import numpy as np
+
+    k = np.asarray(track.kappa)
+    w = np.asarray(track.width)
+    sign_changes = int(np.sum(np.sign(k) != np.sign(np.roll(k, 1))))
+    return {
+        "name": track.name,
+        "length_m": float(track.length),
+        "width_min_m": float(w.min()),
+        "width_max_m": float(w.max()),
+        "kappa_min_1pm": float(k.min()),
+        "kappa_max_1pm": float(k.max()),
+        "kappa_sign_changes": sign_changes,
+        "knots": int(track.n_knots),
+    }
+
+
+def _cmd_track_info(args) -> int:
+    import json
+
+    print(json.dumps(_track_summary(_load_track(args.track)), indent=2))
+    return 0
+
+
+def _cmd_track_export(args) -> int:
+    from rrjax.track.io import track_to_csv
+
+    track = _load_track(args.track)
+    track_to_csv(track, args.out)
+    print(f"wrote {args.out} ({track.n_knots} points, {float(track.length):.3f} m)")
+    return 0
+
+
+def _cmd_track_show(args) -> int:
+    from rrjax.track.plot import plot_track
+
+    track = _load_track(args.track)
+    plot_track(track, args.out)
+    info = _track_summary(track)
+    print(
+        f"{info['name']}: length {info['length_m']:.2f} m, width "
+        f"{info['width_min_m']:.2f}-{info['width_max_m']:.2f} m, curvature "
+        f"{info['kappa_min_1pm']:.2f} to {info['kappa_max_1pm']:.2f} 1/m "
+        f"({info['kappa_sign_changes']} sign changes)"
+    )
+    print(f"wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rrjax",
+        description="Differentiable planning and control near the handling limits (RoboRacer).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    track = sub.add_parser("track", help="built-in tracks and track files")
+    tsub = track.add_subparsers(dest="track_command", metavar="ACTION")
+    tsub.required = True
+    show = tsub.add_parser("show", help="plot bounds, centreline and curvature to a PNG")
+    show.add_argument("track", help="A, B, or a TUM centreline CSV")
+    show.add_argument("--out", default="track.png", help="output image (PNG)")
+    show.set_defaults(func=_cmd_track_show)
+    export = tsub.add_parser("export", help="write the TUM centreline CSV")
+    export.add_argument("track", help="A, B, or a TUM centreline CSV")
+    export.add_argument("--out", required=True, help="output CSV")
+    export.set_defaults(func=_cmd_track_export)
+    info = tsub.add_parser("info", help="print length, widths and curvature range as JSON")
+    info.add_argument("track", help="A, B, or a TUM centreline CSV")
+    info.set_defaults(func=_cmd_track_info)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"rrjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

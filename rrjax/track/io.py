@@ -1,0 +1,271 @@
+"""File formats users bring: TUM centreline and raceline CSVs, TUM g-g-v tables.
+
+All readers validate line by line and raise :class:`FileFormatError` naming the file, the line
+and what was expected. All writers use ``repr``-exact floats (``%.17g``), so a file written by
+rrjax reads back bit-identical.
+
+Formats (TUM global_racetrajectory_optimization / trajectory_planning_helpers):
+
+- centreline ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` (comma separated); also the 3-column
+  variant ``x_m,y_m,w_tr_m`` (total width, split evenly) and the 5-column variant
+  ``x_m,y_m,z_m,w_tr_right_m,w_tr_left_m`` (z ignored).
+- raceline ``# s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2`` (semicolon separated,
+  closed: the last row repeats the first at ``s = L``). TUM's heading is zero along +y (north);
+  rrjax's is zero along +x, so ``psi_rrjax = psi_tum + pi/2`` (wrapped), converted here only.
+- ``ggv.csv`` ``# v_mps,ax_max_mps2,ay_max_mps2`` and ``ax_max_machines.csv``
+  ``# v_mps,ax_max_mps2``: speeds strictly increasing, limits >= 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import numpy as np
+
+
+class FileFormatError(ValueError):
+    """A malformed input file: the message names the file, the line and what was expected."""
+
+    def __init__(self, path, line: int | None, message: str):
+        where = f"{path}" if line is None else f"{path}:{line}"
+        super().__init__(f"{where}: {message}")
+        self.path = str(path)
+        self.line = line
+
+
+def _wrap(a):
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
+
+
+def _read_table(path, delimiter: str, columns: dict[int, str], what: str):
+    """Rows of floats; ``columns`` maps accepted column counts to their description."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file ({what})")
+    rows, width = [], None
+    with open(path, encoding="utf-8") as f:
+        for lineno, raw in enumerate(f, start=1):
+            line = raw.strip()
+            if not line or line.startswith("#"):
+                continue
+            fields = [x.strip() for x in line.split(delimiter)]
+            if width is None:
+                if len(fields) not in columns:
+                    expected = " or ".join(f"{n} ({d})" for n, d in columns.items())
+                    raise FileFormatError(
+                        path, lineno,
+                        f"expected {expected} columns separated by {delimiter!r}, "
+                        f"got {len(fields)}: {line!r}",
+                    )
+                width = len(fields)
+            elif len(fields) != width:
+                raise FileFormatError(
+                    path, lineno,
+                    f"expected {width} columns ({columns[width]}) like the first data row, "
+                    f"got {len(fields)}: {line!r}",
+                )
+            values = []
+            for i, field in enumerate(fields):
+                try:
+                    v = float(field)
+                except ValueError:
+                    name = columns[width].split(delimiter.strip() or ",")[i].strip()
+                    raise FileFormatError(
+                        path, lineno, f"column {i + 1} ({name}) is not a number: {field!r}"
+                    ) from None
+                if not np.isfinite(v):
+                    raise FileFormatError(
+                        path, lineno, f"column {i + 1} is not finite: {field!r}"
+                    )
+                values.append(v)
+            rows.append((lineno, values))
+    if not rows:
+        raise FileFormatError(path, None, f"no data rows ({what})")
+    return np.array([r[1] for r in rows]), [r[0] for r in rows], width
+
+
+def _write_table(path, header: str, data: np.ndarray, delimiter: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(f"# {header}\n")
+        for row in np.asarray(data, dtype=float):
+            f.write(delimiter.join(f"{v:.17g}" for v in row) + "\n")
+    os.replace(tmp, path)  # never leave a half-written file behind
+
+
+# ---------------------------------------------------------------------- centreline
+@dataclasses.dataclass(frozen=True)
+class CenterlineData:
+    """A TUM track file: centreline points (M,) [m] and distances to the bounds (M,) [m]."""
+
+    x: np.ndarray
+    y: np.ndarray
+    w_right: np.ndarray
+    w_left: np.ndarray
+
+    @property
+    def points(self) -> np.ndarray:
+        return np.c_[self.x, self.y]
+
+
+_CENTERLINE_COLUMNS = {
+    3: "x_m,y_m,w_tr_m",
+    4: "x_m,y_m,w_tr_right_m,w_tr_left_m",
+    5: "x_m,y_m,z_m,w_tr_right_m,w_tr_left_m",
+}
+
+
+def read_centerline_csv(path) -> CenterlineData:
+    """Read a TUM centreline CSV (3, 4 or 5 columns; see the module docstring)."""
+    data, lines, width = _read_table(path, ",", _CENTERLINE_COLUMNS, "TUM centreline CSV")
+    if width == 3:
+        wr = wl = 0.5 * data[:, 2]
+    elif width == 4:
+        wr, wl = data[:, 2], data[:, 3]
+    else:
+        wr, wl = data[:, 3], data[:, 4]
+    for label, w in (("w_tr_right_m", wr), ("w_tr_left_m", wl)):
+        bad = np.flatnonzero(w <= 0)
+        if bad.size:
+            raise FileFormatError(
+                path, lines[bad[0]], f"{label} must be > 0 m, got {w[bad[0]]!r}"
+            )
+    if len(data) < 4:
+        raise FileFormatError(path, None, f"a closed track needs >= 4 points, got {len(data)}")
+    return CenterlineData(data[:, 0].copy(), data[:, 1].copy(), np.array(wr), np.array(wl))
+
+
+def write_centerline_csv(path, x, y, w_right, w_left) -> None:
+    """Write the 4-column TUM centreline CSV ``# x_m,y_m,w_tr_right_m,w_tr_left_m``."""
+    _write_table(path, _CENTERLINE_COLUMNS[4], np.c_[x, y, w_right, w_left], ",")
+
+
+def track_from_csv(path, *, smoothing_rms: float = 0.0, ds: float = 0.05):
+    """A :class:`~rrjax.track.Track` fitted to a TUM centreline CSV."""
+    from rrjax.track.reference_line import Track
+
+    c = read_centerline_csv(path)
+    try:
+        return Track.from_points(
+            c.points, c.w_left, c.w_right, smoothing_rms=smoothing_rms, ds=ds,
+            name=Path(path).stem,
+        )
+    except ValueError as e:
+        raise FileFormatError(path, None, str(e)) from None
+
+
+def track_to_csv(track, path) -> None:
+    """Write a track's knots as a TUM centreline CSV."""
+    write_centerline_csv(
+        path, np.asarray(track.x), np.asarray(track.y),
+        np.asarray(track.w_right), np.asarray(track.w_left),
+    )
+
+
+# ---------------------------------------------------------------------- raceline
+@dataclasses.dataclass(frozen=True)
+class RacelineData:
+    """A raceline in rrjax's conventions: (M,) arrays, heading 0 = +x; open (no closing row).
+
+    ``length`` is the lap length [m] (the closing row's ``s``).
+    """
+
+    s: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    psi: np.ndarray
+    kappa: np.ndarray
+    v: np.ndarray
+    ax: np.ndarray
+    length: float
+
+
+_RACELINE_COLUMNS = {7: "s_m; x_m; y_m; psi_rad; kappa_radpm; vx_mps; ax_mps2"}
+
+
+def read_raceline_csv(path) -> RacelineData:
+    """Read a TUM raceline CSV; converts TUM's north-zero heading to rrjax's east-zero."""
+    data, lines, _ = _read_table(path, ";", _RACELINE_COLUMNS, "TUM raceline CSV")
+    s = data[:, 0]
+    bad = np.flatnonzero(np.diff(s) <= 0)
+    if bad.size:
+        raise FileFormatError(
+            path, lines[bad[0] + 1], f"s_m must increase strictly, got {s[bad[0] + 1]!r} "
+            f"after {s[bad[0]]!r}",
+        )
+    bad = np.flatnonzero(data[:, 5] < 0)
+    if bad.size:
+        raise FileFormatError(path, lines[bad[0]], f"vx_mps must be >= 0, got {data[bad[0], 5]!r}")
+    closed = len(data) > 2 and np.hypot(data[-1, 1] - data[0, 1], data[-1, 2] - data[0, 2]) < 1e-6
+    if closed:
+        length = float(s[-1] - s[0])
+        data = data[:-1]
+    else:
+        step = np.hypot(data[0, 1] - data[-1, 1], data[0, 2] - data[-1, 2])
+        length = float(s[-1] - s[0] + step)
+    return RacelineData(
+        s=data[:, 0] - s[0], x=data[:, 1], y=data[:, 2], psi=_wrap(data[:, 3] + np.pi / 2),
+        kappa=data[:, 4], v=data[:, 5], ax=data[:, 6], length=length,
+    )
+
+
+def write_raceline_csv(path, line: RacelineData) -> None:
+    """Write a closed TUM raceline CSV (the first row repeated at ``s = L``)."""
+    rows = np.c_[line.s, line.x, line.y, _wrap(np.asarray(line.psi) - np.pi / 2),
+                 line.kappa, line.v, line.ax]
+    closing = rows[:1].copy()
+    closing[0, 0] = line.length
+    _write_table(path, _RACELINE_COLUMNS[7], np.vstack([rows, closing]), "; ")
+
+
+# ---------------------------------------------------------------------- g-g-v tables
+@dataclasses.dataclass(frozen=True)
+class GGVTable:
+    """A speed-dependent acceleration table: ``v`` (K,) [m/s], limits (K,) [m/s^2] (>= 0).
+
+    ``ay_max`` is None for ``ax_max_machines.csv`` (engine limits only).
+    """
+
+    v: np.ndarray
+    ax_max: np.ndarray
+    ay_max: np.ndarray | None = None
+
+
+def _read_speed_table(path, columns: dict[int, str], what: str):
+    data, lines, _ = _read_table(path, ",", columns, what)
+    bad = np.flatnonzero(np.diff(data[:, 0]) <= 0)
+    if bad.size:
+        raise FileFormatError(
+            path, lines[bad[0] + 1],
+            f"v_mps must increase strictly, got {data[bad[0] + 1, 0]!r} after {data[bad[0], 0]!r}",
+        )
+    neg = np.argwhere(data < 0)
+    if neg.size:
+        r, c = neg[0]
+        name = list(columns.values())[0].split(",")[c]
+        raise FileFormatError(path, lines[r], f"{name} must be >= 0, got {data[r, c]!r}")
+    return data
+
+
+def read_ggv_csv(path) -> GGVTable:
+    """Read TUM ``ggv.csv`` ``# v_mps,ax_max_mps2,ay_max_mps2``."""
+    d = _read_speed_table(path, {3: "v_mps,ax_max_mps2,ay_max_mps2"}, "TUM ggv.csv")
+    return GGVTable(d[:, 0], d[:, 1], d[:, 2])
+
+
+def write_ggv_csv(path, table: GGVTable) -> None:
+    _write_table(path, "v_mps,ax_max_mps2,ay_max_mps2", np.c_[table.v, table.ax_max, table.ay_max], ",")
+
+
+def read_ax_max_machines_csv(path) -> GGVTable:
+    """Read TUM ``ax_max_machines.csv`` ``# v_mps,ax_max_mps2`` (engine limit)."""
+    d = _read_speed_table(path, {2: "v_mps,ax_max_mps2"}, "TUM ax_max_machines.csv")
+    return GGVTable(d[:, 0], d[:, 1], None)
+
+
+def write_ax_max_machines_csv(path, table: GGVTable) -> None:
+    _write_table(path, "v_mps,ax_max_mps2", np.c_[table.v, table.ax_max], ",")
