@@ -1,0 +1,247 @@
+"""g-g-v envelopes: one pytree type for every acceleration-limit shape used by rrjax.
+
+An envelope bounds the longitudinal acceleration ``ax`` given the lateral acceleration ``ay``
+and the speed ``v``:
+
+    ay_lim(v)      = g * s_y * interp(v; v_grid, ay_max)                       (> 0)
+    r              = min(|ay| / ay_lim(v), 1)
+    ax_upper(ay,v) = g * s_x * interp(v; v_grid, ax_max) * (1 - r^p_acc)^(1/p_acc)
+    ax_lower(ay,v) = g * s_x * interp(v; v_grid, ax_min) * (1 - r^p_brk)^(1/p_brk)   (ax_min < 0)
+    -ay_lim(v) <= ay <= ay_lim(v)
+
+with ``g = grip`` (all three axes), ``s_x = ax_scale``, ``s_y = ay_scale``; ``interp`` is linear
+in ``v`` and constant beyond the grid ends. ``p = 2`` is the friction ellipse, ``p = 1`` the
+diamond, ``p = inf`` the box; other exponents give super-ellipses, and acceleration and braking
+may use different exponents. A one-point grid is a speed-independent envelope. These are the
+``gg_Upper(ay, v)``, ``gg_Lower(ay, v)`` and ``gg_range`` functions of the authors' FBGA
+(``fbga_py.Fb2d``); :meth:`GGV.numpy_functions` gives exactly those callables for the peer.
+
+Every number is a traced leaf (``vmap`` over envelopes, gradients w.r.t. any of them); the grid
+length K is the only structural (shape) choice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import jax.numpy as jnp
+from flax import struct
+
+V_TOP = 130.0  # the C++ library's VMAX_SPEED [m/s], the default speed cap
+
+
+def _interp(v, grid, values):
+    """Linear interpolation in speed, constant beyond the ends; (K,) grid, K >= 1 (static)."""
+    if grid.shape[-1] == 1:
+        return values[..., 0] + 0.0 * v
+    return jnp.interp(v, grid, values)
+
+
+def _shape(r, p):
+    """``(1 - r^p)^(1/p)`` for r in [0, 1], NaN-free in value and gradient (p = inf: box)."""
+    is_box = jnp.isinf(p)
+    p_safe = jnp.where(is_box | (p <= 0), 2.0, p)
+    r_pos = r > 0
+    rp = jnp.where(r_pos, jnp.where(r_pos, r, 1.0) ** p_safe, 0.0)
+    base = 1.0 - rp
+    b_pos = base > 0
+    out = jnp.where(b_pos, jnp.where(b_pos, base, 1.0) ** (1.0 / p_safe), 0.0)
+    return jnp.where(is_box, 1.0, out)
+
+
+@struct.dataclass
+class GGV:
+    """A g-g-v envelope (see the module docstring for the equations).
+
+    Attributes (leaves):
+      v_grid: (K,) speeds [m/s], strictly increasing (K = 1: speed-independent).
+      ax_max: (K,) traction limit at zero ay [m/s^2], > 0.
+      ax_min: (K,) braking limit at zero ay [m/s^2], < 0.
+      ay_max: (K,) lateral limit [m/s^2], > 0.
+      p_acc, p_brk: shape exponents of the acceleration and braking halves (2 = ellipse).
+      grip, ax_scale, ay_scale: multiplicative scales (1 = as given).
+      v_max: top-speed cap [m/s] (FBGA's ``VMAX_SPEED``, 130 by default as in the C++ code).
+    """
+
+    v_grid: jnp.ndarray
+    ax_max: jnp.ndarray
+    ax_min: jnp.ndarray
+    ay_max: jnp.ndarray
+    p_acc: jnp.ndarray
+    p_brk: jnp.ndarray
+    grip: jnp.ndarray
+    ax_scale: jnp.ndarray
+    ay_scale: jnp.ndarray
+    v_max: jnp.ndarray
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def _make(cls, v_grid, ax_max, ax_min, ay_max, p_acc, p_brk, v_max):
+        arr = lambda a: np.atleast_1d(np.asarray(a, dtype=float))
+        v_grid, ax_max, ax_min, ay_max = arr(v_grid), arr(ax_max), arr(ax_min), arr(ay_max)
+        k = len(v_grid)
+        ax_max, ax_min, ay_max = (np.broadcast_to(a, (k,)).copy() for a in (ax_max, ax_min, ay_max))
+        _validate(v_grid, ax_max, ax_min, ay_max, float(p_acc), float(p_brk), float(v_max))
+        return cls(
+            v_grid=jnp.asarray(v_grid), ax_max=jnp.asarray(ax_max), ax_min=jnp.asarray(ax_min),
+            ay_max=jnp.asarray(ay_max), p_acc=jnp.asarray(float(p_acc)),
+            p_brk=jnp.asarray(float(p_brk)), grip=jnp.asarray(1.0), ax_scale=jnp.asarray(1.0),
+            ay_scale=jnp.asarray(1.0), v_max=jnp.asarray(float(v_max)),
+        )
+
+    @classmethod
+    def ellipse(cls, ax_max: float, ax_min: float, ay_max: float, v_max: float = V_TOP) -> "GGV":
+        """Friction ellipse ``(ax/ax_lim)^2 + (ay/ay_max)^2 <= 1``, asymmetric in ax."""
+        return cls._make([0.0], ax_max, ax_min, ay_max, 2.0, 2.0, v_max)
+
+    @classmethod
+    def box(cls, ax_max: float, ax_min: float, ay_max: float, v_max: float = V_TOP) -> "GGV":
+        """Independent limits ``ax_min <= ax <= ax_max``, ``|ay| <= ay_max``."""
+        return cls._make([0.0], ax_max, ax_min, ay_max, np.inf, np.inf, v_max)
+
+    @classmethod
+    def superellipse(cls, ax_max: float, ax_min: float, ay_max: float, p_acc: float,
+                     p_brk: float | None = None, v_max: float = V_TOP) -> "GGV":
+        """``|ax/ax_lim|^p + |ay/ay_max|^p <= 1`` with exponents for traction and braking."""
+        p_brk = p_acc if p_brk is None else p_brk
+        return cls._make([0.0], ax_max, ax_min, ay_max, p_acc, p_brk, v_max)
+
+    @classmethod
+    def diamond(cls, ax_max: float, ax_min: float, ay_max: float, v_max: float = V_TOP) -> "GGV":
+        """The exponent-1 super-ellipse (a diamond in the g-g plane)."""
+        return cls.superellipse(ax_max, ax_min, ay_max, 1.0, 1.0, v_max)
+
+    @classmethod
+    def table(cls, v, ax_max, ay_max, ax_min=None, ax_max_machines=None,
+              p_acc: float = 2.0, p_brk: float | None = None, v_max: float = V_TOP) -> "GGV":
+        """Speed-dependent limits, as TUM's ``ggv.csv`` (``v, ax_max, ay_max``).
+
+        Args:
+          v: (K,) speeds [m/s]; ax_max, ay_max: (K,) limits [m/s^2].
+          ax_min: (K,) braking limits (< 0); default ``-ax_max`` (TUM uses one column).
+          ax_max_machines: optional ``(v_m, ax_m)`` engine limit (TUM ``ax_max_machines.csv``);
+            the traction limit becomes ``min(ax_max(v), ax_m(v))`` on the union of both grids.
+        """
+        v = np.asarray(v, dtype=float)
+        ax_max = np.asarray(ax_max, dtype=float)
+        ay_max = np.asarray(ay_max, dtype=float)
+        ax_min = -ax_max if ax_min is None else np.asarray(ax_min, dtype=float)
+        if ax_max_machines is not None:
+            vm, am = (np.asarray(a, dtype=float) for a in ax_max_machines)
+            grid = np.union1d(v, vm)
+            ax_max = np.minimum(np.interp(grid, v, ax_max), np.interp(grid, vm, am))
+            ay_max = np.interp(grid, v, ay_max)
+            ax_min = np.interp(grid, v, ax_min)
+            v = grid
+        p_brk = p_acc if p_brk is None else p_brk
+        return cls._make(v, ax_max, ax_min, ay_max, p_acc, p_brk, v_max)
+
+    @classmethod
+    def from_tum(cls, ggv_csv, ax_max_machines_csv=None, **kwargs) -> "GGV":
+        """Read TUM ``ggv.csv`` (and optionally ``ax_max_machines.csv``)."""
+        from rrjax.track.io import read_ax_max_machines_csv, read_ggv_csv
+
+        t = read_ggv_csv(ggv_csv)
+        machines = None
+        if ax_max_machines_csv is not None:
+            m = read_ax_max_machines_csv(ax_max_machines_csv)
+            machines = (m.v, m.ax_max)
+        try:
+            return cls.table(t.v, t.ax_max, t.ay_max, ax_max_machines=machines, **kwargs)
+        except ValueError as e:
+            raise ValueError(f"{ggv_csv}: {e}") from None
+
+    @classmethod
+    def cautious(cls) -> "GGV":
+        """The paper's cautious envelope: ellipse ``ay 3, ax +1/-1 m/s^2`` (Sec. IV-A)."""
+        return cls.ellipse(1.0, -1.0, 3.0)
+
+    def scaled(self, grip=None, ax_scale=None, ay_scale=None) -> "GGV":
+        """The same envelope with other scales (each traced, so they can be tuned)."""
+        pick = lambda new, old: old if new is None else jnp.asarray(new, dtype=old.dtype)
+        return self.replace(grip=pick(grip, self.grip), ax_scale=pick(ax_scale, self.ax_scale),
+                            ay_scale=pick(ay_scale, self.ay_scale))
+
+    # ------------------------------------------------------------------ limits
+    def ay_limit(self, v):
+        """``ay_lim(v)`` [m/s^2]."""
+        return self.grip * self.ay_scale * _interp(v, self.v_grid, self.ay_max)
+
+    def ay_limit_pieces(self):
+        """Piecewise-linear ``ay_lim(v) = alpha_j + beta_j v`` on ``[lo_j, hi_j]``, (K+1,) each,
+        including the constant extensions below and above the grid."""
+        g = self.grip * self.ay_scale
+        v, a = self.v_grid, self.ay_max * g
+        if v.shape[-1] == 1:
+            inf = jnp.full((1,), jnp.inf, dtype=a.dtype)
+            return a, jnp.zeros_like(a), jnp.zeros_like(a), inf
+        dv = jnp.diff(v)
+        beta_in = jnp.diff(a) / dv
+        alpha_in = a[:-1] - beta_in * v[:-1]
+        zero = jnp.zeros((1,), dtype=a.dtype)
+        alpha = jnp.concatenate([a[:1], alpha_in, a[-1:]])
+        beta = jnp.concatenate([zero, beta_in, zero])
+        lo = jnp.concatenate([jnp.full((1,), -jnp.inf, dtype=a.dtype), v])
+        hi = jnp.concatenate([v, jnp.full((1,), jnp.inf, dtype=a.dtype)])
+        return alpha, beta, lo, hi
+
+    def ax_upper(self, ay, v):
+        """``gg_Upper(ay, v)``: the largest ``ax`` at ``(ay, v)`` [m/s^2]."""
+        lim = self.ay_limit(v)
+        r = jnp.clip(jnp.abs(ay) / jnp.where(lim > 0, lim, 1.0), 0.0, 1.0)
+        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_max) * _shape(r, self.p_acc)
+
+    def ax_lower(self, ay, v):
+        """``gg_Lower(ay, v)``: the most negative ``ax`` at ``(ay, v)`` [m/s^2]."""
+        lim = self.ay_limit(v)
+        r = jnp.clip(jnp.abs(ay) / jnp.where(lim > 0, lim, 1.0), 0.0, 1.0)
+        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_min) * _shape(r, self.p_brk)
+
+    def contains(self, ax, ay, v, rtol: float = 0.0):
+        """Whether ``(ax, ay)`` lies inside the envelope at speed ``v`` (with relative slack)."""
+        lim = self.ay_limit(v) * (1 + rtol)
+        ay_c = jnp.clip(ay, -lim, lim)
+        up = self.ax_upper(ay_c, v)
+        lo = self.ax_lower(ay_c, v)
+        slack = rtol * (up - lo)
+        return (jnp.abs(ay) <= lim) & (ax <= up + slack) & (ax >= lo - slack)
+
+    def numpy_functions(self):
+        """``(gg_upper(ay, v), gg_lower(ay, v), ay_min(v), ay_max(v))`` as float64 Python
+        callables (for ``fbga_py.Fb2d`` and other numpy consumers)."""
+        vg = np.asarray(self.v_grid, dtype=float)
+        g, sx, sy = float(self.grip), float(self.ax_scale), float(self.ay_scale)
+        axM, axm, ayM = (np.asarray(a, dtype=float) for a in (self.ax_max, self.ax_min, self.ay_max))
+        pa, pb = float(self.p_acc), float(self.p_brk)
+        ip = (lambda v, f: float(f[0])) if len(vg) == 1 else (lambda v, f: float(np.interp(v, vg, f)))
+
+        def lim(v):
+            return g * sy * ip(v, ayM)
+
+        def shape(r, p):
+            if np.isinf(p):
+                return 1.0
+            return max(1.0 - r**p, 0.0) ** (1.0 / p)
+
+        def upper(ay, v):
+            return g * sx * ip(v, axM) * shape(min(abs(ay) / lim(v), 1.0), pa)
+
+        def lower(ay, v):
+            return g * sx * ip(v, axm) * shape(min(abs(ay) / lim(v), 1.0), pb)
+
+        return upper, lower, (lambda v: -lim(v)), lim
+
+
+def _validate(v, ax_max, ax_min, ay_max, p_acc, p_brk, v_max):
+    """Reject non-physical envelopes at construction (the Python boundary)."""
+    checks = [
+        (np.all(np.isfinite(v)) and np.all(v >= 0), "v_grid must be finite speeds >= 0 m/s"),
+        (len(v) == 1 or np.all(np.diff(v) > 0), "v_grid must increase strictly"),
+        (np.all(np.isfinite(ax_max)) and np.all(ax_max > 0), f"ax_max must be > 0 m/s^2, got {ax_max}"),
+        (np.all(np.isfinite(ax_min)) and np.all(ax_min < 0), f"ax_min must be < 0 m/s^2 (braking), got {ax_min}"),
+        (np.all(np.isfinite(ay_max)) and np.all(ay_max > 0), f"ay_max must be > 0 m/s^2, got {ay_max}"),
+        (p_acc > 0 and p_brk > 0, f"shape exponents must be > 0, got p_acc={p_acc}, p_brk={p_brk}"),
+        (np.isfinite(v_max) and v_max > 0, f"v_max must be a finite speed > 0 m/s, got {v_max}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise ValueError(f"invalid g-g-v envelope: {message}")
