@@ -24,6 +24,8 @@ def _parse():
     p.add_argument("--quick", action="store_true", help="fewer repetitions")
     p.add_argument("--batch", type=int, default=2048)
     p.add_argument("--devices", type=int, default=1, help="host devices to shard the batch over")
+    p.add_argument("--skip-single", action="store_true", help="only the batched section")
+    p.add_argument("--points", type=int, default=200, help="nodes per profile in the batch")
     return p.parse_args()
 
 
@@ -59,7 +61,10 @@ def profile(n, seed=0):
 
 
 def fbga_py_time(ggv, s, k, cyclic):
-    import fbga_py
+    try:
+        import fbga_py
+    except ImportError:  # e.g. on the GPU machine
+        return float("nan")
 
     up, lo, amin, amax = ggv.numpy_functions()
     r = fbga_py.GgRangeMaxMin()
@@ -107,7 +112,7 @@ def main():
     rows = []
     print(f"machine: {os.cpu_count()} CPU cores, jax {jax.__version__}, backend "
           f"{jax.default_backend()}, devices {jax.device_count()}")
-    for n in (200, 1000):
+    for n in (() if ARGS.skip_single else (200, 1000)):
         s, k = profile(n)
         kc = k.copy()
         kc[-1] = kc[0]
@@ -128,6 +133,12 @@ def main():
             row["fbga_py_ms"] = fbga_py_time(ggv, s, kk, cyclic) * 1e3
             row["tph_ms"] = tph_time(s, kk, cyclic) * 1e3
             rows.append(row)
+    if rows:
+        print_single(rows)
+    batched(ggv)
+
+
+def print_single(rows):
     print("\nSingle profile (float64, jit-warm), ms per profile. fbga_py calls back into the"
           " Python g-g-v functions for every evaluation;\nthe C++ core alone is ~0.028 ms"
           " (N=200) / ~0.14 ms (N=1000) on this CPU (issue anchor, not measurable here).")
@@ -139,18 +150,23 @@ def main():
               f"{r['rrjax_cpp_ms'] / r['fbga_py_ms']:>9.2f}{r['rrjax_exact_ms'] / r['fbga_py_ms']:>11.2f}"
               f"{r['compile_cpp_s']:>12.2f}/{r['compile_exact_s']:.2f}")
 
-    # Batched throughput.
-    print(f"\nBatched throughput (batch {ARGS.batch}, open horizon, N=200), points/s:")
-    s, k = profile(200)
+
+
+def batched(ggv):
+    n = ARGS.points
+    print(f"\nBatched throughput (batch {ARGS.batch}, open horizon, N={n}), points/s:")
+    s, k = profile(n)
     b = ARGS.batch
     rng = np.random.default_rng(1)
     ks = k[None, :] * rng.uniform(0.7, 1.3, (b, 1))
     v0s = rng.uniform(0.0, 3.0, b)
     c_py = fbga_py_time(ggv, s, k, False)
-    print(f"  fbga_py (C++ single-threaded): {200 / c_py:.3g} points/s")
+    print(f"  fbga_py (C++ single-threaded, Python callbacks): {n / c_py:.3g} points/s")
     for dtype in (jnp.float32, jnp.float64):
         g = jax.tree_util.tree_map(lambda x: x.astype(dtype), ggv)
         for solver in ("exact", "cpp"):
+            if solver == "cpp" and ARGS.skip_single and jax.default_backend() != "cpu":
+                continue  # the C++-faithful inner while loops are launch-bound on a GPU
             fn = jax.jit(jax.vmap(lambda kk, v0: _solve(jnp.asarray(s, dtype), kk, v0,
                                                          jnp.asarray(130.0, dtype), g, solver, 0).v))
             kj, vj = jnp.asarray(ks, dtype), jnp.asarray(v0s, dtype)
@@ -163,9 +179,11 @@ def main():
             fn(kj, vj).block_until_ready()
             comp = time.perf_counter() - t0
             dt = timeit(lambda: fn(kj, vj).block_until_ready(), reps=max(2, REPS // 5))
-            pts = b * 200 / dt
+            pts = b * n / dt
             print(f"  rrjax {solver:<5} {jnp.dtype(dtype).name}: {pts:.3g} points/s "
-                  f"({pts / (200 / c_py):.2f}x fbga_py; compile {comp:.1f} s)")
+                  f"({pts / (n / c_py):.2f}x fbga_py; compile {comp:.1f} s)")
+    if ARGS.skip_single:
+        return
 
     # Gradient cost.
     s, k = profile(200)

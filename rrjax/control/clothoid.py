@@ -29,8 +29,8 @@ import jax.numpy as jnp
 
 from rrjax.control.fresnel import fresnel_cs
 
-G1_NEWTON_STEPS = 12
-G2_NEWTON_STEPS = 14
+G1_NEWTON_STEPS = 7
+G2_NEWTON_STEPS = 6  # the C++ needs <= 4 from the same guess (2000-case check)
 D_MAX = jnp.pi  # Clothoids' default Dmax
 d_MAX = jnp.pi / 8  # Clothoids' default dmax
 

@@ -6,8 +6,8 @@
 A clothoid of length L starting at angle theta0 with curvature kappa0 and sharpness dk has
 ``x(L) - x(0) = L X_0(dk L^2, kappa0 L, theta0)`` (same for y with Y_0). The phase is a
 quadratic on a bounded interval, so a fixed Gauss-Legendre rule is uniformly accurate where the
-total phase variation is moderate (error ~ phi^(2n) / (2n)!); ``n = 32`` gives ~1e-15 up to a
-variation of ~15 rad, beyond what G2 path tracking and the library's test hypercube produce.
+total phase variation is moderate (error ~ phi^(2n) / (2n)!); ``n = 24`` gives ~1e-14 up to a
+variation of ~8 rad, beyond what G2 path tracking and the library's test hypercube produce.
 No branches (Bertolazzi's series/asymptotic switch is not needed), so it vmaps, jits and
 differentiates everywhere, including a = 0 and b = 0.
 """
@@ -19,7 +19,7 @@ import functools
 import jax.numpy as jnp
 import numpy as np
 
-N_NODES = 32
+N_NODES = 24
 
 
 @functools.lru_cache(maxsize=None)
