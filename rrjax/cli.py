@@ -3,6 +3,7 @@
     rrjax track show A --out track_a.png     bounds, centreline and curvature of a track
     rrjax track export A --out a.csv         the TUM centreline CSV of a track
     rrjax track info A                       length, widths and curvature range
+    rrjax plant report --preset paper --out DIR   what the virtual car can do (JSON, ggv.csv)
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -81,6 +82,18 @@ def _cmd_track_show(args) -> int:
     return 0
 
 
+def _cmd_plant_report(args) -> int:
+    import json
+
+    from rrjax.dynamics import preset
+    from rrjax.dynamics.report import plant_report
+
+    params, config = preset(args.preset)
+    report = plant_report(params, config, args.out)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -103,6 +116,13 @@ def build_parser() -> argparse.ArgumentParser:
     info = tsub.add_parser("info", help="print length, widths and curvature range as JSON")
     info.add_argument("track", help="A, B, or a TUM centreline CSV")
     info.set_defaults(func=_cmd_track_info)
+    plant = sub.add_parser("plant", help="the virtual car")
+    psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")
+    psub.required = True
+    rep = psub.add_parser("report", help="identify max ay/ax, braking, steering-step t63, g-g-v")
+    rep.add_argument("--preset", default="paper", help="paper (default), forzaeth, f1tenth_gym")
+    rep.add_argument("--out", required=True, help="output directory")
+    rep.set_defaults(func=_cmd_plant_report)
     return parser
 
 

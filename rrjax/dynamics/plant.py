@@ -1,0 +1,157 @@
+"""The plant: chassis + steering actuator + speed loop + sensors, one 150 Hz tick at a time.
+
+Interface (gymnax-style, parameters as a pytree argument so one compile serves a vmap over
+cars):
+
+    state = init(params, pose, config)                   # pose = (x, y, psi[, v])
+    state = step(params, state, command, key, config)    # command = Command(steer, speed)
+    est   = observe(params, state, key, config)          # Estimate(x, y, psi, v, r, ax, ay)
+
+Steering: the command enters a ring buffer of ``config.steer_delay_ticks`` (dead time), then
+an exact first-order lag ``delta += (1 - exp(-dt / steer_tau)) (delta_cmd - delta)`` whose
+step is rate limited (``delta_rate_max dt``), then the angle limit. Speed loop (VESC-like):
+``a_cmd = kp e + ki int(e)`` on the speed error, limited to ``[a_min, a_max]`` and to the power
+limit ``a_max v_switch / v`` above ``v_switch`` (no drive past ``v_max``, no reverse from
+braking), then a first-order lag ``accel_tau``. The chassis is integrated with RK4 sub-steps
+holding both inputs. Sensors: mocap pose and speed, IMU yaw rate and accelerations, with
+Gaussian noise from the explicit key, gyro/accelerometer biases, and a measurement delay of
+``config.sensor_delay_ticks`` (a ring buffer in the state).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams, chassis_derivative, rk4
+
+
+class Command(NamedTuple):
+    """Steering angle [rad] and speed [m/s] commands."""
+
+    steer: jax.Array
+    speed: jax.Array
+
+
+class Estimate(NamedTuple):
+    """What the stack sees: pose [m, rad], speed [m/s], yaw rate [rad/s], IMU accelerations
+    (body frame) [m/s^2]."""
+
+    x: jax.Array
+    y: jax.Array
+    psi: jax.Array
+    v: jax.Array
+    r: jax.Array
+    ax: jax.Array
+    ay: jax.Array
+
+
+@struct.dataclass
+class PlantState:
+    q: jax.Array  # (6,) chassis [x, y, psi, vx, vy, r]
+    delta: jax.Array  # steering angle [rad]
+    steer_buffer: jax.Array  # (D,) delayed steering commands, oldest first
+    accel: jax.Array  # delivered acceleration [m/s^2]
+    speed_integral: jax.Array  # speed-loop integrator [m]
+    imu: jax.Array  # (2,) body accelerations of the last tick [m/s^2]
+    sensor_buffer: jax.Array  # (S, 7) delayed true measurements, oldest first
+    t: jax.Array  # time [s]
+
+
+def _truth(state: PlantState):
+    x, y, psi, vx, vy, r = (state.q[i] for i in range(6))
+    return jnp.stack([x, y, psi, jnp.hypot(vx, vy + 0.0 * vx), r, state.imu[0], state.imu[1]])
+
+
+def init(params: VehicleParams, pose, config: VehicleConfig = VehicleConfig()) -> PlantState:
+    """A car at rest (or at speed ``pose[3]``) at ``pose = (x, y, psi[, v])``."""
+    pose = jnp.asarray(pose, dtype=jnp.result_type(float))
+    v = pose[3] if pose.shape[0] > 3 else 0.0 * pose[0]
+    q = jnp.stack([pose[0], pose[1], pose[2], v, 0.0 * v, 0.0 * v])
+    zero = 0.0 * v
+    st = PlantState(q=q, delta=zero, steer_buffer=jnp.zeros((config.steer_delay_ticks,), q.dtype),
+                    accel=zero, speed_integral=zero, imu=jnp.zeros((2,), q.dtype),
+                    sensor_buffer=jnp.zeros((config.sensor_delay_ticks, 7), q.dtype), t=zero)
+    truth = _truth(st)
+    return st.replace(sensor_buffer=jnp.broadcast_to(truth, st.sensor_buffer.shape))
+
+
+def _push(buffer, value):
+    """Ring buffer (oldest first): returns (oldest, new buffer); empty buffer = no delay."""
+    if buffer.shape[0] == 0:
+        return value, buffer
+    return buffer[0], jnp.concatenate([buffer[1:], value[None]], axis=0)
+
+
+def steering_actuator(params: VehicleParams, delta, delta_cmd, dt):
+    """Exact first-order lag step, rate limit, angle limit."""
+    alpha = 1.0 - jnp.exp(-dt / jnp.maximum(params.steer_tau, 1e-6))
+    step = jnp.clip(alpha * (delta_cmd - delta), -params.delta_rate_max * dt,
+                    params.delta_rate_max * dt)
+    return jnp.clip(delta + step, -params.delta_max, params.delta_max)
+
+
+def speed_loop(params: VehicleParams, vx, accel, integral, v_ref, dt):
+    """PI speed loop with traction, power and brake limits, then the acceleration lag."""
+    err = v_ref - vx
+    integral = integral + err * dt
+    a_cmd = params.speed_kp * err + params.speed_ki * integral
+    fast = vx > params.v_switch
+    a_hi = jnp.where(fast, params.a_max * params.v_switch / jnp.where(fast, vx, 1.0), params.a_max)
+    a_hi = jnp.where(vx >= params.v_max, 0.0, a_hi)
+    a_cmd = jnp.clip(a_cmd, params.a_min, a_hi)
+    a_cmd = jnp.where((vx <= 0.0) & (a_cmd < 0.0), 0.0, a_cmd)  # braking does not reverse
+    beta = 1.0 - jnp.exp(-dt / jnp.maximum(params.accel_tau, 1e-6))
+    accel = accel + beta * (a_cmd - accel)
+    return accel, integral
+
+
+def step(params: VehicleParams, state: PlantState, command: Command, key=None,
+         config: VehicleConfig = VehicleConfig()) -> PlantState:
+    """Advance one control tick ``config.dt``. ``key`` is unused (the plant is deterministic;
+    noise enters in :func:`observe`); it is accepted for a uniform interface."""
+    del key
+    dt = config.dt
+    delayed, steer_buffer = _push(state.steer_buffer, jnp.asarray(command.steer, state.q.dtype))
+    delta = steering_actuator(params, state.delta, delayed, dt)
+    accel, integral = speed_loop(params, state.q[3], state.accel, state.speed_integral,
+                                 command.speed, dt)
+    f = lambda q: chassis_derivative(params, config.model, q, delta, accel)
+    q = rk4(f, state.q, dt, config.substeps)
+    q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
+    dq = f(q)
+    imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
+    # The buffer holds the measurements of the last D ticks before this one, oldest first.
+    _, sensor_buffer = _push(state.sensor_buffer, _truth(state))
+    return state.replace(q=q, delta=delta, steer_buffer=steer_buffer, accel=accel,
+                         speed_integral=integral, imu=imu, sensor_buffer=sensor_buffer,
+                         t=state.t + dt)
+
+
+def observe(params: VehicleParams, state: PlantState, key, config: VehicleConfig = VehicleConfig()
+            ) -> Estimate:
+    """The delayed, noisy estimate (mocap pose and speed, IMU yaw rate and accelerations)."""
+    m = state.sensor_buffer[0] if config.sensor_delay_ticks > 0 else _truth(state)
+    noise = jax.random.normal(key, (7,), m.dtype)
+    std = jnp.stack([params.pos_noise, params.pos_noise, params.yaw_noise, params.speed_noise,
+                     params.gyro_noise, params.accel_noise, params.accel_noise])
+    bias = jnp.stack([0.0 * params.gyro_bias, 0.0 * params.gyro_bias, 0.0 * params.gyro_bias,
+                      0.0 * params.gyro_bias, params.gyro_bias, params.accel_bias, params.accel_bias])
+    z = m + std * noise + bias
+    return Estimate(z[0], z[1], jnp.arctan2(jnp.sin(z[2]), jnp.cos(z[2])), z[3], z[4], z[5], z[6])
+
+
+def rollout(params: VehicleParams, state: PlantState, commands: Command,
+            config: VehicleConfig = VehicleConfig()):
+    """Open-loop rollout over a (T,) sequence of commands: returns (final state, (T, 6) q,
+    (T,) delta, (T, 2) imu)."""
+
+    def body(st, cmd):
+        st = step(params, st, Command(*cmd), None, config)
+        return st, (st.q, st.delta, st.imu)
+
+    final, (qs, deltas, imus) = jax.lax.scan(body, state, (commands.steer, commands.speed))
+    return final, qs, deltas, imus

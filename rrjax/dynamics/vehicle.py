@@ -1,0 +1,226 @@
+"""The virtual RoboRacer: vehicle parameters, tyres and single-track models (body frame).
+
+State of the chassis ``q = [x, y, psi, vx, vy, r]`` (world position [m], heading [rad], body
+velocities [m/s], yaw rate [rad/s]); inputs: front steering angle ``delta`` [rad] and the
+longitudinal acceleration ``ax`` the drive delivers [m/s^2].
+
+Models (``VehicleConfig.model``):
+
+* ``"kinematic"``: ``vy = vx lr tan(delta) / L``, ``r = vx tan(delta) / L``, held by a fast
+  first-order relaxation (time constant ``tau_kin``) so the state stays 6-dimensional.
+* ``"linear"``: dynamic single track with linear tyres ``Fy = C alpha Fz`` (the f1tenth_gym /
+  CommonRoad cornering stiffness per unit load, ``C_Sf``, ``C_Sr``).
+* ``"mf"`` (default): simplified Magic Formula
+  ``Fy = mu Fz D sin(C atan(B alpha - E (B alpha - atan(B alpha))))``.
+
+Loads with longitudinal transfer: ``Fzf = m (g lr - ax h) / L``, ``Fzr = m (g lf + ax h) / L``.
+Slip angles ``alpha_f = delta - atan2(vy + lf r, vx)``, ``alpha_r = -atan2(vy - lr r, vx)``
+(``vx`` floored at ``v_blend_low`` inside the arctan, guarded before use). Body equations:
+
+    vx' = ax + vy r - Fyf sin(delta) / m
+    vy' = (Fyf cos(delta) + Fyr) / m - vx r
+    r'  = (lf Fyf cos(delta) - lr Fyr) / Iz
+
+Below ``v_blend_high`` the dynamic derivatives are blended smoothly (``smoothstep`` weight
+between ``v_blend_low`` and ``v_blend_high``) with the kinematic ones, so values and gradients
+are finite at ``vx = 0`` and the car does not spin up from slip-angle noise at rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+G = 9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class VehicleConfig:
+    """Structural (static) choices of the plant."""
+
+    model: str = "mf"  # "kinematic" | "linear" | "mf"
+    substeps: int = 4  # RK4 sub-steps per control tick
+    dt: float = 1.0 / 150.0  # control tick [s]
+    steer_delay_ticks: int = 8  # steering dead time (ring buffer) [ticks]
+    sensor_delay_ticks: int = 1  # estimate delay [ticks]
+
+    def __post_init__(self):
+        if self.model not in ("kinematic", "linear", "mf"):
+            raise ValueError(f"model must be 'kinematic', 'linear' or 'mf', got {self.model!r}")
+        if self.substeps < 1 or self.dt <= 0:
+            raise ValueError("substeps must be >= 1 and dt > 0")
+        if self.steer_delay_ticks < 0 or self.sensor_delay_ticks < 0:
+            raise ValueError("delays must be >= 0 ticks")
+
+
+@struct.dataclass
+class VehicleParams:
+    """Physical parameters (all traced leaves; SI units). See :func:`make_params`."""
+
+    m: jnp.ndarray  # mass [kg]
+    Iz: jnp.ndarray  # yaw inertia [kg m^2]
+    lf: jnp.ndarray  # CoG to front axle [m]
+    lr: jnp.ndarray  # CoG to rear axle [m]
+    h: jnp.ndarray  # CoG height [m]
+    mu: jnp.ndarray  # friction coefficient (scales all tyre forces)
+    C_Sf: jnp.ndarray  # linear cornering stiffness per load, front [1/rad]
+    C_Sr: jnp.ndarray  # rear [1/rad]
+    B_f: jnp.ndarray  # Magic Formula, front: stiffness, shape, peak, curvature
+    C_f: jnp.ndarray
+    D_f: jnp.ndarray
+    E_f: jnp.ndarray
+    B_r: jnp.ndarray
+    C_r: jnp.ndarray
+    D_r: jnp.ndarray
+    E_r: jnp.ndarray
+    width: jnp.ndarray  # footprint [m]
+    length: jnp.ndarray
+    # steering actuator
+    delta_max: jnp.ndarray  # [rad]
+    delta_rate_max: jnp.ndarray  # [rad/s]
+    steer_tau: jnp.ndarray  # first-order lag [s]
+    # drive (VESC-like speed loop)
+    speed_kp: jnp.ndarray  # [1/s]
+    speed_ki: jnp.ndarray  # [1/s^2]
+    accel_tau: jnp.ndarray  # acceleration lag [s]
+    a_max: jnp.ndarray  # traction-limited acceleration [m/s^2]
+    a_min: jnp.ndarray  # braking limit [m/s^2] (< 0)
+    v_switch: jnp.ndarray  # above it the drive is power-limited: a <= a_max v_switch / v
+    v_max: jnp.ndarray  # top speed [m/s]
+    # sensors (noise standard deviations and biases)
+    pos_noise: jnp.ndarray  # [m]
+    yaw_noise: jnp.ndarray  # [rad]
+    speed_noise: jnp.ndarray  # [m/s]
+    gyro_noise: jnp.ndarray  # [rad/s]
+    gyro_bias: jnp.ndarray  # [rad/s]
+    accel_noise: jnp.ndarray  # [m/s^2]
+    accel_bias: jnp.ndarray  # [m/s^2]
+    # low-speed blend
+    v_blend_low: jnp.ndarray
+    v_blend_high: jnp.ndarray
+    tau_kin: jnp.ndarray
+
+    @property
+    def wheelbase(self):
+        return self.lf + self.lr
+
+
+_DEFAULTS = dict(
+    h=0.074, mu=1.0, C_Sf=4.718, C_Sr=5.4562,
+    B_f=7.4, C_f=1.2, D_f=1.0, E_f=0.0, B_r=7.4, C_r=1.2, D_r=1.0, E_r=0.0,
+    width=0.31, length=0.58, delta_max=0.4189, delta_rate_max=3.2, steer_tau=0.05,
+    speed_kp=4.0, speed_ki=0.0, accel_tau=0.05, a_max=9.51, a_min=-9.51, v_switch=7.319,
+    v_max=20.0, pos_noise=0.0, yaw_noise=0.0, speed_noise=0.0, gyro_noise=0.0, gyro_bias=0.0,
+    accel_noise=0.0, accel_bias=0.0, v_blend_low=0.5, v_blend_high=1.0, tau_kin=0.02,
+)
+
+
+def make_params(**kwargs) -> VehicleParams:
+    """Build and validate :class:`VehicleParams` (defaults: f1tenth_gym's car where it has one).
+
+    Raises ``ValueError`` naming the field for non-physical values (negative mass,
+    ``lf + lr <= 0``, non-positive time constants, braking limit >= 0, ...).
+    """
+    required = ("m", "Iz", "lf", "lr")
+    missing = [k for k in required if k not in kwargs]
+    if missing:
+        raise ValueError(f"vehicle parameters missing: {missing}")
+    unknown = set(kwargs) - set(required) - set(_DEFAULTS)
+    if unknown:
+        raise ValueError(f"unknown vehicle parameters: {sorted(unknown)}")
+    values = {**_DEFAULTS, **kwargs}
+    _validate(values)
+    return VehicleParams(**{k: jnp.asarray(float(v)) for k, v in values.items()})
+
+
+def _validate(v):
+    positive = ["m", "Iz", "mu", "width", "length", "delta_max", "delta_rate_max", "a_max",
+                "v_max", "B_f", "C_f", "D_f", "B_r", "C_r", "D_r", "C_Sf", "C_Sr", "v_blend_high",
+                "tau_kin"]
+    for k in positive:
+        if not (np.isfinite(v[k]) and v[k] > 0):
+            raise ValueError(f"vehicle parameter {k} must be > 0, got {v[k]}")
+    for k in ("lf", "lr"):
+        if not (np.isfinite(v[k]) and v[k] >= 0):
+            raise ValueError(f"vehicle parameter {k} must be >= 0 m, got {v[k]}")
+    if not v["lf"] + v["lr"] > 0:
+        raise ValueError(f"wheelbase lf + lr must be > 0 m, got {v['lf'] + v['lr']}")
+    for k in ("steer_tau", "accel_tau", "h", "speed_kp", "speed_ki", "v_switch", "v_blend_low",
+              "pos_noise", "yaw_noise", "speed_noise", "gyro_noise", "accel_noise"):
+        if not (np.isfinite(v[k]) and v[k] >= 0):
+            raise ValueError(f"vehicle parameter {k} must be >= 0, got {v[k]}")
+    if not v["a_min"] < 0:
+        raise ValueError(f"braking limit a_min must be < 0 m/s^2, got {v['a_min']}")
+    if not v["v_blend_low"] < v["v_blend_high"]:
+        raise ValueError("v_blend_low must be < v_blend_high")
+
+
+# ---------------------------------------------------------------------- tyres and models
+def magic_formula(alpha, B, C, D, E):
+    """Normalised lateral force ``D sin(C atan(B a - E (B a - atan(B a))))`` (per unit load)."""
+    ba = B * alpha
+    return D * jnp.sin(C * jnp.arctan(ba - E * (ba - jnp.arctan(ba))))
+
+
+def _smoothstep(x):
+    x = jnp.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def _loads(p: VehicleParams, ax):
+    L = p.lf + p.lr
+    fzf = p.m * (G * p.lr - ax * p.h) / L
+    fzr = p.m * (G * p.lf + ax * p.h) / L
+    return jnp.maximum(fzf, 0.0), jnp.maximum(fzr, 0.0)
+
+
+def lateral_forces(p: VehicleParams, model: str, vx, vy, r, delta, ax):
+    """Front and rear lateral tyre forces [N] and the slip angles [rad]."""
+    vx_s = jnp.maximum(jnp.abs(vx), p.v_blend_low)  # floored before the division in atan
+    alpha_f = delta - jnp.arctan((vy + p.lf * r) / vx_s)
+    alpha_r = -jnp.arctan((vy - p.lr * r) / vx_s)
+    fzf, fzr = _loads(p, ax)
+    if model == "linear":
+        ff, fr = p.C_Sf * alpha_f, p.C_Sr * alpha_r
+    else:
+        ff = magic_formula(alpha_f, p.B_f, p.C_f, p.D_f, p.E_f)
+        fr = magic_formula(alpha_r, p.B_r, p.C_r, p.D_r, p.E_r)
+    return p.mu * fzf * ff, p.mu * fzr * fr, alpha_f, alpha_r
+
+
+def chassis_derivative(p: VehicleParams, model: str, q, delta, ax):
+    """``dq/dt`` for ``q = [x, y, psi, vx, vy, r]`` (see the module docstring)."""
+    x, y, psi, vx, vy, r = (q[..., i] for i in range(6))
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    L = p.lf + p.lr
+    # Kinematic targets and the relaxation that holds them.
+    vy_k = vx * p.lr * jnp.tan(delta) / L
+    r_k = vx * jnp.tan(delta) / L
+    f_kin = (ax, (vy_k - vy) / p.tau_kin, (r_k - r) / p.tau_kin)
+    if model == "kinematic":
+        dvx, dvy, dr = f_kin
+    else:
+        fyf, fyr, _, _ = lateral_forces(p, model, vx, vy, r, delta, ax)
+        dvx_d = ax + vy * r - fyf * jnp.sin(delta) / p.m
+        dvy_d = (fyf * jnp.cos(delta) + fyr) / p.m - vx * r
+        dr_d = (p.lf * fyf * jnp.cos(delta) - p.lr * fyr) / p.Iz
+        w = _smoothstep((jnp.abs(vx) - p.v_blend_low) / (p.v_blend_high - p.v_blend_low))
+        dvx = w * dvx_d + (1 - w) * f_kin[0]
+        dvy = w * dvy_d + (1 - w) * f_kin[1]
+        dr = w * dr_d + (1 - w) * f_kin[2]
+    return jnp.stack([vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr], axis=-1)
+
+
+def rk4(f, q, h, substeps: int):
+    """``substeps`` classical RK4 steps of size ``h / substeps`` (inputs held)."""
+    dt = h / substeps
+    for _ in range(substeps):
+        k1 = f(q)
+        k2 = f(q + 0.5 * dt * k1)
+        k3 = f(q + 0.5 * dt * k2)
+        k4 = f(q + dt * k3)
+        q = q + (dt / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return q

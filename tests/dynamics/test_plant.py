@@ -1,0 +1,96 @@
+"""The plant interface: steering dead time, exact lag and limits, the speed loop's limits,
+delayed noisy sensors from explicit keys, vmap over randomised cars, the plant report."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rrjax.dynamics import Command, VehicleConfig, init, observe, preset, rollout, step
+
+
+def test_steering_dead_time_is_exactly_the_buffer_length_then_an_exact_first_order_lag():
+    p, _ = preset("paper")
+    p = p.replace(delta_rate_max=jnp.asarray(100.0))
+    cfg = VehicleConfig(steer_delay_ticks=5)
+    st = init(p, jnp.array([0.0, 0.0, 0.0, 1.0]), cfg)
+    _, _, deltas, _ = rollout(p, st, Command(jnp.full(20, 0.1), jnp.full(20, 1.0)), cfg)
+    d = np.asarray(deltas)
+    assert np.all(d[:5] == 0.0) and d[5] > 0
+    alpha = 1 - np.exp(-cfg.dt / float(p.steer_tau))
+    expected = 0.1 * (1 - (1 - alpha) ** np.arange(1, 16))
+    np.testing.assert_allclose(d[5:], expected, rtol=1e-10)
+
+
+def test_steering_rate_and_angle_limits():
+    p, cfg = preset("paper")
+    p = p.replace(steer_tau=jnp.asarray(1e-6))
+    st = init(p, jnp.zeros(3), VehicleConfig(steer_delay_ticks=0))
+    _, _, d, _ = rollout(p, st, Command(jnp.full(100, 1.0), jnp.zeros(100)), VehicleConfig(steer_delay_ticks=0))
+    d = np.asarray(d)
+    assert np.all(np.diff(d) <= float(p.delta_rate_max) * cfg.dt + 1e-12)
+    assert d.max() <= float(p.delta_max) + 1e-12
+
+
+def test_speed_loop_respects_traction_power_and_brake_limits():
+    p, cfg = preset("paper")
+    p = p.replace(accel_tau=jnp.asarray(1e-6))  # limits on the command itself, no lag
+    st = init(p, jnp.zeros(3), cfg)
+    _, qs, _, imu = rollout(p, st, Command(jnp.zeros(900), jnp.full(900, 10.0)), cfg)
+    v = np.asarray(qs[:, 3])
+    a = np.asarray(imu[:, 0])
+    assert a.max() <= float(p.a_max) + 1e-6
+    # The limit applies at the speed where the tick starts (the previous tick's end).
+    v_start, a_next = v[:-1], a[1:]
+    fast = v_start > float(p.v_switch) + 0.1
+    assert np.all(a_next[fast] <= float(p.a_max * p.v_switch) / v_start[fast] + 1e-6)
+    assert v.max() <= float(p.v_max) * 1.05
+    st = init(p, jnp.array([0.0, 0.0, 0.0, 4.0]), cfg)
+    _, qs, _, imu = rollout(p, st, Command(jnp.zeros(600), jnp.zeros(600)), cfg)
+    assert np.asarray(imu[:, 0]).min() >= float(p.a_min) - 1e-6
+    assert np.asarray(qs[:, 3]).min() >= -1e-6  # braking does not reverse the car
+
+
+def test_sensors_are_delayed_noisy_and_reproducible_from_keys():
+    p, cfg = preset("paper")
+    st = init(p, jnp.array([1.0, 2.0, 0.3, 2.0]), cfg)
+    st2 = step(p, st, Command(0.1, 2.0), None, cfg)
+    key = jax.random.PRNGKey(0)
+    e1, e2 = observe(p, st2, key, cfg), observe(p, st2, key, cfg)
+    assert all(float(a) == float(b) for a, b in zip(e1, e2))
+    e3 = observe(p, st2, jax.random.PRNGKey(1), cfg)
+    assert float(e3.x) != float(e1.x)
+    quiet = p.replace(pos_noise=jnp.asarray(0.0), yaw_noise=jnp.asarray(0.0),
+                      speed_noise=jnp.asarray(0.0), gyro_noise=jnp.asarray(0.0),
+                      accel_noise=jnp.asarray(0.0))
+    e = observe(quiet, st2, key, cfg)  # one tick of delay: the state before the step
+    np.testing.assert_allclose([float(e.x), float(e.y)], [float(st2.sensor_buffer[0, 0]),
+                                                          float(st2.sensor_buffer[0, 1])])
+    assert abs(float(e.x) - float(st2.q[0])) > 1e-4
+
+
+def test_vmap_over_randomised_cars_equals_one_at_a_time():
+    p, cfg = preset("paper")
+    grips = jnp.array([0.8, 1.0, 1.2])
+    cars = jax.vmap(lambda g: p.replace(mu=g))(grips)
+    st = init(p, jnp.array([0.0, 0.0, 0.0, 2.0]), cfg)
+    cmd = Command(jnp.full(100, 0.3), jnp.full(100, 3.0))
+    batched = jax.vmap(lambda c: rollout(c, st, cmd, cfg)[1][-1])(cars)
+    for i, g in enumerate(grips):
+        one = rollout(p.replace(mu=g), st, cmd, cfg)[1][-1]
+        np.testing.assert_allclose(np.asarray(batched[i]), np.asarray(one), rtol=1e-10, atol=1e-12)
+
+
+def test_plant_report_of_the_paper_preset(tmp_path):
+    from rrjax import cli
+
+    assert cli.main(["plant", "report", "--preset", "paper", "--out", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "plant_report.json").read_text())
+    assert 8.0 <= rep["max_ay_mps2"] <= 11.0
+    assert 0.08 <= rep["steer_step_t63_s"] <= 0.3
+    assert 2.5 <= rep["max_ax_mps2"] <= 4.0 and -4.0 <= rep["min_ax_mps2"] <= -2.5
+    from rrjax.track.io import read_ggv_csv
+    table = read_ggv_csv(tmp_path / "ggv.csv")
+    assert table.v[0] == 0.0 and np.all(table.ay_max > 0)
+    assert (tmp_path / "gg.png").read_bytes()[:4] == b"\x89PNG"
