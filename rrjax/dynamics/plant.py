@@ -121,6 +121,10 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
                                  command.speed, dt)
     f = lambda q: chassis_derivative(params, config.model, q, delta, accel)
     q = rk4(f, state.q, dt, config.substeps)
+    # Braking stops the car within the tick instead of reversing it.
+    stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
+    q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
+    accel = jnp.where(stopped, 0.0, accel)
     q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
     dq = f(q)
     imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
