@@ -42,7 +42,7 @@ class VehicleConfig:
     """Structural (static) choices of the plant."""
 
     model: str = "mf"  # "kinematic" | "linear" | "mf"
-    substeps: int = 4  # RK4 sub-steps per control tick
+    substeps: int = 2  # RK4 sub-steps per control tick (300 Hz RK4: stable to ~1000 1/s)
     dt: float = 1.0 / 150.0  # control tick [s]
     steer_delay_ticks: int = 8  # steering dead time (ring buffer) [ticks]
     sensor_delay_ticks: int = 1  # estimate delay [ticks]
