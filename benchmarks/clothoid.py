@@ -21,6 +21,7 @@ p.add_argument("--quick", action="store_true")
 ARGS = p.parse_args()
 
 import jax  # noqa: E402
+from _timing import timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -35,12 +36,6 @@ def cases(n, seed=0):
                      rng.uniform(-2, 2, n)], axis=1)
 
 
-def timeit(fn, reps):
-    fn()
-    t = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - t) / reps
 
 
 def main():

@@ -35,6 +35,7 @@ if ARGS.devices > 1:
                                f" --xla_force_host_platform_device_count={ARGS.devices}")
 
 import jax  # noqa: E402
+from _timing import timeit as _timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
@@ -46,11 +47,7 @@ REPS = 5 if ARGS.quick else 30
 
 
 def timeit(fn, reps=REPS):
-    fn()
-    t = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - t) / reps
+    return _timeit(fn, reps)
 
 
 def profile(n, seed=0):

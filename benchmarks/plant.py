@@ -22,6 +22,7 @@ p.add_argument("--steps", type=int, default=300, help="ticks per timed rollout")
 ARGS = p.parse_args()
 
 import jax  # noqa: E402
+from _timing import timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from rrjax.dynamics import Command, init, observe, preset, step  # noqa: E402
@@ -29,12 +30,6 @@ from rrjax.dynamics.commonroad import CRParams  # noqa: E402
 from rrjax.dynamics.vehicle import chassis_derivative, rk4  # noqa: E402
 
 
-def timeit(fn, reps):
-    fn()
-    t = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return (time.perf_counter() - t) / reps
 
 
 def numpy_f1tenth_rate(n=3000):
