@@ -37,14 +37,22 @@ def _interp(v, grid, values):
 
 
 def _shape(r, p):
-    """``(1 - r^p)^(1/p)`` for r in [0, 1], NaN-free in value and gradient (p = inf: box)."""
+    """``(1 - r^p)^(1/p)`` for r in [0, 1], NaN-free in value and gradient (p = inf: box).
+
+    ``p = 2`` is evaluated as ``sqrt(1 - r*r)``, bit-identical to a correctly rounded pow
+    (what numpy and the C++ library's callers compute), so FBGA parity does not depend on
+    XLA's pow; other exponents use pow.
+    """
     is_box = jnp.isinf(p)
+    is_two = p == 2.0
     p_safe = jnp.where(is_box | (p <= 0), 2.0, p)
     r_pos = r > 0
-    rp = jnp.where(r_pos, jnp.where(r_pos, r, 1.0) ** p_safe, 0.0)
+    r_safe = jnp.where(r_pos, r, 1.0)
+    rp = jnp.where(r_pos, jnp.where(is_two, r_safe * r_safe, r_safe ** p_safe), 0.0)
     base = 1.0 - rp
     b_pos = base > 0
-    out = jnp.where(b_pos, jnp.where(b_pos, base, 1.0) ** (1.0 / p_safe), 0.0)
+    b_safe = jnp.where(b_pos, base, 1.0)
+    out = jnp.where(b_pos, jnp.where(is_two, jnp.sqrt(b_safe), b_safe ** (1.0 / p_safe)), 0.0)
     return jnp.where(is_box, 1.0, out)
 
 

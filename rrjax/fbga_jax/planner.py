@@ -326,20 +326,20 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
         up0, lo0 = ggv.ax_upper(ay0c, v0), ggv.ax_lower(ay0c, v0)
         a_reach = (v1t * v1t - w0) / two_l
         axmax0 = jnp.where((a_reach >= lo0) & (a_reach <= up0), a_reach, up0)
-        va = lambda a: _sqrt_cpp(two_l * a + w0)
+        va = lambda a: _sqrt_cpp(2.0 * a * Li + w0)
 
-        def f(a, p):  # signed distance of the end node + tol
-            g, v0_, k1_, two_l_ = p
-            v_end = _sqrt_cpp(two_l_ * a + v0_ * v0_)
-            return signed_distance(g, a, k1_ * v_end * v_end, v_end) + TOL
+        def f(a, p):  # signed distance of the end node + tol (C++ operation order)
+            g, v0_, k1_, L_ = p
+            v_end = _sqrt_cpp(2.0 * a * L_ + v0_ * v0_)
+            return signed_distance(g, a, k1_ * (v_end * v_end), v_end) + TOL
 
         tol = _cmp_tol(v0)
-        direct = f(axmax0, (ggv, v0, k1, two_l)) - TOL <= tol
+        direct = f(axmax0, (ggv, v0, k1, Li)) - TOL <= tol
         a_solver = _solver_start(ggv, v0, k0)
         if solver == "cpp":
-            found, ax_root = _root(f, (ggv, v0, k1, two_l), a_solver, axmax0, active=~direct)
+            found, ax_root = _root(f, (ggv, v0, k1, Li), a_solver, axmax0, active=~direct)
         else:
-            found = f(a_solver, (ggv, v0, k1, two_l)) <= 0.0
+            found = f(a_solver, (ggv, v0, k1, Li)) <= 0.0
             ax_root = _boundary_root(ggv, w0, two_l, k1, True, newton_steps)
             ax_root = jnp.clip(ax_root, a_solver, axmax0)
         ax0 = jnp.where(direct, axmax0, ax_root)
@@ -367,18 +367,18 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
         ayfc = jnp.clip(k1 * w1, -lim1, lim1)
         upf, lof = ggv.ax_upper(ayfc, v1), ggv.ax_lower(ayfc, v1)
         amean = (w1 - v0 * v0) / two_l
-        vb_rad = lambda b: w1 - two_l * b
+        vb_rad = lambda b: -2.0 * b * Li + w1
         vb = lambda b: _sqrt0(vb_rad(b))
         reach_max = jnp.minimum(vm0, vb(lof))
         reach_min = jnp.where(vb_rad(upf) >= 0, jnp.maximum(0.0, vb(upf)), 0.0)
         reachable = (v0 >= reach_min) & (v0 <= reach_max)
         candidate = (amean >= lof) & (amean <= upf)
-        def f(b, p):  # signed distance of the start node + tol
-            g, v1_, k0_, two_l_ = p
-            v_start = _sqrt_cpp(v1_ * v1_ - two_l_ * b)
-            return signed_distance(g, b, k0_ * v_start * v_start, v_start) + TOL
+        def f(b, p):  # signed distance of the start node + tol (C++ operation order)
+            g, v1_, k0_, L_ = p
+            v_start = _sqrt_cpp(-2.0 * b * L_ + v1_ * v1_)
+            return signed_distance(g, b, k0_ * (v_start * v_start), v_start) + TOL
 
-        params = (ggv, v1, k0, two_l)
+        params = (ggv, v1, k0, Li)
         sd_b = lambda b: f(b, params) - TOL
         tol = _cmp_tol(v1)
         valid = (vb_rad(amean) >= 0) & (sd_b(amean) <= tol)

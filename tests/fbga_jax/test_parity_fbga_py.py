@@ -3,6 +3,8 @@ random curvature profiles on non-uniform grids, envelopes of every kind, open an
 (the binding has no ``compute_cyclic``: its two passes are run through ``compute``); node
 speeds read with ``evalV``."""
 
+import zlib
+
 import numpy as np
 import pytest
 
@@ -57,7 +59,7 @@ _TOL = {"ellipse": 1e-9, "box": 1e-9, "diamond": 1e-9, "table": 1e-9, "superelli
 
 @pytest.mark.parametrize("kind", list(_TOL))
 def test_open_horizon_node_speeds_match_fbga_py(kind):
-    rng = np.random.default_rng(abs(hash(kind)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(kind.encode()))  # str hash() is salted per run
     for _ in range(6):
         s, k = _profile(rng)
         ggv = _envelope(kind, rng)
@@ -71,7 +73,7 @@ def test_open_horizon_node_speeds_match_fbga_py(kind):
 
 @pytest.mark.parametrize("kind", list(_TOL))
 def test_cyclic_node_speeds_match_fbga_py_two_passes(kind):
-    rng = np.random.default_rng(7 + abs(hash(kind)) % 2**31)
+    rng = np.random.default_rng(7 + zlib.crc32(kind.encode()))
     for _ in range(4):
         s, k = _profile(rng)
         k[-1] = k[0]
