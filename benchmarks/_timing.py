@@ -2,11 +2,16 @@
 
 import time
 
+import numpy as np
+
 
 def timeit(fn, reps):
-    """Mean wall time of ``fn()`` over ``reps`` calls, after one warm-up call."""
+    """Median wall time of ``fn()`` over ``reps`` individually timed calls, after one warm-up
+    call (the median is robust to the scheduler noise of a small shared machine)."""
     fn()
-    t = time.perf_counter()
-    for _ in range(reps):
+    times = []
+    for _ in range(max(1, reps)):
+        t = time.perf_counter()
         fn()
-    return (time.perf_counter() - t) / reps
+        times.append(time.perf_counter() - t)
+    return float(np.median(times))

@@ -43,7 +43,7 @@ jax.config.update("jax_enable_x64", True)
 from rrjax.fbga_jax import GGV, fbga, fbga_cyclic  # noqa: E402
 from rrjax.fbga_jax.planner import _solve  # noqa: E402
 
-REPS = 5 if ARGS.quick else 30
+REPS = 20 if ARGS.quick else 60
 
 
 def timeit(fn, reps=REPS):

@@ -19,7 +19,11 @@ p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 p.add_argument("--quick", action="store_true")
 p.add_argument("--batches", default="1,64,1024,4096")
 p.add_argument("--steps", type=int, default=300, help="ticks per timed rollout")
+p.add_argument("--devices", type=int, default=1, help="host devices to shard the batch over")
 ARGS = p.parse_args()
+if ARGS.devices > 1:
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               f" --xla_force_host_platform_device_count={ARGS.devices}")
 
 import jax  # noqa: E402
 from _timing import timeit  # noqa: E402
@@ -90,6 +94,11 @@ def main():
         q0 = jnp.tile(jnp.array([0, 0, 0, 2.0, 0, 0], jnp.float32), (b, 1))
         st0 = jax.vmap(lambda _: init(params, jnp.array([0, 0, 0, 2.0], jnp.float32), cfg))(jnp.arange(b))
         keys = jax.random.split(jax.random.PRNGKey(0), b)
+        if jax.device_count() > 1 and b % jax.device_count() == 0:
+            from jax.sharding import NamedSharding, PartitionSpec as P
+            mesh = jax.sharding.Mesh(np.array(jax.devices()), ("batch",))
+            shard = lambda tree: jax.device_put(tree, NamedSharding(mesh, P("batch")))
+            q0, st0, keys = shard(q0), shard(st0), shard(keys)
         fc = jax.jit(jax.vmap(chassis_roll))
         ff = jax.jit(jax.vmap(full_roll))
         tc = timeit(lambda: fc(q0).block_until_ready(), reps)

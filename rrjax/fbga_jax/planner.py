@@ -99,15 +99,27 @@ def signed_distance(ggv: GGV, ax, ay, v):
     return jnp.maximum(jnp.maximum(x - 1.0, -1.0 - x), jnp.maximum(y - 1.0, -1.0 - y))
 
 
-def _implicit(w_star, residual):
-    """IFT step: value ``w_star``, gradient ``-r_theta / r_w`` of the root of ``residual``."""
-    w_star = jax.lax.stop_gradient(w_star)
-    r, r_w = jax.jvp(residual, (w_star,), (jnp.ones_like(w_star),))
-    r_w = jax.lax.stop_gradient(r_w)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _implicit(residual, w_star, params):
+    """The root ``w_star`` of ``residual(w, params) = 0`` as a function of ``params``.
+
+    Value: ``w_star`` as found by the solver (its iterations are never differentiated).
+    Tangent, by the implicit function theorem at the active constraint:
+    ``dw = -(dr/dparams . dparams) / (dr/dw)`` (0 where ``dr/dw`` vanishes). A
+    ``custom_jvp``, so the forward pass pays nothing for it and reverse mode transposes it.
+    """
+    return jax.lax.stop_gradient(w_star)
+
+
+@_implicit.defjvp
+def _implicit_jvp(residual, primals, tangents):
+    w_star, params = primals
+    _, d_params = tangents
+    w = jax.lax.stop_gradient(w_star)
+    _, r_w = jax.jvp(lambda z: residual(z, params), (w,), (jnp.ones_like(w),))
+    _, r_dot = jax.jvp(lambda p: residual(w, p), (params,), (d_params,))
     ok = jnp.abs(r_w) > 1e-300
-    step = jnp.where(ok, r / jnp.where(ok, r_w, 1.0), 0.0)
-    # Value stays w_star (the step is ~0 at a converged root); derivative is the IFT's.
-    return w_star - (step - jax.lax.stop_gradient(step))
+    return w, jnp.where(ok, -r_dot / jnp.where(ok, r_w, 1.0), 0.0)
 
 
 def cpp_root(f, a, b, active=True, max_iter: int = 200):
@@ -174,7 +186,7 @@ def _root(f_of, params, a, b, active=True):
         lambda: (jnp.zeros((), bool), a0),
     )
     x = jnp.where(ok, x, a0)
-    return ok, _implicit(x, lambda z: f_of(z, params))
+    return ok, _implicit(f_of, x, params)
 
 
 def _lateral_speed(ggv: GGV, abs_k, offset, factor):
@@ -196,8 +208,20 @@ def _lateral_speed_implicit(ggv: GGV, abs_k, offset, factor):
     v = jax.lax.stop_gradient(_lateral_speed(ggv, abs_k, offset, factor))
     finite = jnp.isfinite(v)
     v_safe = jnp.where(finite, v, 1.0)
-    res = lambda u: abs_k * u * u - factor * ggv.ay_limit(u) + offset
-    return jnp.where(finite, _implicit(v_safe, res), jnp.inf)
+    res = _lateral_residual(factor)
+    return jnp.where(finite, _implicit(res, v_safe, (ggv, abs_k, offset)), jnp.inf)
+
+
+@functools.lru_cache(maxsize=None)
+def _lateral_residual(factor: float):
+    """``abs_k v^2 - factor ay_lim(v) + offset`` (one function object per factor, so the
+    implicit-differentiation rule is traced once)."""
+
+    def res(v, p):
+        ggv, abs_k, offset = p
+        return abs_k * v * v - factor * ggv.ay_limit(v) + offset
+
+    return res
 
 
 def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
@@ -219,13 +243,8 @@ def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
     w_b = jnp.where(has_b, jnp.where(has_b, v_b, 0.0) ** 2, jnp.inf)
     sgn = 1.0 if forward else -1.0
 
-    def boundary(w):
-        v = _sqrt0(w)
-        up, lo = ggv.ax_upper(k * w, v), ggv.ax_lower(k * w, v)
-        return up - 0.5 * TOL * (up - lo) if forward else lo + 0.5 * TOL * (up - lo)
-
-    def residual(w):
-        return sgn * (w - w_ref) / two_l - boundary(w)
+    residual_p = _boundary_residual(forward)
+    residual = lambda w: residual_p(w, (ggv, w_ref, two_l, k))
 
     v_ref = _sqrt0(w_ref)
     lim = ggv.ay_limit(v_ref)
@@ -251,9 +270,25 @@ def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
 
     if newton_steps:
         w_a, _ = jax.lax.scan(newton, jnp.clip(w_a, lo0, hi0), None, length=newton_steps)
-    w_a = _implicit(w_a, residual)
+    w_a = _implicit(residual_p, w_a, (ggv, w_ref, two_l, k))
     w = jnp.minimum(w_a, w_b)
     return sgn * (w - w_ref) / two_l
+
+
+@functools.lru_cache(maxsize=None)
+def _boundary_residual(forward: bool):
+    """``+-(w - w_ref) / 2L - B(k w, sqrt w)``, B the traction (forward) or braking boundary
+    moved inwards by tol."""
+    sgn = 1.0 if forward else -1.0
+
+    def residual(w, p):
+        ggv, w_ref, two_l, k = p
+        v = _sqrt0(w)
+        up, lo = ggv.ax_upper(k * w, v), ggv.ax_lower(k * w, v)
+        b = up - 0.5 * TOL * (up - lo) if forward else lo + 0.5 * TOL * (up - lo)
+        return sgn * (w - w_ref) / two_l - b
+
+    return residual
 
 
 def compute_vmax(ggv: GGV, kappa, v_end, solver: str = "cpp"):
