@@ -94,6 +94,33 @@ def _cmd_plant_report(args) -> int:
     return 0
 
 
+def _load_ggv(spec: str):
+    from rrjax.fbga_jax import GGV
+
+    if spec == "cautious":
+        return GGV.cautious()
+    path = Path(spec)
+    if path.exists():
+        return GGV.from_tum(path)
+    raise SystemExit(f"rrjax: unknown envelope {spec!r}: expected 'cautious' or a TUM ggv.csv")
+
+
+def _cmd_raceline(args) -> int:
+    import json
+
+    from rrjax.raceline import solve_min_time
+    from rrjax.raceline.export import write_raceline
+
+    track = _load_track(args.track)
+    ggv = _load_ggv(args.ggv)
+    print(f"solving the minimum-time raceline on {track.name} ({track.n_knots} nodes) ...")
+    result = solve_min_time(track, ggv)
+    info = write_raceline(args.out, track, result, ggv, args.ggv)
+    print(json.dumps(info, indent=2))
+    print(f"wrote {args.out}/raceline.csv, raceline.json, raceline.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -116,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     info = tsub.add_parser("info", help="print length, widths and curvature range as JSON")
     info.add_argument("track", help="A, B, or a TUM centreline CSV")
     info.set_defaults(func=_cmd_track_info)
+    rl = sub.add_parser("raceline", help="offline minimum-time raceline (point mass, g-g-v)")
+    rl.add_argument("--track", required=True, help="A, B, or a TUM centreline CSV")
+    rl.add_argument("--ggv", default="cautious", help="cautious (default) or a TUM ggv.csv")
+    rl.add_argument("--out", required=True, help="output directory")
+    rl.set_defaults(func=_cmd_raceline)
+
     plant = sub.add_parser("plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")
     psub.required = True
@@ -130,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"rrjax: error: {e}", file=sys.stderr)
         return 2
 

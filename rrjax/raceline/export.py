@@ -1,0 +1,80 @@
+"""Raceline export: the OCP's line resampled as a C2 reference line, its speed re-planned with
+FBGA on that exact path (so the file respects its own envelope), written as TUM CSV."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rrjax.track.io import RacelineData, write_raceline_csv
+
+
+def raceline_from_ocp(track, result, ggv, ds: float = 0.05):
+    """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
+    from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
+    from rrjax.fbga_jax import fbga_cyclic
+    from rrjax.track import Track
+
+    p = track.evaluate(result.s)
+    psi = np.asarray(p.psi, dtype=float)
+    x = np.asarray(p.x, dtype=float) - result.n * np.sin(psi)
+    y = np.asarray(p.y, dtype=float) + result.n * np.cos(psi)
+    wl = np.asarray(track.w_left, dtype=float) - result.n
+    wr = np.asarray(track.w_right, dtype=float) + result.n
+    line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
+                             name=f"{track.name} raceline")
+    s = np.append(np.asarray(line.s, dtype=float), float(line.length))
+    k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
+    prof = fbga_cyclic(s, k, ggv)
+    v = np.asarray(prof.v, dtype=float)
+    data = RacelineData(s=s[:-1], x=np.asarray(line.x, dtype=float), y=np.asarray(line.y, dtype=float),
+                        psi=np.asarray(line.psi, dtype=float), kappa=k[:-1], v=v[:-1],
+                        ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
+    return line, prof, data
+
+
+def write_raceline(out, track, result, ggv, envelope_name: str):
+    """Write ``raceline.csv`` (TUM) and ``raceline.json``; returns the JSON dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    line, prof, data = raceline_from_ocp(track, result, ggv)
+    write_raceline_csv(out / "raceline.csv", data)
+    info = {
+        "track": track.name,
+        "envelope": envelope_name,
+        "lap_time_s": float(prof.lap_time),
+        "ocp_lap_time_s": result.lap_time,
+        "solver_time_s": result.solve_time_s,
+        "solver_status": result.status,
+        "solver_iterations": result.iterations,
+        "length_m": float(line.length),
+        "max_v_mps": float(np.max(data.v)),
+        "feasible": bool(prof.feasible),
+    }
+    (out / "raceline.json").write_text(json.dumps(info, indent=2))
+    _plot(out / "raceline.png", track, data)
+    return info
+
+
+def _plot(path, track, data):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    (lx, ly), (rx, ry) = track.bounds()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    close = lambda a: np.append(np.asarray(a), np.asarray(a)[0])
+    ax.plot(close(lx), close(ly), "k-", lw=1)
+    ax.plot(close(rx), close(ry), "k-", lw=1)
+    sc = ax.scatter(data.x, data.y, c=data.v, s=6, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="v [m/s]")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"{track.name}: raceline, lap {float(np.sum(2 * np.diff(np.append(data.s, data.length)) / (data.v + np.roll(data.v, -1)))):.3f} s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,182 @@
+"""Point-mass minimum-time raceline in curvilinear coordinates (CasADi + IPOPT).
+
+Independent variable: the arc length ``s`` of the track's reference line (curvature
+``kappa(s)``). States ``n`` (lateral offset, > 0 left), ``chi`` (heading relative to the
+reference line), ``v`` (speed); controls ``ax``, ``ay`` (longitudinal and lateral
+acceleration of the point mass). With ``sdot = v cos(chi) / (1 - n kappa)``:
+
+    dn/ds   = (1 - n kappa) tan(chi)
+    dchi/ds = ay (1 - n kappa) / (v^2 cos(chi)) - kappa
+    dv/ds   = ax (1 - n kappa) / (v cos(chi))
+    dt/ds   = (1 - n kappa) / (v cos(chi))
+
+minimise the lap time ``int dt/ds ds`` subject to the periodic lap (state at the end = state
+at the start), the track bounds ``-(w_right - m) <= n <= w_left - m`` with the margin
+``m = car_width / 2 + safety``, and the g-g-v envelope of :class:`rrjax.fbga_jax.GGV`:
+``ax = ax_pos + ax_neg`` with ``ax_pos >= 0 >= ax_neg`` and
+
+    |ax_pos / ax_max(v)|^p_acc + |ax_neg / ax_min(v)|^p_brk + |ay / ay_lim(v)|^p <= 1
+
+(for the ellipse ``p = 2`` this is exactly the asymmetric friction ellipse; the split never
+uses both halves at once at the optimum, since that only wastes grip). Discretisation:
+trapezoidal collocation on the reference line's knots. The initial guess is the centre line
+with FBGA's speed profile, so IPOPT starts feasible in the dynamics. Deterministic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class OCPResult:
+    """Nodes (N,) of the solution on the reference line's arc-length grid ``s``."""
+
+    s: np.ndarray
+    n: np.ndarray
+    chi: np.ndarray
+    v: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    lap_time: float
+    solve_time_s: float
+    status: str
+    iterations: int
+
+
+class RacelineError(RuntimeError):
+    """The raceline could not be computed (bad track or envelope, or the solver failed)."""
+
+
+def _ggv_casadi(ggv, ca, v):
+    """Symbolic ``(ax_max(v), ax_min(v), ay_lim(v))`` of a GGV (piecewise-linear in v)."""
+    g, sx, sy = float(ggv.grip), float(ggv.ax_scale), float(ggv.ay_scale)
+    grid = np.asarray(ggv.v_grid, dtype=float)
+
+    def interp(values):
+        values = np.asarray(values, dtype=float)
+        if len(grid) == 1:
+            return float(values[0])
+        vc = ca.fmin(ca.fmax(v, grid[0]), grid[-1])
+        return ca.interpolant("ggv", "linear", [grid], values)(vc)
+
+    return (g * sx * interp(ggv.ax_max), g * sx * interp(ggv.ax_min), g * sy * interp(ggv.ay_max))
+
+
+def _power(ca, x, p):
+    """``|x|^p``, smooth at 0 (``(x^2 + eps)^(p/2)``), exact ``x^2`` for p = 2."""
+    if p == 2.0:
+        return x * x
+    if np.isinf(p):
+        raise RacelineError("box envelopes are not supported by the OCP (use a large exponent)")
+    return (x * x + 1e-9) ** (p / 2.0)
+
+
+def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
+                   v_min: float = 0.2, warm_start: OCPResult | None = None,
+                   max_iter: int = 1000, print_level: int = 0) -> OCPResult:
+    """Solve the minimum-time OCP on ``track`` (a :class:`rrjax.track.Track`) under ``ggv``.
+
+    Raises :class:`RacelineError` with IPOPT's status when the solve fails, and before solving
+    when the track is narrower than the car plus margins.
+    """
+    import casadi as ca
+
+    s = np.asarray(track.s, dtype=float)
+    N = len(s)
+    L = float(track.length)
+    ds = L / N
+    kappa = np.asarray(track.kappa, dtype=float)
+    margin = 0.5 * car_width + safety_margin
+    wl = np.asarray(track.w_left, dtype=float) - margin
+    wr = np.asarray(track.w_right, dtype=float) - margin
+    narrow = np.flatnonzero(wl + wr <= 0.0)
+    if narrow.size:
+        raise RacelineError(
+            f"track too narrow for the car: at s = {s[narrow[0]]:.2f} m the width "
+            f"{float(track.w_left[narrow[0]] + track.w_right[narrow[0]]):.3f} m is below "
+            f"car width + 2 x margin = {2 * margin:.3f} m")
+    v_top = float(min(float(ggv.v_max), 130.0))
+    p_acc, p_brk = float(ggv.p_acc), float(ggv.p_brk)
+    p_lat = max(p_acc, p_brk) if np.isfinite(max(p_acc, p_brk)) else 2.0
+
+    opti = ca.Opti()
+    n = opti.variable(N)
+    chi = opti.variable(N)
+    v = opti.variable(N)
+    axp = opti.variable(N)
+    axn = opti.variable(N)
+    ay = opti.variable(N)
+    k = ca.DM(kappa)
+
+    def rhs(i):
+        one = 1 - n[i] * k[i]
+        dt = one / (v[i] * ca.cos(chi[i]))
+        return (one * ca.tan(chi[i]), ay[i] * dt / v[i] - k[i], (axp[i] + axn[i]) * dt, dt)
+
+    f = [rhs(i) for i in range(N)]
+    T = 0
+    for i in range(N):
+        j = (i + 1) % N  # periodic lap: node N is node 0
+        opti.subject_to(n[j] == n[i] + 0.5 * ds * (f[i][0] + f[j][0]))
+        opti.subject_to(chi[j] == chi[i] + 0.5 * ds * (f[i][1] + f[j][1]))
+        opti.subject_to(v[j] == v[i] + 0.5 * ds * (f[i][2] + f[j][2]))
+        T = T + 0.5 * ds * (f[i][3] + f[j][3])
+    for i in range(N):
+        axM, axm, ayL = _ggv_casadi(ggv, ca, v[i])
+        opti.subject_to(_power(ca, axp[i] / axM, p_acc) + _power(ca, axn[i] / axm, p_brk)
+                        + _power(ca, ay[i] / ayL, p_lat) <= 1)
+    opti.subject_to(opti.bounded(-wr, n, wl))
+    opti.subject_to(opti.bounded(v_min, v, v_top))
+    opti.subject_to(opti.bounded(-0.8, chi, 0.8))
+    opti.subject_to(axp >= 0)
+    opti.subject_to(axn <= 0)
+    opti.minimize(T)
+
+    if warm_start is not None:
+        guess = warm_start
+        opti.set_initial(n, guess.n)
+        opti.set_initial(chi, guess.chi)
+        opti.set_initial(v, guess.v)
+        opti.set_initial(axp, np.maximum(guess.ax, 0))
+        opti.set_initial(axn, np.minimum(guess.ax, 0))
+        opti.set_initial(ay, guess.ay)
+    else:
+        v0, ax0 = _centreline_speed(track, ggv, v_min)
+        opti.set_initial(n, 0.0)
+        opti.set_initial(chi, 0.0)
+        opti.set_initial(v, v0)
+        opti.set_initial(axp, np.maximum(ax0, 0))
+        opti.set_initial(axn, np.minimum(ax0, 0))
+        opti.set_initial(ay, kappa * v0**2)
+    opti.solver("ipopt", {"print_time": False},
+                {"print_level": print_level, "max_iter": max_iter, "tol": 1e-8,
+                 "sb": "yes", "mu_strategy": "adaptive"})
+    t0 = time.perf_counter()
+    try:
+        sol = opti.solve()
+        stats = sol.stats()
+        val = sol.value
+    except RuntimeError as e:
+        stats = opti.stats()
+        raise RacelineError(f"IPOPT failed: {stats.get('return_status', str(e))}") from None
+    elapsed = time.perf_counter() - t0
+    ax = val(axp) + val(axn)
+    return OCPResult(s=s, n=np.asarray(val(n)).ravel(), chi=np.asarray(val(chi)).ravel(),
+                     v=np.asarray(val(v)).ravel(), ax=np.asarray(ax).ravel(),
+                     ay=np.asarray(val(ay)).ravel(), lap_time=float(val(T)),
+                     solve_time_s=elapsed, status=stats.get("return_status", "?"),
+                     iterations=int(stats.get("iter_count", -1)))
+
+
+def _centreline_speed(track, ggv, v_min):
+    """FBGA's cyclic speed profile on the reference line (the OCP's initial guess)."""
+    from rrjax.fbga_jax import fbga_cyclic
+
+    s = np.append(np.asarray(track.s, dtype=float), float(track.length))
+    k = np.append(np.asarray(track.kappa, dtype=float), float(track.kappa[0]))
+    prof = fbga_cyclic(s, k, ggv, solver="exact")
+    return np.maximum(np.asarray(prof.v[:-1], dtype=float), v_min), np.asarray(prof.ax, dtype=float)

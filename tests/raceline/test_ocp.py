@@ -1,0 +1,73 @@
+"""Minimum-time raceline (point-mass OCP): the analytic circle, better than driving the centre
+line, and an exported file that respects its own envelope and the track."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rrjax.fbga_jax import GGV, fbga_cyclic
+from rrjax.raceline import RacelineError, solve_min_time
+from rrjax.raceline.export import raceline_from_ocp
+from rrjax.track import Track, builtin
+from rrjax.track.io import read_raceline_csv
+
+
+def _circle_track(radius, half_width, ds=0.1):
+    th = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    return Track.from_points(np.c_[radius * np.cos(th), radius * np.sin(th)], half_width,
+                             half_width, ds=ds)
+
+
+def test_circle_lap_time_is_two_pi_r_over_sqrt_ay_r():
+    # Driving counter-clockwise, the fastest line is the innermost circle R_in (the ellipse
+    # gives v = sqrt(ay R) on a circle and the lap 2 pi R / v grows with R).
+    R, w, car, margin, ay = 3.0, 0.5, 0.3, 0.05, 3.0
+    track = _circle_track(R, w)
+    res = solve_min_time(track, GGV.ellipse(1.0, -1.0, ay), car_width=car, safety_margin=margin)
+    r_in = R - (w - car / 2 - margin)
+    expected = 2 * np.pi * r_in / np.sqrt(ay * r_in)
+    assert abs(res.lap_time - expected) / expected < 2e-3
+    np.testing.assert_allclose(res.n, w - car / 2 - margin, atol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def track_a_solution():
+    track = builtin("A")
+    return track, solve_min_time(track, GGV.cautious())
+
+
+def test_ocp_line_is_faster_than_the_centre_line_with_fbga(track_a_solution):
+    track, res = track_a_solution
+    s = np.append(np.asarray(track.s), float(track.length))
+    k = np.append(np.asarray(track.kappa), float(track.kappa[0]))
+    centre = float(fbga_cyclic(s, k, GGV.cautious()).lap_time)
+    assert res.status == "Solve_Succeeded"
+    assert res.lap_time < 0.95 * centre
+
+
+def test_exported_line_respects_its_envelope_and_the_track(track_a_solution, tmp_path):
+    from rrjax.raceline.export import write_raceline
+
+    track, res = track_a_solution
+    info = write_raceline(tmp_path, track, res, GGV.cautious(), "cautious")
+    data = read_raceline_csv(tmp_path / "raceline.csv")
+    v, k, ax = data.v, data.kappa, data.ax
+    assert np.all(v**2 * np.abs(k) <= 3.0 * (1 + 1e-3))
+    ay_seg = np.minimum(np.abs(k) * v**2, np.abs(np.roll(k, -1)) * np.roll(v, -1) ** 2)
+    r = np.clip(ay_seg / 3.0, 0, 1)
+    assert np.all(np.abs(ax) <= np.sqrt(1 - r**2) * (1 + 1e-3) + 1e-6)
+    f = track.project(data.x, data.y)
+    wl, wr = (np.asarray(a) for a in track.bounds_width(f.s))
+    n = np.asarray(f.n)
+    assert np.all(n <= wl - 0.15 + 1e-3) and np.all(n >= -wr + 0.15 - 1e-3)
+    # The file's own lap time (trapezoidal on its rows) is the reported one.
+    seg = np.diff(np.append(data.s, data.length))
+    own = np.sum(2 * seg / (v + np.roll(v, -1)))
+    assert abs(own - info["lap_time_s"]) / info["lap_time_s"] < 5e-3
+    assert json.loads((tmp_path / "raceline.json").read_text())["feasible"] is True
+
+
+def test_too_narrow_track_is_a_clear_error():
+    with pytest.raises(RacelineError, match="too narrow"):
+        solve_min_time(_circle_track(3.0, 0.1), GGV.cautious(), car_width=0.31, safety_margin=0.05)
