@@ -13,12 +13,18 @@ acceleration of the point mass). With ``sdot = v cos(chi) / (1 - n kappa)``:
 minimise the lap time ``int dt/ds ds`` subject to the periodic lap (state at the end = state
 at the start), the track bounds ``-(w_right - m) <= n <= w_left - m`` with the margin
 ``m = car_width / 2 + safety``, and the g-g-v envelope of :class:`rrjax.fbga_jax.GGV`:
-``ax = ax_pos + ax_neg`` with ``ax_pos >= 0 >= ax_neg`` and
+``ax = ax_pos + ax_neg``, ``ay = ay_pos + ay_neg`` with ``ax_pos, ay_pos >= 0 >= ax_neg, ay_neg``
+and
 
-    |ax_pos / ax_max(v)|^p_acc + |ax_neg / ax_min(v)|^p_brk + |ay / ay_lim(v)|^p <= 1
+    (ax_pos / ax_max(v))^p_acc + (ax_neg / ax_min(v))^p_brk
+        + (ay_pos / ay_lim(v))^p + (-ay_neg / ay_lim(v))^p <= 1
 
-(for the ellipse ``p = 2`` this is exactly the asymmetric friction ellipse; the split never
-uses both halves at once at the optimum, since that only wastes grip). Discretisation:
+(for the ellipse ``p = 2`` this is exactly the asymmetric friction ellipse, for ``p = 1`` the
+diamond as linear constraints; every term is smooth on its domain, and the optimum never uses
+both halves of a split at once, since that only wastes grip). ``p`` of the lateral term is the
+larger of the two exponents. Known limitation: exponents strictly between 1 and 2 can stall
+IPOPT (the terms' curvature blows up near 0); ellipse, diamond, exponents >= 2 and speed
+tables solve. Discretisation:
 trapezoidal collocation on the reference line's knots. The initial guess is the centre line
 with FBGA's speed profile, so IPOPT starts feasible in the dynamics. Deterministic.
 """
@@ -67,12 +73,20 @@ def _ggv_casadi(ggv, ca, v):
 
 
 def _power(ca, x, p):
-    """``|x|^p``, smooth at 0 (``(x^2 + eps)^(p/2)``), exact ``x^2`` for p = 2."""
+    """``x^p`` of a non-negative variable (the OCP splits signed accelerations into
+    non-negative parts, so every term is smooth on its domain for p >= 1)."""
     if p == 2.0:
         return x * x
+    if p == 1.0:
+        return x
     if np.isinf(p):
         raise RacelineError("box envelopes are not supported by the OCP (use a large exponent)")
-    return (x * x + 1e-9) ** (p / 2.0)
+    if p < 1.0:
+        raise RacelineError(f"envelope exponents below 1 are not supported by the OCP, got {p}")
+    # (x + e)^p - e^p: finite curvature at 0 (x^p has none for p < 2), never below x^p for
+    # p >= 1, so the envelope is kept; it costs < 0.2 % of the grip at x = 1 (e = 1e-3).
+    e = 1e-3
+    return (ca.fmax(x, 0.0) + e) ** p - e**p
 
 
 def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
@@ -109,31 +123,30 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     v = opti.variable(N)
     axp = opti.variable(N)
     axn = opti.variable(N)
-    ay = opti.variable(N)
+    ayp = opti.variable(N)
+    ayn = opti.variable(N)
+    ay = ayp + ayn
     k = ca.DM(kappa)
 
-    def rhs(i):
-        one = 1 - n[i] * k[i]
-        dt = one / (v[i] * ca.cos(chi[i]))
-        return (one * ca.tan(chi[i]), ay[i] * dt / v[i] - k[i], (axp[i] + axn[i]) * dt, dt)
-
-    f = [rhs(i) for i in range(N)]
-    T = 0
-    for i in range(N):
-        j = (i + 1) % N  # periodic lap: node N is node 0
-        opti.subject_to(n[j] == n[i] + 0.5 * ds * (f[i][0] + f[j][0]))
-        opti.subject_to(chi[j] == chi[i] + 0.5 * ds * (f[i][1] + f[j][1]))
-        opti.subject_to(v[j] == v[i] + 0.5 * ds * (f[i][2] + f[j][2]))
-        T = T + 0.5 * ds * (f[i][3] + f[j][3])
-    for i in range(N):
-        axM, axm, ayL = _ggv_casadi(ggv, ca, v[i])
-        opti.subject_to(_power(ca, axp[i] / axM, p_acc) + _power(ca, axn[i] / axm, p_brk)
-                        + _power(ca, ay[i] / ayL, p_lat) <= 1)
+    # Vectorised trapezoidal collocation; node N is node 0 (periodic lap).
+    one = 1 - n * k
+    dt = one / (v * ca.cos(chi))
+    f_n, f_chi, f_v = one * ca.tan(chi), ay * dt / v - k, (axp + axn) * dt
+    nxt = lambda x: ca.vertcat(x[1:], x[:1])
+    opti.subject_to(nxt(n) == n + 0.5 * ds * (f_n + nxt(f_n)))
+    opti.subject_to(nxt(chi) == chi + 0.5 * ds * (f_chi + nxt(f_chi)))
+    opti.subject_to(nxt(v) == v + 0.5 * ds * (f_v + nxt(f_v)))
+    T = ds * ca.sum1(dt)  # trapezoidal on a closed uniform grid
+    axM, axm, ayL = _ggv_casadi(ggv, ca, v)
+    opti.subject_to(_power(ca, axp / axM, p_acc) + _power(ca, axn / axm, p_brk)
+                    + _power(ca, ayp / ayL, p_lat) + _power(ca, -ayn / ayL, p_lat) <= 1)
     opti.subject_to(opti.bounded(-wr, n, wl))
     opti.subject_to(opti.bounded(v_min, v, v_top))
     opti.subject_to(opti.bounded(-0.8, chi, 0.8))
     opti.subject_to(axp >= 0)
     opti.subject_to(axn <= 0)
+    opti.subject_to(ayp >= 0)
+    opti.subject_to(ayn <= 0)
     opti.minimize(T)
 
     if warm_start is not None:
@@ -143,7 +156,8 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         opti.set_initial(v, guess.v)
         opti.set_initial(axp, np.maximum(guess.ax, 0))
         opti.set_initial(axn, np.minimum(guess.ax, 0))
-        opti.set_initial(ay, guess.ay)
+        opti.set_initial(ayp, np.maximum(guess.ay, 0))
+        opti.set_initial(ayn, np.minimum(guess.ay, 0))
     else:
         v0, ax0 = _centreline_speed(track, ggv, v_min)
         opti.set_initial(n, 0.0)
@@ -151,7 +165,8 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         opti.set_initial(v, v0)
         opti.set_initial(axp, np.maximum(ax0, 0))
         opti.set_initial(axn, np.minimum(ax0, 0))
-        opti.set_initial(ay, kappa * v0**2)
+        opti.set_initial(ayp, np.maximum(kappa * v0**2, 0))
+        opti.set_initial(ayn, np.minimum(kappa * v0**2, 0))
     opti.solver("ipopt", {"print_time": False},
                 {"print_level": print_level, "max_iter": max_iter, "tol": 1e-8,
                  "sb": "yes", "mu_strategy": "adaptive"})

@@ -71,3 +71,18 @@ def test_exported_line_respects_its_envelope_and_the_track(track_a_solution, tmp
 def test_too_narrow_track_is_a_clear_error():
     with pytest.raises(RacelineError, match="too narrow"):
         solve_min_time(_circle_track(3.0, 0.1), GGV.cautious(), car_width=0.31, safety_margin=0.05)
+
+
+@pytest.mark.parametrize("make", [
+    lambda: GGV.diamond(1.5, -2.0, 5.0),
+    lambda: GGV.superellipse(1.5, -2.0, 5.0, 3.0, 2.5),
+    lambda: GGV.table(np.array([0.0, 2.0, 4.0, 6.0]), np.array([2.0, 1.8, 1.6, 1.4]),
+                      np.array([6.0, 5.6, 5.2, 4.8])),
+], ids=["diamond", "superellipse", "table"])
+def test_other_envelope_kinds_solve_and_beat_the_centre_line(make):
+    ggv = make()
+    track = builtin("A", ds=0.1)
+    res = solve_min_time(track, ggv)
+    s = np.append(np.asarray(track.s), float(track.length))
+    k = np.append(np.asarray(track.kappa), float(track.kappa[0]))
+    assert res.lap_time < float(fbga_cyclic(s, k, ggv, solver="exact").lap_time)
