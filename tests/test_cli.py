@@ -40,3 +40,20 @@ def test_malformed_track_file_is_reported_not_raised(tmp_path, capsys):
     bad.write_text("0,0,1,1\n1,x,1,1\n")
     assert cli.main(["track", "info", str(bad)]) == 2
     assert "bad.csv:2" in capsys.readouterr().err
+
+
+def test_raceline_command_writes_csv_json_and_plot(tmp_path, capsys):
+    out = tmp_path / "rl"
+    assert cli.main(["raceline", "--track", "A", "--ggv", "cautious", "--out", str(out)]) == 0
+    info = json.loads((out / "raceline.json").read_text())
+    assert info["solver_status"] == "Solve_Succeeded" and info["lap_time_s"] > 0
+    line = io.read_raceline_csv(out / "raceline.csv")
+    assert abs(line.length - info["length_m"]) < 1e-9
+    assert (out / "raceline.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_unknown_envelope_is_reported():
+    import pytest
+
+    with pytest.raises(SystemExit, match="unknown envelope"):
+        cli.main(["raceline", "--track", "A", "--ggv", "nope", "--out", "x"])
