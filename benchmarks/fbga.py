@@ -162,8 +162,9 @@ def batched(ggv):
     for dtype in (jnp.float32, jnp.float64):
         g = jax.tree_util.tree_map(lambda x: x.astype(dtype), ggv)
         for solver in ("exact", "cpp"):
-            if solver == "cpp" and ARGS.skip_single and jax.default_backend() != "cpu":
-                continue  # the C++-faithful inner while loops are launch-bound on a GPU
+            if solver == "cpp" and (dtype == jnp.float32 or (ARGS.skip_single and
+                                                             jax.default_backend() != "cpu")):
+                continue  # cpp is float64-only; its inner while loops are launch-bound on a GPU
             fn = jax.jit(jax.vmap(lambda kk, v0: _solve(jnp.asarray(s, dtype), kk, v0,
                                                          jnp.asarray(130.0, dtype), g, solver, 0).v))
             kj, vj = jnp.asarray(ks, dtype), jnp.asarray(v0s, dtype)

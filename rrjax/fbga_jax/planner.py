@@ -514,7 +514,21 @@ def _auto_newton_steps(ggv: GGV, newton_steps):
     return 0 if exact else 8
 
 
-def fbga(s, kappa, v0, ggv: GGV, v_end=None, *, solver: str = "cpp",
+def _pick_solver(solver, dtype):
+    """``None`` -> ``"cpp"`` in float64, ``"exact"`` otherwise; ``"cpp"`` needs float64 (its
+    1e-10 stopping tests and early stops are the C++'s; in float32 they stop far from roots)."""
+    is64 = jnp.dtype(dtype) == jnp.float64
+    if solver is None:
+        return "cpp" if is64 else "exact"
+    if solver == "cpp" and not is64:
+        raise ValueError("solver='cpp' reproduces the C++ library in float64 only; enable "
+                         "jax_enable_x64 or use solver='exact' for float32")
+    if solver not in ("cpp", "exact"):
+        raise ValueError(f"solver must be 'cpp' or 'exact', got {solver!r}")
+    return solver
+
+
+def fbga(s, kappa, v0, ggv: GGV, v_end=None, *, solver: str | None = None,
          newton_steps: int | None = None) -> Profile:
     """Time-optimal speed profile over an open horizon (C++ ``Fb2d::compute``).
 
@@ -524,12 +538,13 @@ def fbga(s, kappa, v0, ggv: GGV, v_end=None, *, solver: str = "cpp",
       v0: start speed [m/s] (capped by the lateral limit at s[0]).
       ggv: the envelope.
       v_end: cap on the end speed [m/s]; default the envelope's ``v_max`` (C++ ``vfmax``).
-      solver: ``"cpp"`` (default) runs the C++ library's root finder step for step, so node
-        speeds match ``fbga_py`` to ~1e-10 m/s, including the places where that finder stops
-        early on a flat stretch; ``"exact"`` solves the same boundary equations in closed
+      solver: ``"cpp"`` (the default in float64) runs the C++ library's root finder step for
+        step, so node speeds match ``fbga_py`` to ~1e-10 m/s, including the places where that
+        finder stops early on a flat stretch (float64 only); ``"exact"`` solves the same boundary equations in closed
         form (plus ``newton_steps`` Newton refinements; default 0 for constant-limit ellipses
         and boxes, where the closed form is exact, else 8): no inner loops, ~20x faster in batch, and identical to ``"cpp"`` except
-        where the C++ finder stops early. Use ``"exact"`` for batched rollouts and tuning.
+        where the C++ finder stops early; the default in float32. Use ``"exact"`` for batched
+        rollouts and tuning.
 
     Returns:
       :class:`Profile`. Batch with ``jax.vmap`` (``in_axes`` over any of the arguments).
@@ -539,6 +554,7 @@ def fbga(s, kappa, v0, ggv: GGV, v_end=None, *, solver: str = "cpp",
     dtype = s.dtype if jnp.issubdtype(s.dtype, jnp.floating) else jnp.result_type(float)
     s = s.astype(dtype)
     v_end = ggv.v_max if v_end is None else v_end
+    solver = _pick_solver(solver, dtype)
     return _fbga_jit(s, jnp.asarray(kappa, dtype), jnp.asarray(v0, dtype),
                      jnp.asarray(v_end, dtype), ggv, solver, _auto_newton_steps(ggv, newton_steps))
 
@@ -563,7 +579,7 @@ _cyclic_jit = jax.jit(_cyclic, static_argnums=(3, 4, 5, 6))
 
 
 def fbga_cyclic(s, kappa, ggv: GGV, mode: str = "paper", passes: int = 4, *,
-                solver: str = "cpp", newton_steps: int | None = None) -> Profile:
+                solver: str | None = None, newton_steps: int | None = None) -> Profile:
     """Speed profile of a closed lap; ``s[-1]`` is the lap length, node N-1 is node 0 again.
 
     Args:
@@ -581,5 +597,6 @@ def fbga_cyclic(s, kappa, ggv: GGV, mode: str = "paper", passes: int = 4, *,
         raise ValueError(f"mode must be 'paper' or 'fixed_point', got {mode!r}")
     s = jnp.asarray(s, dtype=jnp.result_type(float))
     kappa = jnp.asarray(kappa, dtype=s.dtype)
+    solver = _pick_solver(solver, s.dtype)
     return _cyclic_jit(s, kappa, ggv, mode, max(int(passes), 1), solver,
                        _auto_newton_steps(ggv, newton_steps))

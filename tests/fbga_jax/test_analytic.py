@@ -119,7 +119,13 @@ def test_float32_matches_float64():
     ggv = GGV.ellipse(2.0, -3.0, 6.0)
     p64 = fbga(s, k, 1.0, ggv, solver="exact")
     g32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32), ggv)
-    for solver in SOLVERS:
-        p32 = fbga(s.astype(np.float32), k.astype(np.float32), np.float32(1.0), g32, solver=solver)
+    s32, k32 = s.astype(np.float32), k.astype(np.float32)
+    for solver in (None, "exact"):  # float32 defaults to the exact solver
+        p32 = fbga(s32, k32, np.float32(1.0), g32, solver=solver)
         assert p32.v.dtype == jnp.float32
         np.testing.assert_allclose(np.asarray(p32.v), np.asarray(p64.v), rtol=2e-4, atol=1e-4)
+        c32 = fbga_cyclic(s32, k32, g32, solver=solver)
+        c64 = fbga_cyclic(s, k, ggv, solver="exact")
+        np.testing.assert_allclose(float(c32.lap_time), float(c64.lap_time), rtol=1e-4)
+    with pytest.raises(ValueError, match="float64 only"):
+        fbga(s32, k32, np.float32(1.0), g32, solver="cpp")

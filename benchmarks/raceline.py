@@ -1,0 +1,68 @@
+"""Raceline benchmark: rrjax's point-mass minimum-time OCP against TUM's minimum-curvature
+line (trajectory_planning_helpers.opt_min_curv, the QP of global_racetrajectory_optimization)
+with the forward-backward velocity profile on top, on Tracks A and B, for the cautious and a
+wider envelope.
+
+    python benchmarks/raceline.py
+
+Prints solve times and lap times; both lines get their speed from rrjax's FBGA (cyclic) on
+the exported path, so the lap times compare the geometry.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from rrjax.fbga_jax import GGV, fbga_cyclic
+from rrjax.raceline import solve_min_time
+from rrjax.raceline.export import raceline_from_ocp
+from rrjax.track import Track, builtin
+
+
+def min_curvature_lap(track, ggv, w_veh):
+    """TUM recipe: minimum-curvature QP on the centreline knots, then FBGA on the line."""
+    import trajectory_planning_helpers as tph
+
+    ref = np.c_[np.asarray(track.x), np.asarray(track.y), np.asarray(track.w_right),
+                np.asarray(track.w_left)]
+    closed = np.vstack([ref[:, :2], ref[:1, :2]])
+    t0 = time.perf_counter()
+    _, _, M, normvec = tph.calc_splines.calc_splines(path=closed)
+    alpha, _ = tph.opt_min_curv.opt_min_curv(reftrack=ref, normvectors=normvec, A=M,
+                                             kappa_bound=10.0, w_veh=w_veh, print_debug=False,
+                                             plot_debug=False, closed=True)
+    solve = time.perf_counter() - t0
+    pts = ref[:, :2] + normvec * alpha[:, None]
+    line = Track.from_points(pts, 0.5, 0.5)
+    s = np.append(np.asarray(line.s), float(line.length))
+    k = np.append(np.asarray(line.kappa), float(line.kappa[0]))
+    return float(fbga_cyclic(s, k, ggv).lap_time), solve
+
+
+def main():
+    print(f"machine: {os.cpu_count()} cores")
+    print(f"{'track':<7}{'envelope':<22}{'OCP solve s':>12}{'OCP lap s':>11}"
+          f"{'min-curv solve s':>18}{'min-curv lap s':>16}{'OCP gain':>10}")
+    envelopes = {"cautious (ay 3, ax 1)": GGV.cautious(),
+                 "wide (ay 7, ax 3/-4)": GGV.ellipse(3.0, -4.0, 7.0)}
+    for name in ("A", "B"):
+        track = builtin(name)
+        for label, ggv in envelopes.items():
+            solve_min_time(track, ggv)  # warm (jit of the initial guess)
+            res = solve_min_time(track, ggv)
+            _, prof, _ = raceline_from_ocp(track, res, ggv)
+            lap = float(prof.lap_time)
+            try:
+                mc_lap, mc_solve = min_curvature_lap(track, ggv, 0.31 + 2 * 0.05)
+            except ImportError:
+                mc_lap, mc_solve = float("nan"), float("nan")
+            gain = (mc_lap - lap) / mc_lap * 100
+            print(f"{name:<7}{label:<22}{res.solve_time_s:>12.3f}{lap:>11.3f}"
+                  f"{mc_solve:>18.3f}{mc_lap:>16.3f}{gain:>9.2f}%")
+
+
+if __name__ == "__main__":
+    main()
