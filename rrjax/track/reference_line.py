@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from rrjax.track.spline import PeriodicSpline, fit_periodic
+from rrjax.track.spline import PeriodicSpline, closed_line_mask, fit_periodic
 
 # Projection polish: Newton steps from the best knot (fixed count, no data-dependent loop).
 _NEWTON_STEPS = 3
@@ -104,10 +104,7 @@ class Track:
             if not np.all(np.isfinite(w)) or np.any(w <= 0):
                 raise ValueError(f"{label} must be finite and > 0 m everywhere")
         # Keep the widths of the points that survive de-duplication inside fit_periodic.
-        keep = np.ones(m, dtype=bool)
-        keep[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9
-        if keep.sum() > 1 and np.linalg.norm(points[keep][-1] - points[0]) <= 1e-9:
-            keep[np.flatnonzero(keep)[-1]] = False
+        keep = closed_line_mask(points) if points.ndim == 2 and points.shape[-1] == 2 else None
         spline = fit_periodic(points, smoothing_rms=smoothing_rms, ds=ds)
         return cls.from_spline(
             spline, spline.s_input, w_left[keep], w_right[keep], name=name

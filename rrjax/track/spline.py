@@ -72,14 +72,15 @@ def _poly(c: np.ndarray, u: np.ndarray, derivative: int) -> np.ndarray:
     raise ValueError(f"derivative must be 0..3, got {derivative}")
 
 
-def _dedupe_closed(points: np.ndarray) -> np.ndarray:
-    """Drop consecutive duplicates and a closing point equal to the first."""
+def closed_line_mask(points: np.ndarray) -> np.ndarray:
+    """(M,) mask of the points a closed-line fit keeps: consecutive duplicates and a closing
+    point equal to the first are dropped (so per-point data can be masked alike)."""
     keep = np.ones(len(points), dtype=bool)
     keep[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9
-    points = points[keep]
-    if len(points) > 1 and np.linalg.norm(points[-1] - points[0]) <= 1e-9:
-        points = points[:-1]
-    return points
+    kept = np.flatnonzero(keep)
+    if kept.size > 1 and np.linalg.norm(points[kept[-1]] - points[0]) <= 1e-9:
+        keep[kept[-1]] = False
+    return keep
 
 
 def fit_periodic(
@@ -106,7 +107,7 @@ def fit_periodic(
         raise ValueError(f"smoothing_rms must be a finite distance >= 0 m, got {smoothing_rms}")
     if not ds > 0:
         raise ValueError(f"ds must be > 0 m, got {ds}")
-    points = _dedupe_closed(points)
+    points = points[closed_line_mask(points)]
     m = len(points)
     if m < 4:
         raise ValueError(f"a closed line needs at least 4 distinct points, got {m}")
