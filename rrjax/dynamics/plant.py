@@ -63,7 +63,7 @@ class PlantState:
 
 def _truth(state: PlantState):
     x, y, psi, vx, vy, r = (state.q[i] for i in range(6))
-    return jnp.stack([x, y, psi, jnp.hypot(vx, vy + 0.0 * vx), r, state.imu[0], state.imu[1]])
+    return jnp.stack([x, y, psi, jnp.hypot(vx, vy), r, state.imu[0], state.imu[1]])
 
 
 def init(params: VehicleParams, pose, config: VehicleConfig = VehicleConfig()) -> PlantState:
@@ -142,8 +142,8 @@ def observe(params: VehicleParams, state: PlantState, key, config: VehicleConfig
     noise = jax.random.normal(key, (7,), m.dtype)
     std = jnp.stack([params.pos_noise, params.pos_noise, params.yaw_noise, params.speed_noise,
                      params.gyro_noise, params.accel_noise, params.accel_noise])
-    bias = jnp.stack([0.0 * params.gyro_bias, 0.0 * params.gyro_bias, 0.0 * params.gyro_bias,
-                      0.0 * params.gyro_bias, params.gyro_bias, params.accel_bias, params.accel_bias])
+    zero = jnp.zeros_like(params.gyro_bias)
+    bias = jnp.stack([zero, zero, zero, zero, params.gyro_bias, params.accel_bias, params.accel_bias])
     z = m + std * noise + bias
     return Estimate(z[0], z[1], jnp.arctan2(jnp.sin(z[2]), jnp.cos(z[2])), z[3], z[4], z[5], z[6])
 

@@ -40,7 +40,6 @@ from rrjax.fbga_jax.ggv import GGV
 TOL = 1e-10  # the C++ solver tolerance (STD_TOL); it also offsets the boundary roots
 V_TOP = 130.0  # the C++ VMAX_SPEED [m/s]
 K_SMALL = 1e-4  # curvature below which the lateral cap is the top speed (as in C++)
-UNROLL = 1  # scan unrolling of the passes (measured: no gain on CPU)
 
 UNKNOWN, FORWARD, BACKWARD, TRANSITION, FORWARD_NAN, BACKWARD_NAN = 0, 1, 2, 3, 4, 5
 SEGMENT_TYPES = {0: "UNKNOWN", 1: "FORWARD", 2: "BACKWARD", 3: "TRANSITION",
@@ -384,7 +383,7 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
         seg_type = jnp.where(ok, FORWARD, FORWARD_NAN)
         return v_next, (v0, jnp.where(ok, ax0, 0.0), seg_type, v_next)
 
-    _, (v0s, a, types, v_next) = jax.lax.scan(step, v0_init, (L, k[:-1], k[1:], vmax[1:]), unroll=UNROLL)
+    _, (v0s, a, types, v_next) = jax.lax.scan(step, v0_init, (L, k[:-1], k[1:], vmax[1:]))
     vmax_fw = jnp.concatenate([v0_init[None], v_next])
     return v0s, a, types, vmax_fw
 
@@ -450,7 +449,7 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
         return v1_new, (v0_new, a, seg_type)
 
     seq = (L, k[:-1], k[1:], v0s, a_fw, types_fw, vmax_fw[:-1], vmax_fw[1:])
-    _, (v0_out, a_out, types_out) = jax.lax.scan(step, v1_init, seq, reverse=True, unroll=UNROLL)
+    _, (v0_out, a_out, types_out) = jax.lax.scan(step, v1_init, seq, reverse=True)
     return v0_out, a_out, types_out
 
 

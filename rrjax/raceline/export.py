@@ -54,11 +54,11 @@ def write_raceline(out, track, result, ggv, envelope_name: str):
         "feasible": bool(prof.feasible),
     }
     (out / "raceline.json").write_text(json.dumps(info, indent=2))
-    _plot(out / "raceline.png", track, data)
+    _plot(out / "raceline.png", track, data, info["lap_time_s"])
     return info
 
 
-def _plot(path, track, data):
+def _plot(path, track, data, lap_time):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -74,7 +74,7 @@ def _plot(path, track, data):
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"{track.name}: raceline, lap {float(np.sum(2 * np.diff(np.append(data.s, data.length)) / (data.v + np.roll(data.v, -1)))):.3f} s")
+    ax.set_title(f"{track.name}: raceline, lap {lap_time:.3f} s")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
