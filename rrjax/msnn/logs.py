@@ -1,0 +1,288 @@
+"""Driving logs for MS-NN training: a documented CSV schema, ROS 2 bags, and windows.
+
+CSV schema (one header row naming the columns, any order, extra columns ignored, lines
+starting with ``#`` are comments, comma separated, SI units):
+
+    ==========  =======  ===========================================================
+    column      unit     meaning
+    ==========  =======  ===========================================================
+    t           s        time stamp, strictly increasing (any rate; resampled to Ts)
+    x, y        m        position (mocap), world frame
+    psi         rad      heading, 0 = +x, counter-clockwise positive
+    v           m/s      longitudinal speed
+    r           rad/s    yaw rate (IMU)
+    ax, ay      m/s^2    longitudinal and lateral acceleration (IMU, body frame)
+    steer_cmd   rad      commanded steering angle (the MS-NN's target)
+    ==========  =======  ===========================================================
+
+Windows (as the paper and nnodely align them): the log is resampled to ``Ts`` by linear
+interpolation; sample ``k`` gives the target ``steer_cmd_k`` and the inputs at ``k .. k+w``;
+windows never cross the boundary between two logs. The curvature input is measured,
+``rho = r / max(v, v_min)`` (guarded at low speed).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from rrjax.track.io import FileFormatError
+
+COLUMNS = ("t", "x", "y", "psi", "v", "r", "ax", "ay", "steer_cmd")
+
+
+@dataclasses.dataclass
+class DriveLog:
+    """One driving log: arrays ``(T,)`` named as :data:`COLUMNS`, plus where it came from."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    psi: np.ndarray
+    v: np.ndarray
+    r: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    steer_cmd: np.ndarray
+    source: str = "<memory>"
+
+    def __post_init__(self):
+        for c in COLUMNS:
+            setattr(self, c, np.asarray(getattr(self, c), dtype=float).reshape(-1))
+        n = {c: getattr(self, c).shape[0] for c in COLUMNS}
+        if len(set(n.values())) != 1:
+            raise ValueError(f"{self.source}: log columns differ in length: {n}")
+        if n["t"] < 2:
+            raise ValueError(f"{self.source}: a log needs at least 2 samples, got {n['t']}")
+        for c in COLUMNS:
+            bad = np.flatnonzero(~np.isfinite(getattr(self, c)))
+            if bad.size:
+                raise ValueError(f"{self.source}: column {c!r} is not finite at sample {bad[0]}")
+        dt = np.diff(self.t)
+        bad = np.flatnonzero(dt <= 0)
+        if bad.size:
+            raise ValueError(f"{self.source}: time is not strictly increasing at sample "
+                             f"{bad[0] + 1} (t = {self.t[bad[0]]} then {self.t[bad[0] + 1]})")
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def slice_time(self, t0: float, t1: float) -> "DriveLog":
+        """The part with ``t0 <= t < t1`` [s]."""
+        m = (self.t >= t0) & (self.t < t1)
+        return DriveLog(**{c: getattr(self, c)[m] for c in COLUMNS},
+                        source=f"{self.source}[{t0:g}:{t1:g} s]")
+
+    def resample(self, ts: float) -> "DriveLog":
+        """Linear interpolation on ``t0 + k ts`` (heading unwrapped first)."""
+        n = int(math.floor(self.duration / ts + 1e-9)) + 1
+        t = self.t[0] + ts * np.arange(n)
+        cols = {}
+        for c in COLUMNS[1:]:
+            y = np.unwrap(self.psi) if c == "psi" else getattr(self, c)
+            cols[c] = np.interp(t, self.t, y)
+        cols["psi"] = np.angle(np.exp(1j * cols["psi"]))
+        return DriveLog(t=t, **cols, source=self.source)
+
+
+def read_log_csv(path) -> DriveLog:
+    """Read a driving log CSV (schema in the module docstring); errors name file and line."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such driving log")
+    rows, header, header_line = [], None, 0
+    with open(path, newline="") as f:
+        for lineno, line in enumerate(f, start=1):
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            fields = [p.strip() for p in next(csv.reader([s]))]
+            if header is None:
+                header, header_line = fields, lineno
+                missing = [c for c in COLUMNS if c not in header]
+                if missing:
+                    raise FileFormatError(
+                        f"{path}:{lineno}: driving log header lacks column(s) {missing}; "
+                        f"expected at least {', '.join(COLUMNS)}")
+                continue
+            if len(fields) != len(header):
+                raise FileFormatError(f"{path}:{lineno}: expected {len(header)} fields "
+                                      f"(as the header on line {header_line}), got {len(fields)}")
+            vals = []
+            for name, p in zip(header, fields):
+                if name not in COLUMNS:
+                    continue
+                try:
+                    x = float(p)
+                except ValueError:
+                    raise FileFormatError(f"{path}:{lineno}: column {name!r}: {p!r} is not a "
+                                          "number") from None
+                if not math.isfinite(x):
+                    raise FileFormatError(f"{path}:{lineno}: column {name!r} is {p!r}; "
+                                          "expected a finite number")
+                vals.append(x)
+            rows.append((lineno, vals))
+    if header is None:
+        raise FileFormatError(f"{path}: empty driving log (no header row)")
+    if len(rows) < 2:
+        raise FileFormatError(f"{path}: a driving log needs at least 2 rows, got {len(rows)}")
+    names = [c for c in header if c in COLUMNS]
+    data = np.array([v for _, v in rows])
+    t = data[:, names.index("t")]
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = bad[0] + 1
+        raise FileFormatError(f"{path}:{rows[i][0]}: time t = {t[i]} is not after the previous "
+                              f"row's {t[i - 1]}; t must increase strictly")
+    return DriveLog(**{c: data[:, names.index(c)] for c in COLUMNS}, source=str(path))
+
+
+def write_log_csv(log: DriveLog, path) -> None:
+    """Write a log in the documented schema (``%.17g``: round trips exactly)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = np.stack([getattr(log, c) for c in COLUMNS], axis=1)
+    np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.17g")
+
+
+# ROS 2 bags --------------------------------------------------------------------------------
+
+ACKERMANN_MSG = """
+std_msgs/Header header
+ackermann_msgs/AckermannDrive drive
+"""
+ACKERMANN_DRIVE_MSG = """
+float32 steering_angle
+float32 steering_angle_velocity
+float32 speed
+float32 acceleration
+float32 jerk
+"""
+DEFAULT_TOPICS = {"odom": "/odom", "imu": "/imu", "drive": "/drive"}
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    add = {}
+    add.update(get_types_from_msg(ACKERMANN_DRIVE_MSG, "ackermann_msgs/msg/AckermannDrive"))
+    add.update(get_types_from_msg(ACKERMANN_MSG, "ackermann_msgs/msg/AckermannDriveStamped"))
+    store.register(add)
+    return store
+
+
+def read_rosbag(path, topics: dict | None = None) -> DriveLog:
+    """A driving log from a ROS 2 bag (read with the pure-Python ``rosbags``).
+
+    topics: ``{"odom": nav_msgs/Odometry (pose, twist.linear.x = v), "imu": sensor_msgs/Imu
+    (angular_velocity.z = r, linear_acceleration.x/y = ax, ay), "drive":
+    ackermann_msgs/AckermannDriveStamped (drive.steering_angle)}``; defaults
+    :data:`DEFAULT_TOPICS`. Signals are interpolated onto the IMU's time stamps (header time).
+    """
+    from rosbags.highlevel import AnyReader
+
+    topics = {**DEFAULT_TOPICS, **(topics or {})}
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such ROS 2 bag")
+    store = _typestore()
+    got: dict[str, list] = {k: [] for k in topics}
+    with AnyReader([path], default_typestore=store) as reader:
+        present = {c.topic for c in reader.connections}
+        missing = [f"{k}={v}" for k, v in topics.items() if v not in present]
+        if missing:
+            raise FileFormatError(f"{path}: topic(s) {missing} not in the bag (it has "
+                                  f"{sorted(present)}); pass topics={{...}} to choose others")
+        by_topic = {v: k for k, v in topics.items()}
+        conns = [c for c in reader.connections if c.topic in by_topic]
+        for conn, stamp, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            key = by_topic[conn.topic]
+            hdr = msg.header.stamp
+            t = hdr.sec + 1e-9 * hdr.nanosec
+            if key == "odom":
+                p, q = msg.pose.pose.position, msg.pose.pose.orientation
+                psi = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+                got[key].append((t, p.x, p.y, psi, msg.twist.twist.linear.x))
+            elif key == "imu":
+                got[key].append((t, msg.angular_velocity.z, msg.linear_acceleration.x,
+                                 msg.linear_acceleration.y))
+            else:
+                got[key].append((t, msg.drive.steering_angle))
+    arr = {}
+    for k, rows in got.items():
+        if len(rows) < 2:
+            raise FileFormatError(f"{path}: topic {topics[k]!r} has {len(rows)} message(s); "
+                                  "need at least 2")
+        a = np.array(sorted(rows))
+        arr[k] = a
+    t = arr["imu"][:, 0]
+    lo = max(arr["odom"][0, 0], arr["drive"][0, 0])
+    hi = min(arr["odom"][-1, 0], arr["drive"][-1, 0])
+    m = (t >= lo) & (t <= hi)
+    t = t[m]
+    interp = lambda k, i: np.interp(t, arr[k][:, 0], arr[k][:, i])
+    psi = np.angle(np.exp(1j * np.interp(t, arr["odom"][:, 0], np.unwrap(arr["odom"][:, 3]))))
+    return DriveLog(t=t, x=interp("odom", 1), y=interp("odom", 2), psi=psi,
+                    v=interp("odom", 4), r=arr["imu"][m, 1], ax=arr["imu"][m, 2],
+                    ay=arr["imu"][m, 3], steer_cmd=interp("drive", 1), source=str(path))
+
+
+# Windows -----------------------------------------------------------------------------------
+
+class Windows(NamedTuple):
+    """Training windows: inputs ``(N, w + 1)`` and target ``(N,)``."""
+
+    rho: np.ndarray
+    v: np.ndarray
+    ay: np.ndarray
+    ax: np.ndarray
+    target: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.target.shape[0])
+
+    def astype(self, dtype) -> "Windows":
+        return Windows(*(np.asarray(a, dtype) for a in self))
+
+
+def measured_rho(r, v, v_min=0.5):
+    """``rho = r / max(v, v_min)`` [1/m] (the floor is applied before dividing)."""
+    return np.asarray(r) / np.maximum(np.asarray(v), v_min)
+
+
+def windows_from_signals(rho, v, ay, ax, target, w: int) -> Windows:
+    """Windows of one uniformly sampled sequence ``(T,)`` each: window ``k`` holds samples
+    ``k .. k+w`` of the inputs and ``target[k]``; ``T - w`` windows."""
+    sig = [np.asarray(a, dtype=float).reshape(-1) for a in (rho, v, ay, ax, target)]
+    n = sig[0].shape[0] - w
+    if n < 1 or any(a.shape != sig[0].shape for a in sig):
+        raise ValueError(f"windows_from_signals: need equal-length signals longer than w = {w}")
+    idx = np.arange(n)[:, None] + np.arange(w + 1)[None, :]
+    return Windows(sig[0][idx], sig[1][idx], sig[2][idx], sig[3][idx], sig[4][:n])
+
+
+def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5) -> Windows:
+    """Windows of ``w + 1`` future samples from one or more logs (never across logs)."""
+    if isinstance(logs, DriveLog):
+        logs = [logs]
+    parts = []
+    for log in logs:
+        r = log.resample(ts)
+        n = r.t.shape[0] - w
+        if n < 1:
+            raise ValueError(f"{log.source}: {log.duration:.3f} s gives {r.t.shape[0]} samples "
+                             f"at Ts = {ts} s, fewer than a window of w + 1 = {w + 1}")
+        parts.append(windows_from_signals(measured_rho(r.r, r.v, v_min), r.v, r.ay, r.ax,
+                                          r.steer_cmd, w))
+    if not parts:
+        raise ValueError("make_windows needs at least one log")
+    return Windows(*(np.concatenate(c, axis=0) for c in zip(*parts)))
