@@ -4,6 +4,9 @@
     rrjax track export A --out a.csv         the TUM centreline CSV of a track
     rrjax track info A                       length, widths and curvature range
     rrjax plant report --preset paper --out DIR   what the virtual car can do (JSON, ggv.csv)
+    rrjax raceline --track A --ggv cautious --out DIR   offline minimum-time raceline
+    rrjax msnn train --train T.csv --val V.csv --model extended --n 1 --w 9 --out DIR
+    rrjax msnn grid --train T.csv --val V.csv --out DIR   the n x w AIC grid
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -121,6 +124,76 @@ def _cmd_raceline(args) -> int:
     return 0
 
 
+def _load_logs(spec: str):
+    """Driving logs: a CSV, a ROS 2 bag directory (has metadata.yaml), or a folder of CSVs."""
+    from rrjax.msnn import read_log_csv, read_rosbag
+
+    path = Path(spec)
+    if not path.exists():
+        raise FileNotFoundError(f"{spec}: no such driving log, bag or folder")
+    if path.is_dir() and (path / "metadata.yaml").exists():
+        return [read_rosbag(path)]
+    if path.is_dir():
+        files = sorted(path.glob("*.csv"))
+        if not files:
+            raise FileNotFoundError(f"{spec}: folder holds no *.csv driving logs")
+        return [read_log_csv(f) for f in files]
+    return [read_log_csv(path)]
+
+
+def _recipe(args):
+    from rrjax.train.msnn_fit import FitConfig
+
+    return FitConfig(lr=args.lr, batch_size=args.batch, epochs=args.epochs,
+                     patience=None if args.patience <= 0 else args.patience,
+                     warm_start=not args.paper)
+
+
+def _cmd_msnn_train(args) -> int:
+    import json
+
+    from rrjax.msnn import MSNNConfig
+    from rrjax.train.msnn_grid import train_one
+
+    cfg = MSNNConfig(args.model, args.n, args.w, args.ts, args.wheelbase)
+    trn, val = _load_logs(args.train), _load_logs(args.val)
+    m = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet)
+    m.pop("_params")
+    print(json.dumps({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
+                                        "epochs_run")}, indent=2))
+    print(f"wrote {args.out}/metrics.json, params.json, params.npz, fir_taps.png, steering.png")
+    return 0
+
+
+def _cmd_msnn_grid(args) -> int:
+    from rrjax.train.msnn_grid import aic_grid
+
+    trn, val = _load_logs(args.train), _load_logs(args.val)
+    rows = aic_grid(trn, val, args.model, recipe=_recipe(args), out_dir=args.out,
+                    progress=not args.quiet, ts=args.ts, wheelbase=args.wheelbase)
+    print((Path(args.out) / "aic_grid.md").read_text())
+    best = rows[0]
+    print(f"best by validation AIC: n = {best['n']}, w = {best['w']}")
+    return 0
+
+
+def _add_fit_options(p):
+    p.add_argument("--train", required=True, help="training log: CSV, folder of CSVs, ROS 2 bag")
+    p.add_argument("--val", required=True, help="validation log(s), as --train")
+    p.add_argument("--model", default="extended", choices=["extended", "baseline"])
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--epochs", type=int, default=6000, help="max epochs (paper: 6000)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (paper: 1e-4)")
+    p.add_argument("--batch", type=int, default=200, help="batch size (paper: 200)")
+    p.add_argument("--patience", type=int, default=400,
+                   help="early-stopping patience in epochs, 0 = off (paper: 400)")
+    p.add_argument("--paper", action="store_true",
+                   help="exactly the paper's recipe: no least-squares warm start")
+    p.add_argument("--ts", type=float, default=0.05, help="window sampling time [s]")
+    p.add_argument("--wheelbase", type=float, default=0.33, help="L [m]")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -148,6 +221,18 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--ggv", default="cautious", help="cautious (default) or a TUM ggv.csv")
     rl.add_argument("--out", required=True, help="output directory")
     rl.set_defaults(func=_cmd_raceline)
+
+    msnn = sub.add_parser("msnn", help="MS-NN steering: train, AIC grid")
+    msub = msnn.add_subparsers(dest="msnn_command", metavar="ACTION")
+    msub.required = True
+    mt = msub.add_parser("train", help="fit one MS-NN; writes metrics.json and the parameters")
+    _add_fit_options(mt)
+    mt.add_argument("--n", type=int, default=1, help="speed gates (paper best: 1)")
+    mt.add_argument("--w", type=int, default=9, help="window holds w + 1 samples (paper: 9)")
+    mt.set_defaults(func=_cmd_msnn_train)
+    mg = msub.add_parser("grid", help="n in {1,2,3} x w in {9,14}, ranked by validation AIC")
+    _add_fit_options(mg)
+    mg.set_defaults(func=_cmd_msnn_grid)
 
     plant = sub.add_parser("plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")

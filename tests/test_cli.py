@@ -57,3 +57,40 @@ def test_unknown_envelope_is_reported():
 
     with pytest.raises(SystemExit, match="unknown envelope"):
         cli.main(["raceline", "--track", "A", "--ggv", "nope", "--out", "x"])
+
+
+def test_msnn_train_writes_metrics_and_grid_ranks(tmp_path, capsys):
+    from rrjax.msnn import write_log_csv
+    from tests.msnn.test_msnn import _drive
+
+    log = _drive(np.random.default_rng(3), T=16.0, noise=0.004)
+    write_log_csv(log.slice_time(0, 12), tmp_path / "t.csv")
+    write_log_csv(log.slice_time(12, 16), tmp_path / "v.csv")
+    out = tmp_path / "fit"
+    assert cli.main(["msnn", "train", "--train", str(tmp_path / "t.csv"), "--val",
+                     str(tmp_path / "v.csv"), "--model", "extended", "--n", "1", "--w", "9",
+                     "--epochs", "400", "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for part in ("train", "val"):
+        assert {"rmse", "fvu", "aic"} <= set(m[part])
+    assert m["n_params"] == 16
+    assert m["val"]["rmse"] < 0.008                       # noise 0.004 rad
+    p = json.loads((out / "params.json").read_text())
+    assert p["fir_peak_s"] == 0.2                         # the 0.2 s steering lead
+    assert (out / "fir_taps.png").exists() and (out / "params.npz").exists()
+    g = tmp_path / "grid"
+    assert cli.main(["msnn", "grid", "--train", str(tmp_path / "t.csv"), "--val",
+                     str(tmp_path / "v.csv"), "--epochs", "200", "--out", str(g),
+                     "--quiet"]) == 0
+    rows = json.loads((g / "aic_grid.json").read_text())
+    assert len(rows) == 6 and rows[0]["rank"] == 1
+    assert [r["val_aic"] for r in rows] == sorted(r["val_aic"] for r in rows)
+    assert "best by validation AIC" in capsys.readouterr().out
+
+
+def test_msnn_train_bad_log_names_file_and_line(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y,psi,v,r,ax,ay,steer_cmd\n0,0,0,0,1,0,0,0,0\n0.1,0,0,0,nan,0,0,0,0\n")
+    assert cli.main(["msnn", "train", "--train", str(bad), "--val", str(bad), "--out",
+                     str(tmp_path / "o")]) == 2
+    assert "bad.csv:3: column 'v'" in capsys.readouterr().err

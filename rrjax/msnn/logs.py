@@ -107,12 +107,11 @@ def read_log_csv(path) -> DriveLog:
                 header, header_line = fields, lineno
                 missing = [c for c in COLUMNS if c not in header]
                 if missing:
-                    raise FileFormatError(
-                        f"{path}:{lineno}: driving log header lacks column(s) {missing}; "
+                    raise FileFormatError(path, lineno, f"driving log header lacks column(s) {missing}; "
                         f"expected at least {', '.join(COLUMNS)}")
                 continue
             if len(fields) != len(header):
-                raise FileFormatError(f"{path}:{lineno}: expected {len(header)} fields "
+                raise FileFormatError(path, lineno, f"expected {len(header)} fields "
                                       f"(as the header on line {header_line}), got {len(fields)}")
             vals = []
             for name, p in zip(header, fields):
@@ -121,24 +120,24 @@ def read_log_csv(path) -> DriveLog:
                 try:
                     x = float(p)
                 except ValueError:
-                    raise FileFormatError(f"{path}:{lineno}: column {name!r}: {p!r} is not a "
+                    raise FileFormatError(path, lineno, f"column {name!r}: {p!r} is not a "
                                           "number") from None
                 if not math.isfinite(x):
-                    raise FileFormatError(f"{path}:{lineno}: column {name!r} is {p!r}; "
+                    raise FileFormatError(path, lineno, f"column {name!r} is {p!r}; "
                                           "expected a finite number")
                 vals.append(x)
             rows.append((lineno, vals))
     if header is None:
-        raise FileFormatError(f"{path}: empty driving log (no header row)")
+        raise FileFormatError(path, None, f"empty driving log (no header row)")
     if len(rows) < 2:
-        raise FileFormatError(f"{path}: a driving log needs at least 2 rows, got {len(rows)}")
+        raise FileFormatError(path, None, f"a driving log needs at least 2 rows, got {len(rows)}")
     names = [c for c in header if c in COLUMNS]
     data = np.array([v for _, v in rows])
     t = data[:, names.index("t")]
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = bad[0] + 1
-        raise FileFormatError(f"{path}:{rows[i][0]}: time t = {t[i]} is not after the previous "
+        raise FileFormatError(path, rows[i][0], f"time t = {t[i]} is not after the previous "
                               f"row's {t[i - 1]}; t must increase strictly")
     return DriveLog(**{c: data[:, names.index(c)] for c in COLUMNS}, source=str(path))
 
@@ -198,7 +197,7 @@ def read_rosbag(path, topics: dict | None = None) -> DriveLog:
         present = {c.topic for c in reader.connections}
         missing = [f"{k}={v}" for k, v in topics.items() if v not in present]
         if missing:
-            raise FileFormatError(f"{path}: topic(s) {missing} not in the bag (it has "
+            raise FileFormatError(path, None, f"topic(s) {missing} not in the bag (it has "
                                   f"{sorted(present)}); pass topics={{...}} to choose others")
         by_topic = {v: k for k, v in topics.items()}
         conns = [c for c in reader.connections if c.topic in by_topic]
@@ -219,7 +218,7 @@ def read_rosbag(path, topics: dict | None = None) -> DriveLog:
     arr = {}
     for k, rows in got.items():
         if len(rows) < 2:
-            raise FileFormatError(f"{path}: topic {topics[k]!r} has {len(rows)} message(s); "
+            raise FileFormatError(path, None, f"topic {topics[k]!r} has {len(rows)} message(s); "
                                   "need at least 2")
         a = np.array(sorted(rows))
         arr[k] = a
@@ -270,19 +269,24 @@ def windows_from_signals(rho, v, ay, ax, target, w: int) -> Windows:
     return Windows(sig[0][idx], sig[1][idx], sig[2][idx], sig[3][idx], sig[4][:n])
 
 
-def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5) -> Windows:
-    """Windows of ``w + 1`` future samples from one or more logs (never across logs)."""
+def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5, reserve: int = 0) -> Windows:
+    """Windows of ``w + 1`` future samples from one or more logs (never across logs).
+
+    ``reserve``: end each log's windows as if the window were ``max(w, reserve) + 1`` long, so
+    models with different ``w`` are scored on the same targets (the AIC grid does this).
+    """
     if isinstance(logs, DriveLog):
         logs = [logs]
     parts = []
     for log in logs:
         r = log.resample(ts)
-        n = r.t.shape[0] - w
+        n = r.t.shape[0] - max(w, reserve)
         if n < 1:
             raise ValueError(f"{log.source}: {log.duration:.3f} s gives {r.t.shape[0]} samples "
                              f"at Ts = {ts} s, fewer than a window of w + 1 = {w + 1}")
-        parts.append(windows_from_signals(measured_rho(r.r, r.v, v_min), r.v, r.ay, r.ax,
-                                          r.steer_cmd, w))
+        win = windows_from_signals(measured_rho(r.r, r.v, v_min), r.v, r.ay, r.ax,
+                                   r.steer_cmd, w)
+        parts.append(Windows(*(a[:n] for a in win)))
     if not parts:
         raise ValueError("make_windows needs at least one log")
     return Windows(*(np.concatenate(c, axis=0) for c in zip(*parts)))

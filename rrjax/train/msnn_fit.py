@@ -60,7 +60,7 @@ class FitConfig:
     shuffle: bool = True
     val_batch_size: int | None = None
     warm_start: bool = True
-    warm_iters: int = 8
+    warm_iters: int = 30
     chunk: int = 500
     seed: int = 0
 
@@ -133,13 +133,11 @@ def _make_chunk(config: MSNNConfig, fit: FitConfig, n_train: int, has_val: bool,
         pad = nb * b - n_train
     grad = jax.value_and_grad(_loss_fn)
 
-    def chunk(state, keys, train, val, centres, limit):
-        def epoch(carry, key):
+    def chunk(state, perms, train, val, centres, limit):
+        def epoch(carry, perm):
             tr, st, best, best_loss, best_ep, ep, stopped = carry
 
             def run(_):
-                perm = (jax.random.permutation(key, n_train) if fit.shuffle
-                        else jnp.arange(n_train))
                 idx = jnp.concatenate([perm, jnp.zeros((pad,), perm.dtype)])
                 idx = idx[: nb * b].reshape(nb, b)
                 mask = (jnp.arange(nb * b) < n_train).astype(train[0].dtype).reshape(nb, b)
@@ -171,7 +169,7 @@ def _make_chunk(config: MSNNConfig, fit: FitConfig, n_train: int, has_val: bool,
 
             return jax.lax.cond(stopped, skip, run, None)
 
-        return jax.lax.scan(epoch, state, keys)
+        return jax.lax.scan(epoch, state, perms)
 
     return jax.jit(chunk), opt
 
@@ -187,34 +185,56 @@ def _chunk_fn(config, fit, n_train, has_val, length):
 
 
 def least_squares_start(config: MSNNConfig, params: MSNNParams, win: Windows, iters: int = 8,
-                        ridge: float = 1e-8) -> MSNNParams:
-    """Alternating ridge least squares on the taps and the handling diagram (float64)."""
-    x = tuple(np.asarray(a, np.float64) for a in win)
-    y = x[-1]
-    p = MSNNParams(*(jnp.asarray(np.asarray(a, np.float64)) for a in
-                     (params.hd, params.taps, params.centres)))
-    feats = jax.jit(features, static_argnums=1)
+                        ridge: float = 1e-5) -> MSNNParams:
+    """Damped Gauss-Newton (Levenberg-Marquardt) on the MSE, exact for this bilinear model.
 
-    def solve(a, rhs):
-        s = np.sqrt(np.mean(a * a, axis=0)) + 1e-12
-        an = a / s
-        reg = ridge * max(float(np.trace(an.T @ an)), 1.0)
-        sol = np.linalg.solve(an.T @ an + reg * np.eye(a.shape[1]), an.T @ rhs)
-        return sol / s
-
-    for _ in range(iters):
-        xt, _, _ = feats(p, config, *x[:4])
-        taps = solve(np.asarray(xt), y).reshape(config.n, config.w + 1)
-        p = p.replace(taps=jnp.asarray(taps))
-        _, c, xh = feats(p, config, *x[:4])
-        hd = solve(np.asarray(xh), y - np.asarray(c))
-        p = p.replace(hd=jnp.asarray(hd))
+    The prediction is linear in the taps for a fixed handling diagram and linear in the
+    handling diagram for fixed taps, so its Jacobian is ``[X_taps, X_hd]`` from
+    :func:`~rrjax.msnn.features`; each step solves the damped normal equations in float64
+    (columns scaled to unit RMS; ``ridge`` keeps the smooth, collinear windows of real logs
+    well posed). ``iters`` steps; a step that does not lower the MSE raises the damping.
+    """
+    y = np.asarray(win.target, np.float64)
+    x = [jnp.asarray(a, params.taps.dtype) for a in win[:4]]
+    feats = _features_jit
+    hd = np.asarray(params.hd, np.float64)
+    taps = np.asarray(params.taps, np.float64).reshape(-1)
     dt = params.taps.dtype
-    return MSNNParams(jnp.asarray(p.hd, dt), jnp.asarray(p.taps, dt), params.centres)
+    mk = lambda h, t: MSNNParams(jnp.asarray(h, dt), jnp.asarray(t.reshape(config.n, -1), dt),
+                                 params.centres)
+
+    def residual(h, t):
+        xt, _, xh = (np.asarray(a, np.float64) for a in feats(mk(h, t), config, *x))
+        return xt @ t - y, xt, xh
+
+    r, xt, xh = residual(hd, taps)
+    mse, lam = float(np.mean(r * r)), 1e-3
+    for _ in range(iters):
+        if lam > 1e8:                                   # no step helps: converged
+            break
+        j = np.concatenate([xt, xh], axis=1)
+        s = np.sqrt(np.mean(j * j, axis=0)) + 1e-12
+        jn = j / s
+        a = jn.T @ jn / y.size
+        g = jn.T @ r / y.size
+        for _ in range(8):
+            step = -np.linalg.solve(a + (lam + ridge) * np.eye(a.shape[0]) * np.trace(a) /
+                                    a.shape[0], g) / s
+            t2, h2 = taps + step[: taps.size], hd + step[taps.size:]
+            r2, xt2, xh2 = residual(h2, t2)
+            mse2 = float(np.mean(r2 * r2))
+            if mse2 < mse:
+                taps, hd, r, xt, xh, mse, lam = t2, h2, r2, xt2, xh2, mse2, lam * 0.3
+                break
+            lam *= 10.0
+    return mk(hd, taps)
+
+
+_features_jit = jax.jit(features, static_argnums=1)
 
 
 def _fingerprint(config, fit, params0, train, val) -> str:
-    h = hashlib.sha256(repr((config, dataclasses.replace(fit, chunk=0))).encode())
+    h = hashlib.sha256(repr((config, dataclasses.replace(fit, chunk=1))).encode())
     for a in (params0.hd, params0.taps, params0.centres, *train, *(val or ())):
         h.update(np.ascontiguousarray(np.asarray(a)).tobytes())
     return h.hexdigest()[:20]
@@ -282,14 +302,14 @@ def fit(config: MSNNConfig, train: Windows, val: Windows | None = None,
             state, hist_t, hist_v = loaded
             if progress:
                 print(f"  resumed {ckpt} at epoch {int(state[5])}", file=sys.stderr)
-    key = jax.random.PRNGKey(recipe.seed)
-    keys_all = jax.random.split(key, recipe.epochs)
     while not bool(state[6]) and int(state[5]) < recipe.epochs:
         e0 = int(state[5])
-        keys = keys_all[e0: e0 + length]
-        if keys.shape[0] < length:
-            keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], length - keys.shape[0], 0)])
-        state, (tl, vl, active) = run(state, keys, xt, xv if xv is not None else xt, centres,
+        if recipe.shuffle:     # host-side permutations, reproducible per (seed, epoch)
+            perms = np.stack([np.random.default_rng([recipe.seed, e0 + i]).permutation(
+                train.size) for i in range(length)]).astype(np.int32)
+        else:
+            perms = np.broadcast_to(np.arange(train.size, dtype=np.int32), (length, train.size))
+        state, (tl, vl, active) = run(state, jnp.asarray(perms), xt, xv if xv is not None else xt, centres,
                                           jnp.asarray(recipe.epochs))
         act = np.asarray(active)
         hist_t += np.asarray(tl)[act].tolist()
