@@ -68,7 +68,9 @@ def _truth(state: PlantState):
 
 def init(params: VehicleParams, pose, config: VehicleConfig = VehicleConfig()) -> PlantState:
     """A car at rest (or at speed ``pose[3]``) at ``pose = (x, y, psi[, v])``."""
-    pose = jnp.asarray(pose, dtype=jnp.result_type(float))
+    pose = jnp.asarray(pose)
+    if not jnp.issubdtype(pose.dtype, jnp.floating):
+        pose = pose.astype(jnp.result_type(float))
     v = pose[3] if pose.shape[0] > 3 else 0.0 * pose[0]
     q = jnp.stack([pose[0], pose[1], pose[2], v, 0.0 * v, 0.0 * v])
     zero = 0.0 * v

@@ -230,8 +230,17 @@ class Track:
     def _project(self, x, y, psi) -> FrenetPoint:
         x, y = jnp.broadcast_arrays(x, y)
         s0 = jax.lax.stop_gradient(self._coarse_foot(x, y))
-        s_prev = s0
-        for _ in range(_NEWTON_STEPS):
+        return self.project_near(x, y, s0, psi, _NEWTON_STEPS)
+
+    def project_near(self, x, y, s_guess, psi=None, steps: int = 3) -> FrenetPoint:
+        """Frenet projection started from a nearby arc length (a car's previous foot point
+        advanced by ``v dt``): ``steps`` stopped Newton steps plus one differentiable one, each
+        clipped to one knot spacing. O(1), no grid lookup: the closed loop's projection.
+        Same outputs and gradients as :meth:`project` when ``s_guess`` is within a few knots.
+        """
+        psi = jnp.zeros(()) if psi is None else jnp.asarray(psi)
+        s_prev = jax.lax.stop_gradient(jnp.asarray(s_guess))
+        for _ in range(steps):
             s_prev = jax.lax.stop_gradient(self._newton_step(s_prev, x, y))
         s = jnp.mod(self._newton_step(s_prev, x, y), self.length)
         p = self.evaluate(s)

@@ -1,0 +1,439 @@
+"""The closed loop: one pure 150 Hz stack tick, ``lax.scan`` rollouts, lap metrics.
+
+One tick (ARCHITECTURE.md, "The closed loop"):
+
+1. estimate ``(x, y, psi, v, r, ax, ay)`` from the plant's (delayed, noisy) sensors;
+2. Frenet projection of the estimate on the raceline (Newton from the last foot point);
+3. path tracking, PP or CL, to the raceline point ``l_d(v)`` ahead -> a curvature horizon of
+   ``horizon_nodes`` nodes over ``horizon_m`` metres (tracking curve, then the raceline);
+4. velocity: the offline raceline's ``v, ax`` along the horizon, or FBGA over the horizon from
+   the estimated speed (re-planned every ``replan_every`` ticks; in between the last plan is
+   held and advanced along its own time axis);
+5. references in time: ``t_j = j Ts`` mapped through ``s(t)`` of the plan -> the MS-NN windows
+   ``rho_j, v_j, ay_j = rho_j v_j^2, ax_j``;
+6. steering: kinematic ``atan(rho(s_p) L)`` at the preview distance ``s_p = v steer_preview``
+   (the paper's ``delta(s)`` along the curve, read where the actuator's dead time and lag put
+   the car; for PP ``rho`` is constant on the arc) or the MS-NN;
+7. speed command: the planned speed ``speed_preview`` seconds ahead;
+8. the plant (actuators, dynamics).
+
+The car's *true* pose is projected too (for the metrics): path deviation ``n``, progress
+(unwrapped arc length), lap crossings, and the crash test: the footprint (length x width at
+the heading error) outside the track bounds freezes the car and records the crash.
+
+Structural choices (controller, steering, velocity source, horizon sizes) live in the static
+:class:`StackConfig`; a choice set to ``"switch"`` is instead selected per batch element by the
+integer leaves of :class:`StackParams` (both branches are computed and one is kept), so a
+single compiled rollout can hold a whole ablation grid. Everything numeric is a traced leaf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rrjax.control.tracking import (
+    LookaheadSchedule, cl_horizon, lookahead_point, measured_curvature, pp_horizon,
+)
+from rrjax.dynamics import plant
+from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
+from rrjax.fbga_jax import GGV
+from rrjax.fbga_jax.planner import _auto_newton_steps, _solve
+from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params, predict
+from rrjax.stack.reference import Reference
+
+CONTROLLERS = ("pp", "cl", "switch")
+STEERINGS = ("kinematic", "msnn", "switch")
+VELOCITIES = ("raceline", "fbga", "switch")
+
+
+@dataclasses.dataclass(frozen=True)
+class StackConfig:
+    """Static structure of the stack (hashable; one compile per distinct value)."""
+
+    controller: str = "pp"
+    steering: str = "kinematic"
+    velocity: str = "raceline"
+    horizon_m: float = 8.0
+    horizon_nodes: int = 41
+    replan_every: int = 1
+    fbga_newton_steps: int | None = None
+    msnn: MSNNConfig = MSNNConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    n_laps: int = 3
+    log_every: int = 0          # >0: record the trajectory every k ticks (for plots)
+
+    def __post_init__(self):
+        for name, val, allowed in (("controller", self.controller, CONTROLLERS),
+                                   ("steering", self.steering, STEERINGS),
+                                   ("velocity", self.velocity, VELOCITIES)):
+            if val not in allowed:
+                raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
+        if self.horizon_nodes < 3 or not self.horizon_m > 0:
+            raise ValueError("stack horizon needs >= 3 nodes and a positive length, got "
+                             f"{self.horizon_nodes}, {self.horizon_m}")
+        if self.replan_every < 1 or self.n_laps < 1:
+            raise ValueError("replan_every and n_laps must be >= 1")
+
+    @property
+    def dt(self) -> float:
+        return self.vehicle.dt
+
+
+@struct.dataclass
+class StackParams:
+    """Traced parameters of the stack (``vmap`` over any of them)."""
+
+    lookahead: LookaheadSchedule
+    ggv: GGV                    # FBGA's envelope
+    msnn: MSNNParams
+    vehicle: VehicleParams      # the plant (domain randomisation acts here)
+    wheelbase: jax.Array        # the controller's nominal L [m] (kinematic steering)
+    speed_preview: jax.Array    # [s]
+    steer_preview: jax.Array    # [s] kinematic steering reads rho(s) at s = v * steer_preview
+    speed_scale: jax.Array      # scales the offline speed profile (raceline velocity)
+    controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
+    steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
+    velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
+
+
+def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule | None = None,
+                msnn: MSNNParams | None = None, config: StackConfig = StackConfig(),
+                wheelbase: float | None = None, speed_preview: float = 0.2,
+                steer_preview: float = 0.15,
+                speed_scale: float = 1.0, controller_id: int = 0, steering_id: int = 0,
+                velocity_id: int = 0) -> StackParams:
+    """Stack parameters with the paper's defaults (PP 0.8-1.4 m, CL 1.0-1.4 m look-ahead)."""
+    if lookahead is None:
+        lookahead = (LookaheadSchedule.cl_paper() if config.controller == "cl"
+                     else LookaheadSchedule.pp_paper())
+    if msnn is None:
+        msnn = init_params(config.msnn)
+    f = lambda a: jnp.asarray(float(a))
+    i = lambda a: jnp.asarray(int(a), jnp.int32)
+    return StackParams(lookahead=lookahead, ggv=ggv, msnn=msnn, vehicle=vehicle,
+                       wheelbase=f(vehicle.wheelbase if wheelbase is None else wheelbase),
+                       speed_preview=f(speed_preview), steer_preview=f(steer_preview),
+                       speed_scale=f(speed_scale),
+                       controller_id=i(controller_id), steering_id=i(steering_id),
+                       velocity_id=i(velocity_id))
+
+
+class Plan(NamedTuple):
+    """The horizon's plan in the car's frame: nodes ``s (N,)`` [m] from the car, curvature,
+    speed, acceleration at the nodes, arrival times ``t (N,)`` [s]."""
+
+    s: jax.Array
+    kappa: jax.Array
+    v: jax.Array
+    ax: jax.Array
+    t: jax.Array
+
+
+class LapStats(NamedTuple):
+    """Per-lap accumulators, ``(n_laps + 1,)`` (the last bin collects ticks past the laps)."""
+
+    ticks: jax.Array
+    sum_dev: jax.Array
+    max_dev: jax.Array
+    sum_rate2: jax.Array
+    max_v: jax.Array
+    max_ax: jax.Array
+    max_ay: jax.Array
+    sum_verr: jax.Array
+    sum_verr2: jax.Array
+    max_verr: jax.Array
+    t_cross: jax.Array          # (n_laps + 1,) time the car crossed lap k's end (0 = start)
+
+
+@struct.dataclass
+class LoopState:
+    plant: plant.PlantState
+    s_est: jax.Array            # foot point of the estimate on the raceline [m]
+    s_true: jax.Array           # foot point of the true position [m]
+    progress: jax.Array         # unwrapped true progress since the start [m]
+    steer_prev: jax.Array       # last steering command [rad]
+    plan: Plan                  # last plan (held between re-plans)
+    plan_age: jax.Array         # ticks since the plan was made
+    tick: jax.Array
+    crashed: jax.Array
+    crash_time: jax.Array
+    key: jax.Array
+    laps: LapStats
+
+
+def cast_floats(tree, dtype):
+    """Cast every floating leaf of a pytree to ``dtype`` (integers and bools kept)."""
+    def cast(a):
+        a = jnp.asarray(a)
+        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def _select(flag, a, b):
+    """``a`` where ``flag`` (traced bool) else ``b``, leaf by leaf."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+
+def _times(s, v):
+    """Arrival times along nodes at speeds ``v`` (trapezoid, guarded at standstill)."""
+    ds = jnp.diff(s)
+    vs = v[:-1] + v[1:]
+    ok = vs > 1e-3
+    dt = jnp.where(ok, 2.0 * ds / jnp.where(ok, vs, 1.0), 2.0 * ds / 1e-3)
+    return jnp.concatenate([jnp.zeros_like(s[:1]), jnp.cumsum(dt)])
+
+
+def _horizon(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid):
+    l_d = p.lookahead(est.v)
+    target = lookahead_point(ref.line, s_est, l_d)
+    if cfg.controller in ("pp", "switch"):
+        hp = pp_horizon(ref.line, est.x, est.y, est.psi, target, s_grid)
+    if cfg.controller in ("cl", "switch"):
+        rho_meas = measured_curvature(est.r, est.v)
+        hc = cl_horizon(ref.line, est.x, est.y, est.psi, rho_meas, target, s_grid)
+    if cfg.controller == "pp":
+        return hp
+    if cfg.controller == "cl":
+        return hc
+    return _select(p.controller_id == 1, hc, hp)
+
+
+def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor) -> Plan:
+    s_grid = hor.s
+    if cfg.velocity in ("raceline", "switch"):
+        v_r = p.speed_scale * ref.speed(s_est + s_grid)
+        ax_r = p.speed_scale ** 2 * ref.accel(s_est + s_grid)
+        plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
+    if cfg.velocity in ("fbga", "switch"):
+        steps = _auto_newton_steps(p.ggv, cfg.fbga_newton_steps)
+        prof = _solve(s_grid, hor.kappa, jnp.maximum(est.v, 0.0), p.ggv.v_max, p.ggv,
+                      "exact", steps)
+        ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
+        v_f = jnp.where(jnp.isfinite(prof.v), prof.v, 0.0)
+        plan_f = Plan(s_grid, hor.kappa, v_f, jnp.where(jnp.isfinite(ax_n), ax_n, 0.0),
+                      _times(s_grid, v_f))
+    if cfg.velocity == "raceline":
+        return plan_r
+    if cfg.velocity == "fbga":
+        return plan_f
+    return _select(p.velocity_id == 1, plan_f, plan_r)
+
+
+def _windows(plan: Plan, cfg: StackConfig, t0):
+    """MS-NN windows at ``t0 + j Ts`` along the plan, and the speed command time."""
+    w = cfg.msnn.w
+    tj = t0 + cfg.msnn.ts * jnp.arange(w + 1, dtype=plan.s.dtype)
+    sj = jnp.interp(tj, plan.t, plan.s)
+    rho = jnp.interp(sj, plan.s, plan.kappa)
+    v = jnp.interp(sj, plan.s, plan.v)
+    ax = jnp.interp(sj, plan.s, plan.ax)
+    return rho, v, rho * v * v, ax
+
+
+def _footprint_out(ref: Reference, fp, vehicle: VehicleParams):
+    """True when a corner of the car's rectangle is outside the bounds (at the foot point)."""
+    wl, wr = ref.line.bounds_width(fp.s)
+    c, s = jnp.abs(jnp.cos(fp.heading_error)), jnp.abs(jnp.sin(fp.heading_error))
+    half = 0.5 * vehicle.length * s + 0.5 * vehicle.width * c
+    return (fp.n + half > wl) | (-fp.n + half > wr)
+
+
+def _empty_laps(n_laps, dtype):
+    z = jnp.zeros((n_laps + 1,), dtype)
+    return LapStats(z, z, z, z, z, z, z, z, z, z, z)
+
+
+def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0=None,
+               n0=0.0) -> LoopState:
+    """The car on the raceline at ``s0`` (offset ``n0`` to the left), heading along it, at
+    the profile's speed there (a flying start) unless ``v0`` is given."""
+    dtype = ref.line.s.dtype
+    s0 = jnp.asarray(s0, dtype)
+    pt = ref.line.evaluate(s0)
+    v = ref.speed(s0) * p.speed_scale if v0 is None else jnp.asarray(v0, dtype)
+    x = pt.x - n0 * jnp.sin(pt.psi)
+    y = pt.y + n0 * jnp.cos(pt.psi)
+    ps = plant.init(p.vehicle, jnp.stack([x, y, pt.psi, v]).astype(dtype), cfg.vehicle)
+    ps = ps.replace(delta=jnp.arctan(pt.kappa * p.vehicle.wheelbase).astype(dtype),
+                    q=ps.q.at[5].set(v * pt.kappa))
+    n = cfg.horizon_nodes
+    zero = jnp.zeros((), dtype)
+    plan0 = Plan(jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype),
+                 jnp.zeros((n,), dtype), jnp.linspace(0.0, 1.0, n, dtype=dtype))
+    return LoopState(plant=ps, s_est=s0, s_true=s0, progress=zero, steer_prev=ps.delta,
+                     plan=plan0, plan_age=jnp.asarray(10 ** 6, jnp.int32),
+                     tick=jnp.asarray(0, jnp.int32), crashed=jnp.asarray(False),
+                     crash_time=jnp.asarray(-1.0, dtype), key=key,
+                     laps=_empty_laps(cfg.n_laps, dtype))
+
+
+class TickLog(NamedTuple):
+    t: jax.Array
+    x: jax.Array
+    y: jax.Array
+    v: jax.Array
+    n: jax.Array
+    steer: jax.Array
+    ax: jax.Array
+    ay: jax.Array
+    v_ref: jax.Array
+
+
+def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
+    """One 150 Hz stack step. Returns ``(new state, TickLog)``."""
+    dtype = ref.line.s.dtype
+    dt = cfg.dt
+    key, k_obs = jax.random.split(st.key)
+    est = plant.observe(p.vehicle, st.plant, k_obs, cfg.vehicle)
+    v_est = jnp.maximum(est.v, 0.0)
+    fe = ref.line.project_near(est.x, est.y, st.s_est + v_est * dt, est.psi)
+    s_grid = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
+    hor = _horizon(ref, p, cfg, est, fe.s, s_grid)
+
+    # velocity plan (re-planned every k ticks; held and advanced in between)
+    fresh = _plan(ref, p, cfg, est, fe.s, hor)
+    if cfg.replan_every > 1 and cfg.velocity != "raceline":
+        replan = st.plan_age >= cfg.replan_every - 1
+        replan = replan | (st.plan_age > 10 ** 5)
+        plan = _select(replan, fresh, st.plan)
+        age = jnp.where(replan, 0, st.plan_age + 1)
+        t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
+    else:
+        plan, age, t0 = fresh, jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
+
+    rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
+    if cfg.steering in ("kinematic", "switch"):
+        # delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
+        # (for CL, rho(0) is the car's own measured curvature: no feedback at s = 0)
+        rho_k = jnp.interp(v_est * p.steer_preview, hor.s, hor.kappa)
+        d_kin = jnp.arctan(rho_k * p.wheelbase)
+    if cfg.steering in ("msnn", "switch"):
+        rho_m = rho_w.at[0].set(hor.rho0)
+        d_nn = predict(p.msnn, cfg.msnn, rho_m, v_w, rho_m * v_w * v_w, ax_w)
+    if cfg.steering == "kinematic":
+        steer = d_kin
+    elif cfg.steering == "msnn":
+        steer = d_nn
+    else:
+        steer = jnp.where(p.steering_id == 1, d_nn, d_kin)
+    t_cmd = t0 + p.speed_preview
+    v_cmd = jnp.interp(jnp.interp(t_cmd, plan.t, plan.s), plan.s, plan.v)
+
+    new_plant = plant.step(p.vehicle, st.plant, plant.Command(steer, v_cmd), None, cfg.vehicle)
+    q = new_plant.q
+    v_true = jnp.hypot(q[3], q[4])
+    ft = ref.line.project_near(q[0], q[1], st.s_true + v_true * dt, q[2])
+    out = _footprint_out(ref, ft, p.vehicle)
+    crashed_now = (~st.crashed) & out
+    crashed = st.crashed | out
+    length = ref.line.length
+    ds = jnp.mod(ft.s - st.s_true + 0.5 * length, length) - 0.5 * length
+    progress = st.progress + ds
+    t_new = (st.tick + 1).astype(dtype) * dt
+
+    # lap accounting (only while running)
+    run = ~st.crashed
+    nl = cfg.n_laps
+    lap_old = jnp.floor(st.progress / length)
+    lap_new = jnp.floor(progress / length)
+    crossed = run & (lap_new > lap_old) & (lap_new >= 1) & (lap_new <= nl)
+    frac = jnp.clip((lap_new * length - st.progress) / jnp.where(ds > 1e-9, ds, 1.0), 0.0, 1.0)
+    t_cross = jnp.where(crossed, t_new - dt + frac * dt, 0.0)
+    idx = jnp.clip(lap_old, 0, nl).astype(jnp.int32)
+    rate = (steer - st.steer_prev) / dt
+    v_ref = ref.speed(ft.s) * p.speed_scale
+    verr = v_true - v_ref
+    L = st.laps
+    w = run.astype(dtype)
+    ax_t, ay_t = new_plant.imu[0], new_plant.imu[1]
+    laps = LapStats(
+        ticks=L.ticks.at[idx].add(w),
+        sum_dev=L.sum_dev.at[idx].add(w * jnp.abs(ft.n)),
+        max_dev=L.max_dev.at[idx].max(w * jnp.abs(ft.n)),
+        sum_rate2=L.sum_rate2.at[idx].add(w * rate * rate),
+        max_v=L.max_v.at[idx].max(w * v_true),
+        max_ax=L.max_ax.at[idx].max(w * jnp.abs(ax_t)),
+        max_ay=L.max_ay.at[idx].max(w * jnp.abs(ay_t)),
+        sum_verr=L.sum_verr.at[idx].add(w * verr),
+        sum_verr2=L.sum_verr2.at[idx].add(w * verr * verr),
+        max_verr=L.max_verr.at[idx].max(w * jnp.abs(verr)),
+        t_cross=L.t_cross.at[jnp.clip(lap_new, 0, nl).astype(jnp.int32)].add(t_cross),
+    )
+    # a crashed car is frozen where it left the track
+    keep = st.crashed
+    new = LoopState(
+        plant=_select(keep, st.plant, new_plant),
+        s_est=jnp.where(keep, st.s_est, fe.s), s_true=jnp.where(keep, st.s_true, ft.s),
+        progress=jnp.where(keep, st.progress, progress), steer_prev=jnp.where(keep, st.steer_prev, steer),
+        plan=plan, plan_age=age, tick=st.tick + 1, crashed=crashed,
+        crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps)
+    log = TickLog(t_new, q[0], q[1], v_true, ft.n, steer, ax_t, ay_t, v_ref)
+    return new, log
+
+
+def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int, s0=0.0,
+            v0=None, n0=0.0, checkpoint: bool = False):
+    """``n_ticks`` stack ticks from :func:`init_state`. Returns ``(final LoopState, logs)``;
+    ``logs`` is a :class:`TickLog` every ``cfg.log_every`` ticks (``None`` when 0).
+    ``checkpoint``: rematerialise each tick in the backward pass (long horizons)."""
+    st = init_state(ref, p, cfg, key, s0, v0, n0)
+    body = lambda s, _: tick(ref, p, cfg, s)
+    if checkpoint:
+        body = jax.checkpoint(body)
+    if cfg.log_every <= 0:
+        def no_log(s, x):
+            s2, _ = body(s, x)
+            return s2, None
+        final, _ = jax.lax.scan(no_log, st, None, length=n_ticks)
+        return final, None
+    k = cfg.log_every
+    n_outer = n_ticks // k
+
+    def outer(s, _):
+        s, logs = jax.lax.scan(body, s, None, length=k)
+        return s, jax.tree_util.tree_map(lambda a: a[-1], logs)
+
+    final, logs = jax.lax.scan(outer, st, None, length=n_outer)
+    rest = n_ticks - n_outer * k
+    if rest:
+        final, _ = jax.lax.scan(body, final, None, length=rest)
+    return final, logs
+
+
+def ticks_for(ref: Reference, cfg: StackConfig, margin: float = 1.35) -> int:
+    """Ticks for ``cfg.n_laps`` laps at the profile's lap time, with a margin."""
+    return int(float(ref.lap_time) * cfg.n_laps * margin / cfg.dt) + 1
+
+
+METRIC_KEYS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
+               "max_ay", "mean_v_err", "rms_v_err", "max_v_err", "crashed", "completed")
+
+
+def lap_metrics(final: LoopState, cfg: StackConfig) -> dict:
+    """Per-lap metrics as arrays ``(..., n_laps)`` (batch dimensions kept)."""
+    L = final.laps
+    nl = cfg.n_laps
+    ticks = L.ticks[..., :nl]
+    n = jnp.maximum(ticks, 1.0)
+    t_cross = L.t_cross
+    t_prev = jnp.concatenate([jnp.zeros_like(t_cross[..., :1]), t_cross[..., 1:nl]], axis=-1)
+    t_end = t_cross[..., 1:nl + 1]
+    completed = t_end > 0
+    lap_time = jnp.where(completed, t_end - t_prev, jnp.nan)
+    crashed = final.crashed[..., None] & ~completed
+    return {
+        "lap_time_s": lap_time,
+        "mean_dev_cm": 100.0 * L.sum_dev[..., :nl] / n,
+        "max_dev_cm": 100.0 * L.max_dev[..., :nl],
+        "rms_steer_rate": jnp.sqrt(L.sum_rate2[..., :nl] / n),
+        "max_v": L.max_v[..., :nl], "max_ax": L.max_ax[..., :nl], "max_ay": L.max_ay[..., :nl],
+        "mean_v_err": L.sum_verr[..., :nl] / n,
+        "rms_v_err": jnp.sqrt(L.sum_verr2[..., :nl] / n),
+        "max_v_err": L.max_verr[..., :nl],
+        "crashed": crashed, "completed": completed,
+    }

@@ -1,0 +1,95 @@
+"""The offline reference the closed loop follows: a raceline (as a C2 reference line whose
+widths are the distances to the track bounds) with its speed and acceleration profile."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from rrjax.track import Track
+
+
+@struct.dataclass
+class Reference:
+    """Raceline + speed profile.
+
+    line: the raceline as a :class:`~rrjax.track.Track` (uniform knots; ``w_left``/``w_right``
+    are the distances from the line to the track bounds); v, ax: ``(N,)`` speed [m/s] and
+    longitudinal acceleration [m/s^2] at the knots; lap_time: the profile's lap time [s].
+    """
+
+    line: Track
+    v: jax.Array
+    ax: jax.Array
+    lap_time: jax.Array
+
+    @property
+    def length(self):
+        return self.line.length
+
+    def _lin(self, values, s):
+        n = values.shape[-1]
+        u = jnp.mod(s, self.line.length) / self.line.ds
+        i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, n - 1)
+        a = u - i
+        return (1 - a) * values[i] + a * values[jnp.mod(i + 1, n)]
+
+    def speed(self, s):
+        """Profile speed at arc length ``s`` (periodic, linear between knots) [m/s]."""
+        return self._lin(self.v, s)
+
+    def accel(self, s):
+        return self._lin(self.ax, s)
+
+    def astype(self, dtype) -> "Reference":
+        return Reference(self.line.astype(dtype), jnp.asarray(self.v, dtype),
+                         jnp.asarray(self.ax, dtype), jnp.asarray(self.lap_time, dtype))
+
+
+def reference_from_profile(line: Track, v, ax, lap_time=None) -> Reference:
+    v = jnp.asarray(v)
+    if v.shape != line.s.shape:
+        raise ValueError(f"reference: speed profile has {v.shape} values, the line "
+                         f"{line.n_knots} knots")
+    if lap_time is None:
+        ds = float(line.ds)
+        vn = np.asarray(v, dtype=float)
+        avg = 0.5 * (vn + np.roll(vn, -1))
+        lap_time = float(np.sum(ds / np.maximum(avg, 1e-6)))
+    return Reference(line, v, jnp.asarray(ax), jnp.asarray(float(lap_time)))
+
+
+SAFETY_MARGIN = 0.10  # [m] kept between the car's side and the bounds by the raceline
+
+
+def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = SAFETY_MARGIN,
+                    **ocp_kw) -> Reference:
+    """Minimum-time raceline of ``ggv`` on ``track`` (CasADi OCP), resampled every ``ds`` m and
+    re-planned with FBGA on that exact line (float64; cast with :meth:`Reference.astype`).
+
+    ``safety_margin``: the raceline keeps the car's side this far from the bounds, room for
+    the path deviations of the closed loop (the paper reports up to ~9 cm; its own margin is
+    not stated).
+    """
+    from rrjax.raceline import solve_min_time
+    from rrjax.raceline.export import raceline_from_ocp
+
+    result = solve_min_time(track, ggv, safety_margin=safety_margin, **ocp_kw)
+    line, prof, data = raceline_from_ocp(track, result, ggv, ds=ds)
+    return Reference(line, jnp.asarray(data.v), jnp.asarray(data.ax),
+                     jnp.asarray(float(prof.lap_time)))
+
+
+_CACHE: dict = {}
+
+
+def cached_reference(track_name: str, ggv, key: str) -> Reference:
+    """:func:`solve_reference` for a built-in track, memoised per ``(track, key)``."""
+    from rrjax.track import builtin
+
+    k = (track_name.upper(), key)
+    if k not in _CACHE:
+        _CACHE[k] = solve_reference(builtin(track_name), ggv)
+    return _CACHE[k]
