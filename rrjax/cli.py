@@ -7,6 +7,9 @@
     rrjax raceline --track A --ggv cautious --out DIR   offline minimum-time raceline
     rrjax msnn train --train T.csv --val V.csv --model extended --n 1 --w 9 --out DIR
     rrjax msnn grid --train T.csv --val V.csv --out DIR   the n x w AIC grid
+    rrjax simulate --track A --controller pp --steering kinematic --velocity raceline
+                   --ggv cautious --laps 3 --out DIR   one closed-loop run, per-lap metrics
+    rrjax sweep CONFIG.yaml --out DIR      a batched ablation grid into SQLite (resumable)
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -194,6 +197,57 @@ def _add_fit_options(p):
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
+def _cmd_simulate(args) -> int:
+    import json
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)       # offline raceline in float64
+    from rrjax.experiments.simulate import run, stack_setup, write_run
+
+    msnn = None
+    if args.steering == "msnn":
+        from rrjax.train.msnn_fit import load_params
+
+        if args.msnn is None:
+            from rrjax.train.msnn_data import default_msnn
+
+            print("no --msnn given: training the default MS-NN on closed-loop logs of PP on "
+                  "Track B (nominal raceline) ...", flush=True)
+            msnn = default_msnn(Path(args.out) / "msnn", progress=not args.quiet)
+        else:
+            msnn = load_params(args.msnn)
+    print(f"raceline ({args.ggv}) on Track {args.track.upper()} ...", flush=True)
+    ref, p, cfg = stack_setup(args.track, args.controller, args.steering, args.velocity,
+                              args.ggv, args.laps, args.preset, msnn)
+    print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
+          f"{args.steering}, velocity {args.velocity}) ...", flush=True)
+    res = run(ref, p, cfg, seed=args.seed)
+    label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
+    doc = write_run(args.out, res, {"track": args.track.upper(), "controller": args.controller,
+                                    "steering": args.steering, "velocity": args.velocity,
+                                    "ggv": args.ggv, "preset": args.preset, "seed": args.seed,
+                                    "label": label})
+    print(json.dumps(doc["laps"], indent=2))
+    print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
+          + (f"crashed at t = {res.crash_time_s:.2f} s" if res.crashed else "no crash"))
+    print(f"wrote {args.out}/metrics.json, trajectory.png")
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)       # offline racelines in float64
+    from rrjax.train.sweep import load_spec, run_sweep
+
+    spec = load_spec(args.config)
+    run_sweep(spec, args.out, progress=not args.quiet, distributed=args.distributed)
+    print((Path(args.out) / "summary.md").read_text())
+    print(f"wrote {args.out}/results.sqlite, summary.md, summary.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -233,6 +287,31 @@ def build_parser() -> argparse.ArgumentParser:
     mg = msub.add_parser("grid", help="n in {1,2,3} x w in {9,14}, ranked by validation AIC")
     _add_fit_options(mg)
     mg.set_defaults(func=_cmd_msnn_grid)
+
+    sim = sub.add_parser("simulate", help="one closed-loop run of the stack on the virtual car")
+    sim.add_argument("--track", default="A", choices=["A", "B", "a", "b"])
+    sim.add_argument("--controller", default="pp", choices=["pp", "cl"])
+    sim.add_argument("--steering", default="kinematic", choices=["kinematic", "msnn"])
+    sim.add_argument("--velocity", default="raceline", choices=["raceline", "fbga"])
+    sim.add_argument("--ggv", default="cautious",
+                     help="cautious (default), nominal, extended, or a TUM ggv.csv")
+    sim.add_argument("--laps", type=int, default=3)
+    sim.add_argument("--msnn", default=None,
+                     help="MS-NN params.json (rrjax msnn train); default: train one")
+    sim.add_argument("--preset", default="paper", help="vehicle preset")
+    sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    sim.add_argument("--quiet", action="store_true")
+    sim.add_argument("--out", required=True, help="output directory")
+    sim.set_defaults(func=_cmd_simulate)
+
+    sw = sub.add_parser("sweep", help="a batched grid of stack choices x envelopes x "
+                        "look-aheads x plants (SQLite, resumable)")
+    sw.add_argument("config", help="sweep YAML (see rrjax.train.sweep)")
+    sw.add_argument("--out", required=True, help="output directory")
+    sw.add_argument("--distributed", action="store_true",
+                    help="multi-host: jax.distributed.initialize() from the environment")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=_cmd_sweep)
 
     plant = sub.add_parser("plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")

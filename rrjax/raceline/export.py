@@ -27,7 +27,7 @@ def raceline_from_ocp(track, result, ggv, ds: float = 0.05):
                              name=f"{track.name} raceline")
     s = np.append(np.asarray(line.s, dtype=float), float(line.length))
     k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
-    prof = fbga_cyclic(s, k, ggv)
+    prof = fbga_cyclic(s, k, ggv, solver="exact")
     v = np.asarray(prof.v, dtype=float)
     data = RacelineData(s=s[:-1], x=np.asarray(line.x, dtype=float), y=np.asarray(line.y, dtype=float),
                         psi=np.asarray(line.psi, dtype=float), kappa=k[:-1], v=v[:-1],

@@ -259,8 +259,13 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
     x = pt.x - n0 * jnp.sin(pt.psi)
     y = pt.y + n0 * jnp.cos(pt.psi)
     ps = plant.init(p.vehicle, jnp.stack([x, y, pt.psi, v]).astype(dtype), cfg.vehicle)
-    ps = ps.replace(delta=jnp.arctan(pt.kappa * p.vehicle.wheelbase).astype(dtype),
-                    q=ps.q.at[5].set(v * pt.kappa))
+    delta0 = jnp.arctan(pt.kappa * p.vehicle.wheelbase).astype(dtype)
+    # a flying start: yaw rate of the line, steering (and the commands in its dead-time
+    # buffer) already at the kinematic angle, the speed loop already delivering nothing
+    ps = ps.replace(delta=delta0, q=ps.q.at[5].set(v * pt.kappa),
+                    steer_buffer=jnp.full_like(ps.steer_buffer, delta0),
+                    imu=jnp.stack([jnp.zeros((), dtype), v * v * pt.kappa]))
+    ps = ps.replace(sensor_buffer=jnp.broadcast_to(plant._truth(ps), ps.sensor_buffer.shape))
     n = cfg.horizon_nodes
     zero = jnp.zeros((), dtype)
     plan0 = Plan(jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype),
@@ -273,15 +278,28 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
 
 
 class TickLog(NamedTuple):
+    """One tick: truth (t, x, y, v, n = deviation from the raceline, ax, ay, crashed), the
+    commands, the offline reference speed, and what the stack measured (``est_*``)."""
+
     t: jax.Array
     x: jax.Array
     y: jax.Array
+    psi: jax.Array
     v: jax.Array
     n: jax.Array
     steer: jax.Array
+    v_cmd: jax.Array
     ax: jax.Array
     ay: jax.Array
     v_ref: jax.Array
+    crashed: jax.Array
+    est_x: jax.Array
+    est_y: jax.Array
+    est_psi: jax.Array
+    est_v: jax.Array
+    est_r: jax.Array
+    est_ax: jax.Array
+    est_ay: jax.Array
 
 
 def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
@@ -372,7 +390,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
         progress=jnp.where(keep, st.progress, progress), steer_prev=jnp.where(keep, st.steer_prev, steer),
         plan=plan, plan_age=age, tick=st.tick + 1, crashed=crashed,
         crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps)
-    log = TickLog(t_new, q[0], q[1], v_true, ft.n, steer, ax_t, ay_t, v_ref)
+    log = TickLog(t_new, q[0], q[1], q[2], v_true, ft.n, steer, v_cmd, ax_t, ay_t, v_ref, crashed,
+                  est.x, est.y, est.psi, est.v, est.r, est.ax, est.ay)
     return new, log
 
 
@@ -403,6 +422,17 @@ def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int,
     if rest:
         final, _ = jax.lax.scan(body, final, None, length=rest)
     return final, logs
+
+
+def straight_start(ref: Reference) -> float:
+    """Arc length of the raceline's straightest point (least |curvature|, smoothed over 1 m):
+    the default start/finish line, so the flying start has no cornering transient."""
+    import numpy as np
+
+    k = np.abs(np.asarray(ref.line.kappa, dtype=float))
+    n = max(1, int(round(1.0 / float(ref.line.ds))))
+    smooth = np.convolve(np.r_[k[-n:], k, k[:n]], np.ones(2 * n + 1) / (2 * n + 1), "valid")
+    return float(np.asarray(ref.line.s)[int(np.argmin(smooth))])
 
 
 def ticks_for(ref: Reference, cfg: StackConfig, margin: float = 1.35) -> int:

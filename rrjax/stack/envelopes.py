@@ -1,0 +1,43 @@
+"""The paper's three g-g-v envelopes for the virtual car, and loading one by name or file.
+
+* cautious: the paper's ellipse ``ay 3, ax +-1`` (Sec. IV-A), tracked without replanning.
+* nominal / extended: the paper finds these on the car by growing the envelope until the
+  closed loop fails (nominal: without velocity replanning; extended: with FBGA). The
+  constants below are the ellipses whose limits match the accelerations the paper's Table IV
+  reports (nominal: max |ay| ~5.9, max |ax| ~2.1; extended: max |ay| ~7.1-7.7, |ax| ~2.2-2.6
+  m/s^2). ``rrjax reproduce`` re-finds both for the virtual car by a batched search over
+  envelope scales (:mod:`rrjax.experiments.search`); its results are what its report uses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rrjax.fbga_jax import GGV
+
+TOP_SPEED = 4.8  # [m/s], the paper's car tops out at ~4.5-5 m/s
+
+NAMES = ("cautious", "nominal", "extended")
+
+
+def nominal() -> GGV:
+    return GGV.ellipse(ax_max=2.0, ax_min=-2.2, ay_max=5.8, v_max=TOP_SPEED)
+
+
+def extended() -> GGV:
+    return GGV.ellipse(ax_max=2.5, ax_min=-2.8, ay_max=7.4, v_max=TOP_SPEED)
+
+
+def load_envelope(spec: str) -> GGV:
+    """``cautious``, ``nominal``, ``extended`` or a TUM ``ggv.csv`` file."""
+    if spec == "cautious":
+        return GGV.cautious()
+    if spec == "nominal":
+        return nominal()
+    if spec == "extended":
+        return extended()
+    path = Path(spec)
+    if path.exists():
+        return GGV.from_tum(path)
+    raise ValueError(f"unknown envelope {spec!r}: expected one of {', '.join(NAMES)} or a TUM "
+                     "ggv.csv file")

@@ -1,0 +1,78 @@
+"""MS-NN training data from the virtual car, the way the paper collected it on the real one:
+closed-loop logs of Pure Pursuit (kinematic steering) following the nominal raceline of
+Track B; ~18 s for training and the next ~6 s for validation. Inputs are what the stack
+*measured* (IMU yaw rate and accelerations, mocap speed), the target the commanded steering.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rrjax.dynamics import preset as vehicle_preset
+from rrjax.msnn.logs import DriveLog, write_log_csv
+from rrjax.msnn.model import MSNNConfig
+from rrjax.stack import StackConfig, make_params, rollout
+from rrjax.stack.envelopes import load_envelope
+from rrjax.stack.loop import cast_floats, straight_start
+from rrjax.stack.reference import cached_reference
+
+
+def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
+                 preset: str = "paper", seed: int = 7, warmup: float = 1.0) -> DriveLog:
+    """A closed-loop log of PP + kinematic steering on the ``ggv`` raceline of ``track``
+    (``duration`` seconds after a ``warmup`` that is dropped)."""
+    env = load_envelope(ggv)
+    ref64 = cached_reference(track, env, ggv)
+    ref = ref64.astype(jnp.float32)
+    vp, vc = vehicle_preset(preset)
+    cfg = StackConfig(controller="pp", steering="kinematic", velocity="raceline", vehicle=vc,
+                      n_laps=int(duration / float(ref64.lap_time)) + 2, log_every=1)
+    p = cast_floats(make_params(vp, env, config=cfg), jnp.float32)
+    n = int((duration + warmup) / cfg.dt)
+    final, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(seed),
+                                                         n, straight_start(ref64))
+    if bool(final.crashed):
+        raise RuntimeError(f"data collection crashed at t = {float(final.crash_time):.2f} s "
+                           f"(PP on the {ggv} raceline of Track {track})")
+    L = {k: np.asarray(v, dtype=float) for k, v in log._asdict().items()}
+    keep = L["t"] >= warmup
+    return DriveLog(t=L["t"][keep] - warmup, x=L["est_x"][keep], y=L["est_y"][keep],
+                    psi=L["est_psi"][keep], v=L["est_v"][keep], r=L["est_r"][keep],
+                    ax=L["est_ax"][keep], ay=L["est_ay"][keep], steer_cmd=L["steer"][keep],
+                    source=f"virtual car, PP on the {ggv} raceline of Track {track}")
+
+
+def paper_split(log: DriveLog, train_s: float = 18.0):
+    """(training, validation): the first ``train_s`` seconds and the rest."""
+    t0 = float(log.t[0])
+    return log.slice_time(t0, t0 + train_s), log.slice_time(t0 + train_s, float(log.t[-1]) + 1)
+
+
+def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n: int = 1,
+                 w: int = 9, recipe=None):
+    """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
+    the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
+    given) and reuses a fit found there. Returns ``(params, config)``."""
+    from rrjax.train.msnn_fit import FitConfig, load_params
+    from rrjax.train.msnn_grid import train_one
+
+    if out_dir is not None and (Path(out_dir) / "params.json").exists():
+        return load_params(Path(out_dir))
+    vp, _ = vehicle_preset("paper")
+    log = collect_logs()
+    trn, val = paper_split(log)
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        write_log_csv(trn, Path(out_dir) / "train_log.csv")
+        write_log_csv(val, Path(out_dir) / "val_log.csv")
+    cfg = MSNNConfig(kind, n, w, wheelbase=float(vp.wheelbase))
+    m = train_one(cfg, [trn], [val], recipe or FitConfig(), out_dir, progress=progress)
+    params = m.pop("_params")
+    if out_dir is not None and progress:
+        print(json.dumps({k: m[k] for k in ("train", "val")}, indent=1), flush=True)
+    return params, cfg

@@ -1,0 +1,353 @@
+"""Batched ablation sweeps: a grid of stack choices x envelopes x look-aheads x randomised
+plants, run as few batched closed-loop rollouts, written to SQLite as it goes.
+
+Config (YAML)::
+
+    track: B                    # A or B
+    laps: 2
+    grid:
+      controller: [pp, cl]
+      steering: [kinematic]     # msnn needs `msnn: path/to/params.json` (or trains one)
+      velocity: [raceline, fbga]
+      ggv: [cautious, nominal]  # names or TUM ggv.csv paths
+      lookahead_scale: [0.9, 1.0, 1.1]   # multiplies the paper's l_d(v) schedule
+    plants: 4                   # randomised cars per configuration (the first is nominal)
+    spreads: {mu: 0.05, steer_tau: 0.15}  # relative spreads (default: dynamics.randomize)
+    seed: 0
+    batch: 64                   # rollouts per compiled batch (rounded up to the devices)
+    preset: paper
+
+Every row (configuration x plant) is one rollout; rows sharing an envelope share one raceline
+and one compiled program: the choices that vary inside the group are ``"switch"`` variants
+selected per batch element. Rows are cut into fixed chunks; each finished chunk is committed
+to ``DIR/results.sqlite`` in one transaction, so an interrupted sweep loses at most the chunk
+in flight and a rerun skips every finished row (same rows, same random numbers: the same
+database as an uninterrupted run). The batch is sharded over all visible devices
+(``jax.sharding``, one mesh axis); with ``distributed=True`` each process of a
+``jax.distributed`` job takes every ``process_count``-th chunk and writes its own database
+``results.p{index}.sqlite`` (merged by :func:`summary`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import sqlite3
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rrjax.control import LookaheadSchedule
+from rrjax.dynamics import preset as vehicle_preset
+from rrjax.dynamics.randomize import sample_plants
+from rrjax.stack.envelopes import load_envelope
+from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
+from rrjax.stack.loop import cast_floats, straight_start
+from rrjax.stack.reference import cached_reference
+
+GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
+LAP_COLUMNS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
+               "max_ay", "mean_v_err", "rms_v_err", "max_v_err")
+_IDS = {"controller": {"pp": 0, "cl": 1}, "steering": {"kinematic": 0, "msnn": 1},
+        "velocity": {"raceline": 0, "fbga": 1}}
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    track: str = "A"
+    laps: int = 2
+    controller: tuple = ("pp",)
+    steering: tuple = ("kinematic",)
+    velocity: tuple = ("raceline",)
+    ggv: tuple = ("cautious",)
+    lookahead_scale: tuple = (1.0,)
+    plants: int = 1
+    spreads: tuple = ()
+    seed: int = 0
+    batch: int = 64
+    preset: str = "paper"
+    msnn: str | None = None
+
+    def fingerprint(self) -> str:
+        d = dataclasses.asdict(self)
+        d.pop("batch")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def load_spec(path) -> SweepSpec:
+    """Read a sweep YAML; errors name the file and the key."""
+    import yaml
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such sweep config")
+    try:
+        doc = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{path}: expected a mapping at the top level")
+    known = {"track", "laps", "grid", "plants", "spreads", "seed", "batch", "preset", "msnn"}
+    unknown = sorted(set(doc) - known)
+    if unknown:
+        raise ValueError(f"{path}: unknown key(s) {unknown}; expected some of {sorted(known)}")
+    grid = doc.get("grid", {}) or {}
+    if not isinstance(grid, dict):
+        raise ValueError(f"{path}: 'grid' must be a mapping of choice -> list")
+    bad = sorted(set(grid) - set(GRID_KEYS))
+    if bad:
+        raise ValueError(f"{path}: grid: unknown key(s) {bad}; expected some of {GRID_KEYS}")
+    kw = {}
+    allowed = {"controller": ("pp", "cl"), "steering": ("kinematic", "msnn"),
+               "velocity": ("raceline", "fbga")}
+    for k in GRID_KEYS:
+        if k not in grid:
+            continue
+        v = grid[k]
+        v = list(v) if isinstance(v, (list, tuple)) else [v]
+        if not v:
+            raise ValueError(f"{path}: grid.{k} is empty")
+        if k in allowed:
+            for x in v:
+                if x not in allowed[k]:
+                    raise ValueError(f"{path}: grid.{k}: {x!r} is not one of {allowed[k]}")
+        if k == "lookahead_scale":
+            try:
+                v = [float(x) for x in v]
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: grid.lookahead_scale must be numbers, got {v}") from None
+            if min(v) <= 0:
+                raise ValueError(f"{path}: grid.lookahead_scale must be > 0, got {v}")
+        kw[k] = tuple(v)
+    for k, typ in (("track", str), ("laps", int), ("plants", int), ("seed", int),
+                   ("batch", int), ("preset", str), ("msnn", str)):
+        if k in doc and doc[k] is not None:
+            try:
+                kw[k] = typ(doc[k])
+            except (TypeError, ValueError):
+                raise ValueError(f"{path}: {k} must be a {typ.__name__}, got {doc[k]!r}") from None
+    if "track" in kw and kw["track"].upper() not in ("A", "B"):
+        raise ValueError(f"{path}: track must be A or B, got {kw['track']!r}")
+    for k in ("laps", "plants", "batch"):
+        if k in kw and kw[k] < 1:
+            raise ValueError(f"{path}: {k} must be >= 1, got {kw[k]}")
+    if "spreads" in doc:
+        sp = doc["spreads"] or {}
+        if not isinstance(sp, dict):
+            raise ValueError(f"{path}: spreads must be a mapping name -> relative spread")
+        kw["spreads"] = tuple(sorted((str(a), float(b)) for a, b in sp.items()))
+    return SweepSpec(**kw)
+
+
+def rows_of(spec: SweepSpec) -> list[dict]:
+    """Every row of the grid (configuration x plant), in a fixed order."""
+    out = []
+    for g, c, st, v, la in itertools.product(spec.ggv, spec.controller, spec.steering,
+                                             spec.velocity, spec.lookahead_scale):
+        for plant in range(spec.plants):
+            key = f"{g}|{c}|{st}|{v}|{la:g}|{plant}"
+            out.append({"row_key": key, "ggv": g, "controller": c, "steering": st,
+                        "velocity": v, "lookahead_scale": la, "plant": plant})
+    return out
+
+
+def _open_db(path: Path, spec: SweepSpec):
+    db = sqlite3.connect(path)
+    cols = ", ".join(f"{c} REAL" for c in LAP_COLUMNS)
+    db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+    db.execute(f"CREATE TABLE IF NOT EXISTS laps (row_key TEXT, lap INTEGER, track TEXT, "
+               f"ggv TEXT, controller TEXT, steering TEXT, velocity TEXT, "
+               f"lookahead_scale REAL, plant INTEGER, {cols}, crashed INTEGER, "
+               f"PRIMARY KEY (row_key, lap))")
+    db.execute("CREATE TABLE IF NOT EXISTS done (row_key TEXT PRIMARY KEY)")
+    fp = spec.fingerprint()
+    got = db.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
+    if got is None:
+        db.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fp,))
+        db.execute("INSERT INTO meta VALUES ('spec', ?)",
+                   (json.dumps(dataclasses.asdict(spec), default=str),))
+        db.commit()
+    elif got[0] != fp:
+        raise ValueError(f"{path} holds the results of another sweep configuration; use a new "
+                         "--out directory (or delete it) to run this one")
+    return db
+
+
+def _batched(cfg: StackConfig, n_ticks: int):
+    key = (cfg, n_ticks)
+    if key not in _RUNNERS:
+        def one(ref, p, k, s0):
+            final, _ = rollout(ref, p, cfg, k, n_ticks, s0)
+            m = lap_metrics(final, cfg)
+            return {**m, "crashed_any": final.crashed}
+        _RUNNERS[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None)))
+    return _RUNNERS[key]
+
+
+_RUNNERS: dict = {}
+
+
+def _shard(tree, n_dev):
+    if n_dev <= 1:
+        return tree
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(jax.devices()), ("batch",))
+    sh = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.tree_util.tree_map(lambda a: jax.device_put(a, sh), tree)
+
+
+def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool = False,
+              dtype=jnp.float32, _stop_after_chunks: int | None = None) -> list[dict]:
+    """Run (or resume) a sweep into ``out_dir``; returns :func:`summary`'s rows."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pid, pcount = 0, 1
+    if distributed:
+        jax.distributed.initialize()
+        pid, pcount = jax.process_index(), jax.process_count()
+    db_path = out / ("results.sqlite" if pcount == 1 else f"results.p{pid}.sqlite")
+    db = _open_db(db_path, spec)
+    done = {r[0] for r in db.execute("SELECT row_key FROM done")}
+    rows = rows_of(spec)
+    vp, vc = vehicle_preset(spec.preset)
+    cars = sample_plants(vp, jax.random.PRNGKey(spec.seed + 1), spec.plants,
+                         dict(spec.spreads) if spec.spreads else None)
+    msnn = None
+    if "msnn" in spec.steering:
+        from rrjax.train.msnn_fit import load_params
+
+        if spec.msnn is not None:
+            msnn = load_params(spec.msnn)
+        else:
+            from rrjax.train.msnn_data import default_msnn
+
+            msnn = default_msnn(out / "msnn", progress=progress)
+    n_dev = len(jax.devices()) if pcount == 1 else jax.local_device_count()
+    batch = int(math.ceil(spec.batch / n_dev) * n_dev)
+    chunks = []
+    for g in spec.ggv:
+        grp = [r for r in rows if r["ggv"] == g]
+        for i in range(0, len(grp), batch):
+            chunks.append((g, grp[i:i + batch]))
+    todo = [(i, g, ch) for i, (g, ch) in enumerate(chunks)
+            if i % pcount == pid and not all(r["row_key"] in done for r in ch)]
+    if progress:
+        print(f"sweep: {len(rows)} rollouts in {len(chunks)} chunks of <= {batch} "
+              f"({n_dev} device(s)); {len(chunks) - len(todo)} chunks already done",
+              file=sys.stderr, flush=True)
+    t_start = time.perf_counter()
+    for n_run, (ci, g, ch) in enumerate(todo):
+        if _stop_after_chunks is not None and n_run >= _stop_after_chunks:
+            raise KeyboardInterrupt("sweep interrupted (test hook)")
+        env = load_envelope(g)
+        ref64 = cached_reference(spec.track, env, g)
+        ref = ref64.astype(dtype)
+        one_of = lambda key: spec_key(spec, key)
+        cfg = StackConfig(controller=one_of("controller"), steering=one_of("steering"),
+                          velocity=one_of("velocity"), vehicle=vc, n_laps=spec.laps,
+                          msnn=msnn[1] if msnn is not None else StackConfig().msnn)
+        n_ticks = ticks_for(ref64, cfg)
+        params = []
+        for r in ch:
+            base = (LookaheadSchedule.cl_paper() if r["controller"] == "cl"
+                    else LookaheadSchedule.pp_paper())
+            la = base.replace(l_min=base.l_min * r["lookahead_scale"],
+                              l_max=base.l_max * r["lookahead_scale"])
+            car = jax.tree_util.tree_map(lambda a: a[r["plant"]], cars)
+            params.append(cast_floats(make_params(
+                car, env, la, msnn[0] if msnn is not None else None, cfg,
+                wheelbase=float(vp.wheelbase),
+                controller_id=_IDS["controller"][r["controller"]],
+                steering_id=_IDS["steering"][r["steering"]],
+                velocity_id=_IDS["velocity"][r["velocity"]]), dtype))
+        pad = batch - len(params)
+        params += [params[-1]] * pad
+        keys = [jax.random.fold_in(jax.random.PRNGKey(spec.seed), r["plant"]) for r in ch]
+        keys += [keys[-1]] * pad
+        P = _shard(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), n_dev)
+        K = _shard(jnp.stack(keys), n_dev)
+        t0 = time.perf_counter()
+        m = _batched(cfg, n_ticks)(ref, P, K, straight_start(ref64))
+        m = {k: np.asarray(v) for k, v in m.items()}
+        dt = time.perf_counter() - t0
+        with db:
+            for j, r in enumerate(ch):
+                for lap in range(spec.laps):
+                    vals = [None if (c == "lap_time_s" and not m["completed"][j, lap])
+                            else float(m[c][j, lap]) for c in LAP_COLUMNS]
+                    db.execute(
+                        "INSERT OR REPLACE INTO laps VALUES (?,?,?,?,?,?,?,?,?," +
+                        ",".join("?" * len(LAP_COLUMNS)) + ",?)",
+                        (r["row_key"], lap + 1, spec.track.upper(), r["ggv"], r["controller"],
+                         r["steering"], r["velocity"], r["lookahead_scale"], r["plant"], *vals,
+                         int(m["crashed"][j, lap])))
+                db.execute("INSERT OR REPLACE INTO done VALUES (?)", (r["row_key"],))
+        if progress:
+            frac = (n_run + 1) / len(todo)
+            bar = "#" * int(30 * frac)
+            steps = batch * n_ticks / max(dt, 1e-9)
+            print(f"  [{bar:<30}] chunk {n_run + 1}/{len(todo)} ({g}, {len(ch)} rows) "
+                  f"{dt:.1f} s, {steps:.3g} car-steps/s, elapsed "
+                  f"{time.perf_counter() - t_start:.0f} s", file=sys.stderr, flush=True)
+    db.close()
+    return summary(out)
+
+
+def spec_key(spec: SweepSpec, key: str) -> str:
+    vals = getattr(spec, key)
+    return vals[0] if len(vals) == 1 else "switch"
+
+
+def summary(out_dir) -> list[dict]:
+    """Per configuration (over plants and laps): mean lap time of completed laps, crash rate,
+    mean / max path deviation, RMS steering rate; written to ``summary.md`` and
+    ``summary.json``."""
+    out = Path(out_dir)
+    dbs = sorted(out.glob("results*.sqlite"))
+    rows: dict = {}
+    for p in dbs:
+        db = sqlite3.connect(p)
+        q = ("SELECT ggv, controller, steering, velocity, lookahead_scale, plant, lap, "
+             "lap_time_s, mean_dev_cm, max_dev_cm, rms_steer_rate, crashed FROM laps")
+        for g, c, st, v, la, plant, lap, lt, md, xd, sr, cr in db.execute(q):
+            k = (g, c, st, v, la)
+            d = rows.setdefault(k, {"lap_times": [], "mean_dev": [], "max_dev": [], "rate": [],
+                                    "crashed_plants": set(), "plants": set()})
+            d["plants"].add(plant)
+            if cr:
+                d["crashed_plants"].add(plant)
+            if lt is not None:
+                d["lap_times"].append(lt)
+                d["mean_dev"].append(md)
+                d["max_dev"].append(xd)
+                d["rate"].append(sr)
+        db.close()
+    table = []
+    for (g, c, st, v, la), d in sorted(rows.items()):
+        mean = lambda a: float(np.mean(a)) if a else None
+        table.append({"ggv": g, "controller": c, "steering": st, "velocity": v,
+                      "lookahead_scale": la, "plants": len(d["plants"]),
+                      "crash_rate": len(d["crashed_plants"]) / max(len(d["plants"]), 1),
+                      "lap_time_s": mean(d["lap_times"]), "mean_dev_cm": mean(d["mean_dev"]),
+                      "max_dev_cm": max(d["max_dev"]) if d["max_dev"] else None,
+                      "rms_steer_rate": mean(d["rate"])})
+    f = lambda x, fmt: "-" if x is None else format(x, fmt)
+    lines = ["| ggv | controller | steering | velocity | l_d scale | plants | crash rate | "
+             "lap time [s] | mean dev [cm] | max dev [cm] | RMS steer rate [rad/s] |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in table:
+        lines.append(f"| {r['ggv']} | {r['controller']} | {r['steering']} | {r['velocity']} | "
+                     f"{r['lookahead_scale']:g} | {r['plants']} | {r['crash_rate']:.2f} | "
+                     f"{f(r['lap_time_s'], '.3f')} | {f(r['mean_dev_cm'], '.2f')} | "
+                     f"{f(r['max_dev_cm'], '.2f')} | {f(r['rms_steer_rate'], '.3f')} |")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    (out / "summary.json").write_text(json.dumps(table, indent=2))
+    return table
