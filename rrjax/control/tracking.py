@@ -123,7 +123,7 @@ class CurvatureHorizon(NamedTuple):
 def pp_horizon(raceline, x, y, psi, target: TrackingTarget, s_grid) -> CurvatureHorizon:
     """PP arc (constant ``rho``) up to the look-ahead point, then the raceline's curvature."""
     rho, arc = pure_pursuit(x, y, psi, target)
-    beyond = raceline.evaluate(target.s + jnp.maximum(s_grid - arc, 0.0)).kappa
+    beyond = raceline.curvature(target.s + jnp.maximum(s_grid - arc, 0.0))
     return CurvatureHorizon(s_grid, jnp.where(s_grid < arc, rho, beyond), rho)
 
 
@@ -136,7 +136,7 @@ def cl_horizon(raceline, x, y, psi, rho, target: TrackingTarget, s_grid) -> Curv
     curve = clothoid_tracking(x, y, psi, rho, target)
     total = curve.total_length
     k_curve = curve.kappa(s_grid)
-    beyond = raceline.evaluate(target.s + jnp.maximum(s_grid - total, 0.0)).kappa
+    beyond = raceline.curvature(target.s + jnp.maximum(s_grid - total, 0.0))
     cl = jnp.where(s_grid < total, k_curve, beyond)
     pp = pp_horizon(raceline, x, y, psi, target, s_grid)
     return CurvatureHorizon(s_grid, jnp.where(curve.ok, cl, pp.kappa),

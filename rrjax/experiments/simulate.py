@@ -14,7 +14,7 @@ from rrjax.control import LookaheadSchedule
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.stack.envelopes import load_envelope
 from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
-from rrjax.stack.loop import cast_floats, straight_start
+from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
 from rrjax.stack.reference import cached_reference
 
 LAP_KEYS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
@@ -57,6 +57,7 @@ def stack_setup(track: str, controller: str, steering: str, velocity: str, ggv: 
     ref = cached_reference(track, env, ggv).astype(dtype)
     vp, vc = vehicle_preset(preset)
     msnn_cfg = msnn[1] if msnn is not None else StackConfig().msnn
+    cfg_kw.setdefault("fbga_newton_steps", newton_steps_for(env))
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
                       n_laps=laps, log_every=log_every, msnn=msnn_cfg, **cfg_kw)
     la = LookaheadSchedule.cl_paper() if controller == "cl" else LookaheadSchedule.pp_paper()

@@ -36,6 +36,25 @@ def _interp(v, grid, values):
     return jnp.interp(v, grid, values)
 
 
+def _shape_of(p_acc: float, p_brk: float) -> tuple:
+    """The static shape tags of the two halves: "ellipse" (p = 2), "box" (p = inf) or
+    "general" (any exponent, traced)."""
+    tag = lambda p: "ellipse" if p == 2.0 else ("box" if np.isinf(p) else "general")
+    return tag(float(p_acc)), tag(float(p_brk))
+
+
+def _shape_static(r, p, tag: str):
+    """:func:`_shape` specialised on a static tag: the ellipse and the box need no pow (which,
+    with a batched exponent, XLA cannot constant-fold away)."""
+    if tag == "box":
+        return jnp.ones_like(r)
+    if tag == "ellipse":
+        base = 1.0 - r * r
+        ok = base > 0
+        return jnp.where(ok, jnp.sqrt(jnp.where(ok, base, 1.0)), 0.0)
+    return _shape(r, p)
+
+
 def _shape(r, p):
     """``(1 - r^p)^(1/p)`` for r in [0, 1], NaN-free in value and gradient (p = inf: box).
 
@@ -80,6 +99,10 @@ class GGV:
     ax_scale: jnp.ndarray
     ay_scale: jnp.ndarray
     v_max: jnp.ndarray
+    # static: which halves are exact ellipses / boxes (set by the constructors from p_acc and
+    # p_brk; an envelope whose exponents are to be traced or tuned must be "general", see
+    # :meth:`with_exponents`; replacing p_acc / p_brk by hand keeps the old tag)
+    shape: tuple = struct.field(pytree_node=False, default=("general", "general"))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -90,11 +113,18 @@ class GGV:
         ax_max, ax_min, ay_max = (np.broadcast_to(a, (k,)).copy() for a in (ax_max, ax_min, ay_max))
         _validate(v_grid, ax_max, ax_min, ay_max, float(p_acc), float(p_brk), float(v_max))
         return cls(
+            shape=_shape_of(p_acc, p_brk),
             v_grid=jnp.asarray(v_grid), ax_max=jnp.asarray(ax_max), ax_min=jnp.asarray(ax_min),
             ay_max=jnp.asarray(ay_max), p_acc=jnp.asarray(float(p_acc)),
             p_brk=jnp.asarray(float(p_brk)), grip=jnp.asarray(1.0), ax_scale=jnp.asarray(1.0),
             ay_scale=jnp.asarray(1.0), v_max=jnp.asarray(float(v_max)),
         )
+
+    def with_exponents(self, p_acc=None, p_brk=None) -> "GGV":
+        """New shape exponents (traced allowed); the shape tags become "general"."""
+        pick = lambda new, old: old if new is None else jnp.asarray(new, dtype=old.dtype)
+        return self.replace(p_acc=pick(p_acc, self.p_acc), p_brk=pick(p_brk, self.p_brk),
+                            shape=("general", "general"))
 
     @classmethod
     def ellipse(cls, ax_max: float, ax_min: float, ay_max: float, v_max: float = V_TOP) -> "GGV":
@@ -196,13 +226,13 @@ class GGV:
         """``gg_Upper(ay, v)``: the largest ``ax`` at ``(ay, v)`` [m/s^2]."""
         lim = self.ay_limit(v)
         r = jnp.clip(jnp.abs(ay) / jnp.where(lim > 0, lim, 1.0), 0.0, 1.0)
-        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_max) * _shape(r, self.p_acc)
+        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_max) * _shape_static(r, self.p_acc, self.shape[0])
 
     def ax_lower(self, ay, v):
         """``gg_Lower(ay, v)``: the most negative ``ax`` at ``(ay, v)`` [m/s^2]."""
         lim = self.ay_limit(v)
         r = jnp.clip(jnp.abs(ay) / jnp.where(lim > 0, lim, 1.0), 0.0, 1.0)
-        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_min) * _shape(r, self.p_brk)
+        return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_min) * _shape_static(r, self.p_brk, self.shape[1])
 
     def contains(self, ax, ay, v, rtol: float = 0.0):
         """Whether ``(ax, ay)`` lies inside the envelope at speed ``v`` (with relative slack)."""

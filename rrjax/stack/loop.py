@@ -61,7 +61,8 @@ class StackConfig:
     horizon_m: float = 8.0
     horizon_nodes: int = 41
     replan_every: int = 1
-    fbga_newton_steps: int | None = None
+    fbga_newton_steps: int | None = None   # None: 8; 0 is exact for constant ellipses/boxes
+                                           # (see :func:`newton_steps_for`)
     msnn: MSNNConfig = MSNNConfig()
     vehicle: VehicleConfig = VehicleConfig()
     n_laps: int = 3
@@ -99,6 +100,13 @@ class StackParams:
     controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
     steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
     velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
+
+
+def newton_steps_for(ggv: GGV) -> int:
+    """FBGA refinement steps the envelope needs: 0 where the closed form is exact (a
+    speed-independent ellipse or box, at any scale), else 8. Decide it on the concrete
+    envelope, outside the traced loop."""
+    return _auto_newton_steps(ggv, None)
 
 
 def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule | None = None,
@@ -179,6 +187,29 @@ def _select(flag, a, b):
     return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
 
 
+def _on_grid(x, h, fp):
+    """Linear interpolation of node values ``fp (N,)`` at spacing ``h``, clamped at the ends.
+
+    Written as hat-function weights (``max(0, 1 - |x/h - i|)``) contracted with ``fp``: no
+    gathers, which under ``vmap`` on a CPU cost far more than the N multiply-adds.
+    """
+    n = fp.shape[-1]
+    u = jnp.clip(x / h, 0.0, n - 1.0)
+    hat = jnp.maximum(0.0, 1.0 - jnp.abs(u[..., None] - jnp.arange(n, dtype=fp.dtype)))
+    return jnp.sum(hat * fp, axis=-1)
+
+
+def _s_at_time(tq, t, s):
+    """Arc length reached at times ``tq`` along a plan with increasing node times ``t``:
+    ``s(t) = s_0 + sum_i clip((t - t_i) / (t_{i+1} - t_i), 0, 1) (s_{i+1} - s_i)`` (clamped
+    at the ends; gather-free, like :func:`_on_grid`)."""
+    dt = t[1:] - t[:-1]
+    ok = dt > 0
+    frac = jnp.where(ok, (tq[..., None] - t[:-1]) / jnp.where(ok, dt, 1.0),
+                     (tq[..., None] >= t[1:]).astype(t.dtype))
+    return s[0] + jnp.sum(jnp.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
+
+
 def _times(s, v):
     """Arrival times along nodes at speeds ``v`` (trapezoid, guarded at standstill)."""
     ds = jnp.diff(s)
@@ -210,7 +241,7 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor) -> 
         ax_r = p.speed_scale ** 2 * ref.accel(s_est + s_grid)
         plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
     if cfg.velocity in ("fbga", "switch"):
-        steps = _auto_newton_steps(p.ggv, cfg.fbga_newton_steps)
+        steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
         prof = _solve(s_grid, hor.kappa, jnp.maximum(est.v, 0.0), p.ggv.v_max, p.ggv,
                       "exact", steps)
         ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
@@ -228,10 +259,11 @@ def _windows(plan: Plan, cfg: StackConfig, t0):
     """MS-NN windows at ``t0 + j Ts`` along the plan, and the speed command time."""
     w = cfg.msnn.w
     tj = t0 + cfg.msnn.ts * jnp.arange(w + 1, dtype=plan.s.dtype)
-    sj = jnp.interp(tj, plan.t, plan.s)
-    rho = jnp.interp(sj, plan.s, plan.kappa)
-    v = jnp.interp(sj, plan.s, plan.v)
-    ax = jnp.interp(sj, plan.s, plan.ax)
+    h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+    sj = _s_at_time(tj, plan.t, plan.s)
+    rho = _on_grid(sj, h, plan.kappa)
+    v = _on_grid(sj, h, plan.v)
+    ax = _on_grid(sj, h, plan.ax)
     return rho, v, rho * v * v, ax
 
 
@@ -302,8 +334,13 @@ class TickLog(NamedTuple):
     est_ay: jax.Array
 
 
-def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
-    """One 150 Hz stack step. Returns ``(new state, TickLog)``."""
+def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
+         replan: bool = True):
+    """One 150 Hz stack step. Returns ``(new state, TickLog)``.
+
+    ``replan`` (static): plan the velocity afresh (always, for the raceline velocity); False
+    holds the last plan and reads it ``age * dt`` seconds on (the car has moved along it).
+    """
     dtype = ref.line.s.dtype
     dt = cfg.dt
     key, k_obs = jax.random.split(st.key)
@@ -314,21 +351,19 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
     hor = _horizon(ref, p, cfg, est, fe.s, s_grid)
 
     # velocity plan (re-planned every k ticks; held and advanced in between)
-    fresh = _plan(ref, p, cfg, est, fe.s, hor)
-    if cfg.replan_every > 1 and cfg.velocity != "raceline":
-        replan = st.plan_age >= cfg.replan_every - 1
-        replan = replan | (st.plan_age > 10 ** 5)
-        plan = _select(replan, fresh, st.plan)
-        age = jnp.where(replan, 0, st.plan_age + 1)
-        t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
+    if replan or cfg.velocity == "raceline":
+        plan = _plan(ref, p, cfg, est, fe.s, hor)
+        age, t0 = jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
     else:
-        plan, age, t0 = fresh, jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
+        plan, age = st.plan, st.plan_age + 1
+        t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
 
     rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
     if cfg.steering in ("kinematic", "switch"):
         # delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
         # (for CL, rho(0) is the car's own measured curvature: no feedback at s = 0)
-        rho_k = jnp.interp(v_est * p.steer_preview, hor.s, hor.kappa)
+        h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+        rho_k = _on_grid(v_est * p.steer_preview, h, hor.kappa)
         d_kin = jnp.arctan(rho_k * p.wheelbase)
     if cfg.steering in ("msnn", "switch"):
         rho_m = rho_w.at[0].set(hor.rho0)
@@ -340,7 +375,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
     else:
         steer = jnp.where(p.steering_id == 1, d_nn, d_kin)
     t_cmd = t0 + p.speed_preview
-    v_cmd = jnp.interp(jnp.interp(t_cmd, plan.t, plan.s), plan.s, plan.v)
+    v_cmd = _on_grid(_s_at_time(t_cmd, plan.t, plan.s),
+                     cfg.horizon_m / (cfg.horizon_nodes - 1), plan.v)
 
     new_plant = plant.step(p.vehicle, st.plant, plant.Command(steer, v_cmd), None, cfg.vehicle)
     q = new_plant.q
@@ -369,18 +405,18 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
     L = st.laps
     w = run.astype(dtype)
     ax_t, ay_t = new_plant.imu[0], new_plant.imu[1]
+    # one-hot lap bins (cheaper than scatters under vmap)
+    bins = jnp.arange(nl + 1)
+    hot = (bins == idx).astype(dtype) * w
+    add = lambda acc, x: acc + hot * x
+    mx = lambda acc, x: jnp.maximum(acc, hot * x)
     laps = LapStats(
-        ticks=L.ticks.at[idx].add(w),
-        sum_dev=L.sum_dev.at[idx].add(w * jnp.abs(ft.n)),
-        max_dev=L.max_dev.at[idx].max(w * jnp.abs(ft.n)),
-        sum_rate2=L.sum_rate2.at[idx].add(w * rate * rate),
-        max_v=L.max_v.at[idx].max(w * v_true),
-        max_ax=L.max_ax.at[idx].max(w * jnp.abs(ax_t)),
-        max_ay=L.max_ay.at[idx].max(w * jnp.abs(ay_t)),
-        sum_verr=L.sum_verr.at[idx].add(w * verr),
-        sum_verr2=L.sum_verr2.at[idx].add(w * verr * verr),
-        max_verr=L.max_verr.at[idx].max(w * jnp.abs(verr)),
-        t_cross=L.t_cross.at[jnp.clip(lap_new, 0, nl).astype(jnp.int32)].add(t_cross),
+        ticks=add(L.ticks, 1.0), sum_dev=add(L.sum_dev, jnp.abs(ft.n)),
+        max_dev=mx(L.max_dev, jnp.abs(ft.n)), sum_rate2=add(L.sum_rate2, rate * rate),
+        max_v=mx(L.max_v, v_true), max_ax=mx(L.max_ax, jnp.abs(ax_t)),
+        max_ay=mx(L.max_ay, jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
+        sum_verr2=add(L.sum_verr2, verr * verr), max_verr=mx(L.max_verr, jnp.abs(verr)),
+        t_cross=L.t_cross + (bins == jnp.clip(lap_new, 0, nl).astype(jnp.int32)) * t_cross,
     )
     # a crashed car is frozen where it left the track
     keep = st.crashed
@@ -397,30 +433,35 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState):
 
 def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int, s0=0.0,
             v0=None, n0=0.0, checkpoint: bool = False):
-    """``n_ticks`` stack ticks from :func:`init_state`. Returns ``(final LoopState, logs)``;
-    ``logs`` is a :class:`TickLog` every ``cfg.log_every`` ticks (``None`` when 0).
-    ``checkpoint``: rematerialise each tick in the backward pass (long horizons)."""
+    """Stack ticks from :func:`init_state`. Returns ``(final LoopState, logs)``; ``logs`` is a
+    :class:`TickLog` every ``cfg.log_every`` ticks (``None`` when 0).
+
+    The scan runs over re-planning periods of ``k = cfg.replan_every`` ticks (FBGA once, then
+    ``k - 1`` ticks on the held plan: a static structure, so under ``vmap`` the skipped
+    re-plans really cost nothing); ``n_ticks`` is rounded up to a multiple of ``k``.
+    ``checkpoint``: rematerialise each period in the backward pass (long horizons).
+    """
     st = init_state(ref, p, cfg, key, s0, v0, n0)
-    body = lambda s, _: tick(ref, p, cfg, s)
+    k = cfg.replan_every if cfg.velocity != "raceline" else 1
+    n_periods = -(-n_ticks // k)
+    keep_log = cfg.log_every > 0
+
+    def period(s, _):
+        logs = []
+        for j in range(k):
+            s, lg = tick(ref, p, cfg, s, replan=(j == 0))
+            logs.append(lg)
+        if not keep_log:
+            return s, None
+        return s, jax.tree_util.tree_map(lambda *a: jnp.stack(a), *logs)
+
     if checkpoint:
-        body = jax.checkpoint(body)
-    if cfg.log_every <= 0:
-        def no_log(s, x):
-            s2, _ = body(s, x)
-            return s2, None
-        final, _ = jax.lax.scan(no_log, st, None, length=n_ticks)
+        period = jax.checkpoint(period)
+    final, logs = jax.lax.scan(period, st, None, length=n_periods)
+    if not keep_log:
         return final, None
-    k = cfg.log_every
-    n_outer = n_ticks // k
-
-    def outer(s, _):
-        s, logs = jax.lax.scan(body, s, None, length=k)
-        return s, jax.tree_util.tree_map(lambda a: a[-1], logs)
-
-    final, logs = jax.lax.scan(outer, st, None, length=n_outer)
-    rest = n_ticks - n_outer * k
-    if rest:
-        final, _ = jax.lax.scan(body, final, None, length=rest)
+    logs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[cfg.log_every - 1::
+                                                                          cfg.log_every], logs)
     return final, logs
 
 

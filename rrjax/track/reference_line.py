@@ -189,6 +189,13 @@ class Track:
         kappa = (dx * ddy - dy * ddx) / (speed2 * jnp.sqrt(speed2))
         return LinePoint(x, y, jnp.arctan2(dy, dx), kappa)
 
+    def curvature(self, s):
+        """Curvature at ``s`` linear between the knots' exact values (periodic) [1/m]: the
+        cheap read for long horizons; within O(ds^2) of :meth:`evaluate`'s."""
+        i, u = self._piece(s)
+        a = u / self.ds
+        return (1 - a) * self.kappa[i] + a * self.kappa[jnp.mod(i + 1, self.n_knots)]
+
     def bounds_width(self, s):
         """``(w_left(s), w_right(s))`` [m], linear between knots, periodic."""
         i, u = self._piece(s)

@@ -49,7 +49,7 @@ from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import sample_plants
 from rrjax.stack.envelopes import load_envelope
 from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
-from rrjax.stack.loop import cast_floats, straight_start
+from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
 from rrjax.stack.reference import cached_reference
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
@@ -252,6 +252,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         ref = ref64.astype(dtype)
         one_of = lambda key: spec_key(spec, key)
         cfg = StackConfig(controller=one_of("controller"), steering=one_of("steering"),
+                          fbga_newton_steps=newton_steps_for(env),
                           velocity=one_of("velocity"), vehicle=vc, n_laps=spec.laps,
                           msnn=msnn[1] if msnn is not None else StackConfig().msnn)
         n_ticks = ticks_for(ref64, cfg)
