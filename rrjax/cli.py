@@ -10,6 +10,7 @@
     rrjax simulate --track A --controller pp --steering kinematic --velocity raceline
                    --ggv cautious --laps 3 --out DIR   one closed-loop run, per-lap metrics
     rrjax sweep CONFIG.yaml --out DIR      a batched ablation grid into SQLite (resumable)
+    rrjax reproduce [--quick] --out DIR    the paper's experiments end to end -> report.md
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -248,6 +249,15 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    from rrjax.experiments.reproduce import reproduce
+
+    reproduce(args.out, quick=args.quick, progress=not args.quiet)
+    print((Path(args.out) / "report.md").read_text())
+    print(f"wrote {args.out}/report.md, results.json, figures/")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -303,6 +313,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--quiet", action="store_true")
     sim.add_argument("--out", required=True, help="output directory")
     sim.set_defaults(func=_cmd_simulate)
+
+    rp = sub.add_parser("reproduce", help="the paper's experimental section on the virtual "
+                        "car: envelopes, MS-NN, Tables II-IV, compute times -> report.md")
+    rp.add_argument("--out", default="reproduce", help="output directory (default: reproduce)")
+    rp.add_argument("--quick", action="store_true",
+                    help="shorter training and coarser searches (< 10 min on 2 cores)")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=_cmd_reproduce)
 
     sw = sub.add_parser("sweep", help="a batched grid of stack choices x envelopes x "
                         "look-aheads x plants (SQLite, resumable)")

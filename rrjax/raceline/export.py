@@ -11,7 +11,7 @@ import numpy as np
 from rrjax.track.io import RacelineData, write_raceline_csv
 
 
-def raceline_from_ocp(track, result, ggv, ds: float = 0.05):
+def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None):
     """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
     from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
     from rrjax.fbga_jax import fbga_cyclic
@@ -24,7 +24,7 @@ def raceline_from_ocp(track, result, ggv, ds: float = 0.05):
     wl = np.asarray(track.w_left, dtype=float) - result.n
     wr = np.asarray(track.w_right, dtype=float) + result.n
     line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
-                             name=f"{track.name} raceline")
+                             n_knots=n_knots, name=f"{track.name} raceline")
     s = np.append(np.asarray(line.s, dtype=float), float(line.length))
     k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
     prof = fbga_cyclic(s, k, ggv, solver="exact")

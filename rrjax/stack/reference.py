@@ -65,19 +65,20 @@ SAFETY_MARGIN = 0.10  # [m] kept between the car's side and the bounds by the ra
 
 
 def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = SAFETY_MARGIN,
-                    **ocp_kw) -> Reference:
+                    n_knots: int | None = None, **ocp_kw) -> Reference:
     """Minimum-time raceline of ``ggv`` on ``track`` (CasADi OCP), resampled every ``ds`` m and
     re-planned with FBGA on that exact line (float64; cast with :meth:`Reference.astype`).
 
     ``safety_margin``: the raceline keeps the car's side this far from the bounds, room for
     the path deviations of the closed loop (the paper reports up to ~9 cm; its own margin is
-    not stated).
+    not stated). ``n_knots``: resample the line to exactly that many knots (racelines of
+    equal knot counts stack into one batch, e.g. an envelope search).
     """
     from rrjax.raceline import solve_min_time
     from rrjax.raceline.export import raceline_from_ocp
 
     result = solve_min_time(track, ggv, safety_margin=safety_margin, **ocp_kw)
-    line, prof, data = raceline_from_ocp(track, result, ggv, ds=ds)
+    line, prof, data = raceline_from_ocp(track, result, ggv, ds=ds, n_knots=n_knots)
     return Reference(line, jnp.asarray(data.v), jnp.asarray(data.ax),
                      jnp.asarray(float(prof.lap_time)))
 
@@ -85,11 +86,30 @@ def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = 
 _CACHE: dict = {}
 
 
-def cached_reference(track_name: str, ggv, key: str) -> Reference:
-    """:func:`solve_reference` for a built-in track, memoised per ``(track, key)``."""
+def cached_reference(track_name: str, ggv, key: str, n_knots: int | None = None) -> Reference:
+    """:func:`solve_reference` for a built-in track, memoised per ``(track, key, n_knots)``."""
     from rrjax.track import builtin
 
-    k = (track_name.upper(), key)
+    k = (track_name.upper(), key, n_knots)
     if k not in _CACHE:
-        _CACHE[k] = solve_reference(builtin(track_name), ggv)
+        _CACHE[k] = solve_reference(builtin(track_name), ggv, n_knots=n_knots)
     return _CACHE[k]
+
+
+def stack_references(refs) -> Reference:
+    """Stack references of equal knot counts on a leading batch axis.
+
+    The lines' coarse projection grids differ in shape, so the stack carries the first
+    line's grid for all: the closed loop projects locally (:meth:`Track.project_near`), but
+    the global :meth:`Track.project` of a stacked line other than the first is not valid.
+    """
+    refs = list(refs)
+    n = {int(r.line.n_knots) for r in refs}
+    if len(n) != 1:
+        raise ValueError(f"stack_references: knot counts differ {sorted(n)}; solve them with "
+                         "the same n_knots")
+    g = refs[0].line
+    same = [r.replace(line=r.line.replace(grid_origin=g.grid_origin, grid_cell=g.grid_cell,
+                                          grid_knot=g.grid_knot, window=g.window,
+                                          name=g.name)) for r in refs]
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *same)

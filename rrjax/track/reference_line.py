@@ -86,6 +86,7 @@ class Track:
         *,
         smoothing_rms: float = 0.0,
         ds: float = 0.05,
+        n_knots: int | None = None,
         name: str = "",
     ) -> "Track":
         """Fit a track to ordered closed centreline points.
@@ -95,6 +96,8 @@ class Track:
           w_left, w_right: (M,) distances to the bounds [m], or scalars.
           smoothing_rms: allowed RMS deviation of the line from the points [m].
           ds: knot spacing of the fitted line [m].
+          n_knots: the number of knots instead (overrides ``ds``: lines of equal knot counts
+            stack into one batch).
         """
         points = np.asarray(points, dtype=float)
         m = len(points)
@@ -105,7 +108,7 @@ class Track:
                 raise ValueError(f"{label} must be finite and > 0 m everywhere")
         # Keep the widths of the points that survive de-duplication inside fit_periodic.
         keep = closed_line_mask(points) if points.ndim == 2 and points.shape[-1] == 2 else None
-        spline = fit_periodic(points, smoothing_rms=smoothing_rms, ds=ds)
+        spline = fit_periodic(points, smoothing_rms=smoothing_rms, ds=ds, n_knots=n_knots)
         return cls.from_spline(
             spline, spline.s_input, w_left[keep], w_right[keep], name=name
         )

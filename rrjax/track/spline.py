@@ -87,6 +87,7 @@ def fit_periodic(
     points: np.ndarray,
     smoothing_rms: float = 0.0,
     ds: float = 0.05,
+    n_knots: int | None = None,
 ) -> PeriodicSpline:
     """Fit a closed, arc-length-parametrised C2 cubic spline to ordered points.
 
@@ -94,6 +95,7 @@ def fit_periodic(
       points: (M, 2) ordered points [m] of a closed line (a repeated closing point is allowed).
       smoothing_rms: RMS distance [m] allowed between the points and the line; 0 interpolates.
       ds: target knot spacing of the exported spline [m]; the actual spacing is ``L / N``.
+      n_knots: the number of knots ``N`` instead (overrides ``ds``; equal shapes batch).
 
     Returns:
       The fitted :class:`PeriodicSpline`.
@@ -131,7 +133,7 @@ def fit_periodic(
     arc = np.concatenate([[0.0], np.cumsum((speed * gw[None, :]).sum(axis=1) * half)])
     length = float(arc[-1])
 
-    n_knots = max(int(np.ceil(length / ds)), 8)
+    n_knots = max(int(np.ceil(length / ds)), 8) if n_knots is None else int(n_knots)
     s_knots = np.arange(n_knots) * (length / n_knots)
     # Invert s(u) by monotone interpolation on the fine grid, then one Newton polish.
     u_knots = np.interp(s_knots, arc, u_edges)

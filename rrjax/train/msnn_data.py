@@ -23,10 +23,12 @@ from rrjax.stack.reference import cached_reference
 
 
 def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
-                 preset: str = "paper", seed: int = 7, warmup: float = 1.0) -> DriveLog:
+                 preset: str = "paper", seed: int = 7, warmup: float = 1.0,
+                 envelope=None) -> DriveLog:
     """A closed-loop log of PP + kinematic steering on the ``ggv`` raceline of ``track``
-    (``duration`` seconds after a ``warmup`` that is dropped)."""
-    env = load_envelope(ggv)
+    (``duration`` seconds after a ``warmup`` that is dropped). ``envelope``: a
+    :class:`~rrjax.fbga_jax.GGV` to use instead of the named one (``ggv`` then names it)."""
+    env = load_envelope(ggv) if envelope is None else envelope
     ref64 = cached_reference(track, env, ggv)
     ref = ref64.astype(jnp.float32)
     vp, vc = vehicle_preset(preset)
@@ -54,7 +56,7 @@ def paper_split(log: DriveLog, train_s: float = 18.0):
 
 
 def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n: int = 1,
-                 w: int = 9, recipe=None):
+                 w: int = 9, recipe=None, log: DriveLog | None = None):
     """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
     the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
     given) and reuses a fit found there. Returns ``(params, config)``."""
@@ -64,7 +66,7 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
     if out_dir is not None and (Path(out_dir) / "params.json").exists():
         return load_params(Path(out_dir))
     vp, _ = vehicle_preset("paper")
-    log = collect_logs()
+    log = collect_logs() if log is None else log
     trn, val = paper_split(log)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

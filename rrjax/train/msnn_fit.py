@@ -184,21 +184,29 @@ def _chunk_fn(config, fit, n_train, has_val, length):
     return _CHUNKS[key]
 
 
-def least_squares_start(config: MSNNConfig, params: MSNNParams, win: Windows, iters: int = 8,
-                        ridge: float = 1e-5) -> MSNNParams:
-    """Damped Gauss-Newton (Levenberg-Marquardt) on the MSE, exact for this bilinear model.
+def least_squares_start(config: MSNNConfig, params: MSNNParams, win: Windows, iters: int = 30,
+                        prior: float = 1e-5) -> MSNNParams:
+    """Damped Gauss-Newton (Levenberg-Marquardt) on the MSE, exact for this bilinear model,
+    with a weak Gaussian prior toward the starting parameters.
 
     The prediction is linear in the taps for a fixed handling diagram and linear in the
     handling diagram for fixed taps, so its Jacobian is ``[X_taps, X_hd]`` from
-    :func:`~rrjax.msnn.features`; each step solves the damped normal equations in float64
-    (columns scaled to unit RMS; ``ridge`` keeps the smooth, collinear windows of real logs
-    well posed). ``iters`` steps; a step that does not lower the MSE raises the damping.
+    :func:`~rrjax.msnn.features`. Minimised (float64):
+
+        mean(e^2) + prior * sum_i (s_i (theta_i - theta0_i))^2
+
+    with ``s_i`` the RMS of Jacobian column ``i`` at the start (the penalty is in units of the
+    prediction). Closed-loop logs are smooth, so their windows are nearly collinear and the
+    plain least-squares taps oscillate (a fit that extrapolates badly to other speeds and
+    racelines); the prior keeps the taps near the neutral averaging filter in the directions
+    the data do not determine, and costs nothing where they do.
     """
     y = np.asarray(win.target, np.float64)
     x = [jnp.asarray(a, params.taps.dtype) for a in win[:4]]
     feats = _features_jit
     hd = np.asarray(params.hd, np.float64)
     taps = np.asarray(params.taps, np.float64).reshape(-1)
+    theta0 = np.concatenate([taps, hd])
     dt = params.taps.dtype
     mk = lambda h, t: MSNNParams(jnp.asarray(h, dt), jnp.asarray(t.reshape(config.n, -1), dt),
                                  params.centres)
@@ -208,23 +216,25 @@ def least_squares_start(config: MSNNConfig, params: MSNNParams, win: Windows, it
         return xt @ t - y, xt, xh
 
     r, xt, xh = residual(hd, taps)
-    mse, lam = float(np.mean(r * r)), 1e-3
+    s = np.sqrt(np.mean(np.concatenate([xt, xh], axis=1) ** 2, axis=0)) + 1e-12
+    obj = lambda r, th: float(np.mean(r * r) + prior * np.sum((s * (th - theta0)) ** 2))
+    cur, lam = obj(r, theta0), 1e-3
     for _ in range(iters):
         if lam > 1e8:                                   # no step helps: converged
             break
-        j = np.concatenate([xt, xh], axis=1)
-        s = np.sqrt(np.mean(j * j, axis=0)) + 1e-12
-        jn = j / s
+        th = np.concatenate([taps, hd])
+        jn = np.concatenate([xt, xh], axis=1) / s
         a = jn.T @ jn / y.size
-        g = jn.T @ r / y.size
+        g = jn.T @ r / y.size + prior * s * (th - theta0)
+        eye = np.eye(a.shape[0])
         for _ in range(8):
-            step = -np.linalg.solve(a + (lam + ridge) * np.eye(a.shape[0]) * np.trace(a) /
-                                    a.shape[0], g) / s
+            step = -np.linalg.solve(a + prior * eye + lam * eye * np.trace(a) / a.shape[0],
+                                    g) / s
             t2, h2 = taps + step[: taps.size], hd + step[taps.size:]
             r2, xt2, xh2 = residual(h2, t2)
-            mse2 = float(np.mean(r2 * r2))
-            if mse2 < mse:
-                taps, hd, r, xt, xh, mse, lam = t2, h2, r2, xt2, xh2, mse2, lam * 0.3
+            new = obj(r2, np.concatenate([t2, h2]))
+            if new < cur:
+                taps, hd, r, xt, xh, cur, lam = t2, h2, r2, xt2, xh2, new, lam * 0.3
                 break
             lam *= 10.0
     return mk(hd, taps)

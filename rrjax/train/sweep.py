@@ -48,7 +48,8 @@ from rrjax.control import LookaheadSchedule
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import sample_plants
 from rrjax.stack.envelopes import load_envelope
-from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
+from rrjax.stack import StackConfig, make_params, ticks_for
+from rrjax.stack.batch import batched_runner
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
 from rrjax.stack.reference import cached_reference
 
@@ -180,20 +181,6 @@ def _open_db(path: Path, spec: SweepSpec):
     return db
 
 
-def _batched(cfg: StackConfig, n_ticks: int):
-    key = (cfg, n_ticks)
-    if key not in _RUNNERS:
-        def one(ref, p, k, s0):
-            final, _ = rollout(ref, p, cfg, k, n_ticks, s0)
-            m = lap_metrics(final, cfg)
-            return {**m, "crashed_any": final.crashed}
-        _RUNNERS[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, None)))
-    return _RUNNERS[key]
-
-
-_RUNNERS: dict = {}
-
-
 def _shard(tree, n_dev):
     if n_dev <= 1:
         return tree
@@ -276,7 +263,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         P = _shard(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), n_dev)
         K = _shard(jnp.stack(keys), n_dev)
         t0 = time.perf_counter()
-        m = _batched(cfg, n_ticks)(ref, P, K, straight_start(ref64))
+        m, _ = batched_runner(cfg, n_ticks)(ref, P, K, straight_start(ref64))
         m = {k: np.asarray(v) for k, v in m.items()}
         dt = time.perf_counter() - t0
         with db:

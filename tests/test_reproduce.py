@@ -1,0 +1,51 @@
+"""`rrjax reproduce --quick`: the whole pipeline end to end, the results file's contract, and
+resuming a finished run without recomputing."""
+
+import json
+import time
+
+import numpy as np
+
+from rrjax import cli
+
+
+def _numbers(obj):
+    if isinstance(obj, dict):
+        for v in obj.values():
+            yield from _numbers(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _numbers(v)
+    elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        yield obj
+
+
+def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
+    res = json.loads((out / "results.json").read_text())
+    for key in ("table2", "aic_grid", "table3", "table4", "compute_times"):
+        assert key in res and list(_numbers(res[key])), key
+        assert all(np.isfinite(x) for x in _numbers(res[key])), key
+    t2 = res["table2"]
+    for kind in ("extended", "baseline"):
+        for part in ("train", "val"):
+            assert 0 < t2[kind][part]["rmse"] < 0.1 and t2[kind][part]["fvu"] >= 0
+    assert len(res["aic_grid"]) == 6 and {r["rank"] for r in res["aic_grid"]} == set(range(1, 7))
+    assert set(res["table3"]) == {"CL", "PP", "CL + MS-NN", "PP + MS-NN"}
+    assert not res["table3"]["PP"]["crashed"]                      # the cautious baseline
+    assert len(res["table4"]) == 8
+    assert {"PP", "CL", "FBGA (PP)", "FBGA (CL)", "MS-NN"} <= set(res["compute_times"]["modules"])
+    env = res["envelopes"]
+    assert env["nominal"]["ay_max"] > 3.0                          # above the cautious one
+    report = (out / "report.md").read_text()
+    for title in ("Table II", "AIC grid", "Table III", "Table IV", "Compute times", "Findings"):
+        assert title in report
+    for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",
+                "compute_times", "envelope_search"):
+        assert (out / "figures" / f"{fig}.png").exists(), fig
+    # a rerun finds every stage done and only rewrites the report
+    t = time.perf_counter()
+    assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
+    assert time.perf_counter() - t < 30
+    assert json.loads((out / "results.json").read_text())["table4"] == res["table4"]
