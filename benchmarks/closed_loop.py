@@ -41,15 +41,16 @@ from rrjax.dynamics.randomize import sample_plants  # noqa: E402
 from rrjax.stack import StackConfig, make_params, rollout, ticks_for  # noqa: E402
 from rrjax.stack.envelopes import load_envelope  # noqa: E402
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start  # noqa: E402
-from rrjax.stack.reference import Reference, cached_reference  # noqa: E402
+from rrjax.stack.reference import cached_reference, load_reference, save_reference  # noqa: E402
 
 env = load_envelope("nominal")
+STORED = ROOT / "benchmarks" / "data" / "ref_B_nominal.npz"
 try:
     ref64 = cached_reference("B", env, "nominal")
-except Exception as e:           # no CasADi (e.g. the GPU machine): a stored reference
-    import pickle
-    with open(ROOT / "benchmarks" / ".ref_B_nominal.pkl", "rb") as f:
-        ref64 = pickle.load(f)
+    STORED.parent.mkdir(exist_ok=True)
+    save_reference(ref64, STORED)
+except ImportError:              # no CasADi (the GPU machine): the reference stored here
+    ref64 = load_reference(STORED)
 ref = ref64.astype(jnp.float32)     # ... the closed loop runs in float32
 s0 = straight_start(ref64)
 vp, vc = preset("paper")

@@ -54,10 +54,10 @@ IDS = {"pp": 0, "cl": 1, "raceline": 0, "fbga": 1, "kinematic": 0, "msnn": 1}
 @dataclasses.dataclass(frozen=True)
 class Settings:
     quick: bool = False
-    nominal_scales: tuple = tuple(np.round(np.arange(1.0, 2.41, 0.1), 3))
-    extended_factors: tuple = tuple(np.round(np.arange(1.0, 1.61, 0.05), 3))
-    search_laps: int = 2
-    search_seeds: int = 2
+    nominal_scales: tuple = tuple(np.round(np.arange(1.0, 2.41, 0.05), 3))
+    extended_factors: tuple = tuple(np.round(np.arange(1.0, 1.81, 0.025), 4))
+    search_laps: int = 3
+    search_seeds: int = 3
     laps: int = 3
     msnn_epochs: int = 6000
     grid_epochs: int = 6000

@@ -83,6 +83,30 @@ def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = 
                      jnp.asarray(float(prof.lap_time)))
 
 
+def save_reference(ref: Reference, path) -> None:
+    """Store a reference as ``.npz`` (every leaf, plus the line's static fields)."""
+    import numpy as np
+
+    line = ref.line
+    leaves = {f"line_{f}": np.asarray(getattr(line, f)) for f in
+              ("s", "x", "y", "psi", "kappa", "w_left", "w_right", "coef_x", "coef_y",
+               "length", "grid_origin", "grid_cell", "grid_knot")}
+    np.savez(path, **leaves, v=np.asarray(ref.v), ax=np.asarray(ref.ax),
+             lap_time=np.asarray(ref.lap_time), window=np.asarray(line.window),
+             name=np.asarray(line.name))
+
+
+def load_reference(path) -> Reference:
+    """Read :func:`save_reference`'s file (no CasADi needed: e.g. on a GPU machine)."""
+    import numpy as np
+
+    with np.load(path) as z:
+        f = {k[5:]: jnp.asarray(z[k]) for k in z.files if k.startswith("line_")}
+        line = Track(**f, window=int(z["window"]), name=str(z["name"]))
+        return Reference(line, jnp.asarray(z["v"]), jnp.asarray(z["ax"]),
+                         jnp.asarray(z["lap_time"]))
+
+
 _CACHE: dict = {}
 
 
