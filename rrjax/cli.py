@@ -11,6 +11,7 @@
                    --ggv cautious --laps 3 --out DIR   one closed-loop run, per-lap metrics
     rrjax sweep CONFIG.yaml --out DIR      a batched ablation grid into SQLite (resumable)
     rrjax reproduce [--quick] --out DIR    the paper's experiments end to end -> report.md
+    rrjax tune --track B --params ggv,lookahead [--quick] --out DIR   gradient tuning
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -258,6 +259,23 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_tune(args) -> int:
+    import json
+
+    from rrjax.train.tune import TuneSettings, tune
+
+    names = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    kw = {"track": args.track.upper(), "params": names}
+    if args.steps is not None:
+        kw["steps"] = args.steps
+    st = TuneSettings.make(args.quick, **kw)
+    doc = tune(args.out, st, progress=not args.quiet)
+    print(json.dumps({k: doc[k] for k in ("initial", "final", "held_out", "grid_best",
+                                          "random_best")}, indent=2))
+    print(f"wrote {args.out}/tune.json, learning_curve.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -321,6 +339,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="shorter training and coarser searches (< 10 min on 2 cores)")
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=_cmd_reproduce)
+
+    tn = sub.add_parser("tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
+                        "through the closed loop over randomised plants")
+    tn.add_argument("--track", default="B", choices=["A", "B", "a", "b"])
+    tn.add_argument("--params", default="ggv,lookahead",
+                    help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
+    tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
+    tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
+    tn.add_argument("--quiet", action="store_true")
+    tn.add_argument("--out", required=True, help="output directory")
+    tn.set_defaults(func=_cmd_tune)
 
     sw = sub.add_parser("sweep", help="a batched grid of stack choices x envelopes x "
                         "look-aheads x plants (SQLite, resumable)")

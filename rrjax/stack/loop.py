@@ -67,6 +67,7 @@ class StackConfig:
     vehicle: VehicleConfig = VehicleConfig()
     n_laps: int = 3
     log_every: int = 0          # >0: record the trajectory every k ticks (for plots)
+    freeze_on_crash: bool = True  # False: keep driving after a crash (smooth objectives)
 
     def __post_init__(self):
         for name, val, allowed in (("controller", self.controller, CONTROLLERS),
@@ -172,6 +173,11 @@ class LoopState:
     crash_time: jax.Array
     key: jax.Array
     laps: LapStats
+    barrier: jax.Array          # sum over ticks of eps softplus(-margin / eps), eps = 2 cm [m]
+    dev2: jax.Array             # sum over ticks of n^2 [m^2]
+
+
+BARRIER_EPS = 0.02
 
 
 def cast_floats(tree, dtype):
@@ -267,12 +273,13 @@ def _windows(plan: Plan, cfg: StackConfig, t0):
     return rho, v, rho * v * v, ax
 
 
-def _footprint_out(ref: Reference, fp, vehicle: VehicleParams):
-    """True when a corner of the car's rectangle is outside the bounds (at the foot point)."""
+def bound_margin(ref: Reference, fp, vehicle: VehicleParams):
+    """Distance [m] from the car's rectangle (length x width at the heading error) to the
+    nearer bound, at the foot point; negative once a corner is outside (the crash test)."""
     wl, wr = ref.line.bounds_width(fp.s)
     c, s = jnp.abs(jnp.cos(fp.heading_error)), jnp.abs(jnp.sin(fp.heading_error))
     half = 0.5 * vehicle.length * s + 0.5 * vehicle.width * c
-    return (fp.n + half > wl) | (-fp.n + half > wr)
+    return jnp.minimum(wl - (fp.n + half), wr - (half - fp.n))
 
 
 def _empty_laps(n_laps, dtype):
@@ -306,7 +313,7 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
                      plan=plan0, plan_age=jnp.asarray(10 ** 6, jnp.int32),
                      tick=jnp.asarray(0, jnp.int32), crashed=jnp.asarray(False),
                      crash_time=jnp.asarray(-1.0, dtype), key=key,
-                     laps=_empty_laps(cfg.n_laps, dtype))
+                     laps=_empty_laps(cfg.n_laps, dtype), barrier=zero, dev2=zero)
 
 
 class TickLog(NamedTuple):
@@ -382,7 +389,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     q = new_plant.q
     v_true = jnp.hypot(q[3], q[4])
     ft = ref.line.project_near(q[0], q[1], st.s_true + v_true * dt, q[2])
-    out = _footprint_out(ref, ft, p.vehicle)
+    margin = bound_margin(ref, ft, p.vehicle)
+    out = margin < 0
     crashed_now = (~st.crashed) & out
     crashed = st.crashed | out
     length = ref.line.length
@@ -419,13 +427,16 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
         t_cross=L.t_cross + (bins == jnp.clip(lap_new, 0, nl).astype(jnp.int32)) * t_cross,
     )
     # a crashed car is frozen where it left the track
-    keep = st.crashed
+    keep = st.crashed if cfg.freeze_on_crash else jnp.asarray(False)
+    barrier = st.barrier + BARRIER_EPS * jax.nn.softplus(-margin / BARRIER_EPS)
     new = LoopState(
         plant=_select(keep, st.plant, new_plant),
         s_est=jnp.where(keep, st.s_est, fe.s), s_true=jnp.where(keep, st.s_true, ft.s),
         progress=jnp.where(keep, st.progress, progress), steer_prev=jnp.where(keep, st.steer_prev, steer),
         plan=plan, plan_age=age, tick=st.tick + 1, crashed=crashed,
-        crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps)
+        crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps,
+        barrier=jnp.where(keep, st.barrier, barrier),
+        dev2=jnp.where(keep, st.dev2, st.dev2 + ft.n * ft.n))
     log = TickLog(t_new, q[0], q[1], q[2], v_true, ft.n, steer, v_cmd, ax_t, ay_t, v_ref, crashed,
                   est.x, est.y, est.psi, est.v, est.r, est.ax, est.ay)
     return new, log
