@@ -173,11 +173,12 @@ class LoopState:
     crash_time: jax.Array
     key: jax.Array
     laps: LapStats
-    barrier: jax.Array          # sum over ticks of eps softplus(-margin / eps), eps = 2 cm [m]
+    barrier: jax.Array          # sum over ticks of eps softplus((buffer - margin) / eps) [m]
     dev2: jax.Array             # sum over ticks of n^2 [m^2]
 
 
 BARRIER_EPS = 0.02
+BARRIER_BUFFER = 0.05   # [m] the barrier starts this far inside the bounds
 
 
 def cast_floats(tree, dtype):
@@ -428,7 +429,7 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     )
     # a crashed car is frozen where it left the track
     keep = st.crashed if cfg.freeze_on_crash else jnp.asarray(False)
-    barrier = st.barrier + BARRIER_EPS * jax.nn.softplus(-margin / BARRIER_EPS)
+    barrier = st.barrier + BARRIER_EPS * jax.nn.softplus((BARRIER_BUFFER - margin) / BARRIER_EPS)
     new = LoopState(
         plant=_select(keep, st.plant, new_plant),
         s_est=jnp.where(keep, st.s_est, fe.s), s_true=jnp.where(keep, st.s_true, ft.s),

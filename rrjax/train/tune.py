@@ -66,7 +66,7 @@ class TuneSettings:
     lr: float = 0.03
     batch: int = 8                # training plants per step
     held_out: int = 16
-    horizon_s: float = 5.0        # T of the objective [s]
+    horizon_s: float = 7.0        # T of the objective [s] (longer than a lap: every corner)
     w_dev: float = 20.0
     w_bar: float = 200.0
     grid_ggv: tuple = (0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
@@ -77,15 +77,18 @@ class TuneSettings:
     @classmethod
     def make(cls, quick: bool, **kw) -> "TuneSettings":
         if quick:
-            base = dict(steps=15, batch=4, held_out=8, horizon_s=3.0,
+            base = dict(steps=15, batch=4, held_out=8, horizon_s=5.5,
                         grid_ggv=(0.9, 1.0, 1.1, 1.2), grid_lookahead=(0.8, 1.0, 1.2))
             base.update(kw)
             return cls(**base)
         return cls(**kw)
 
     def fingerprint(self) -> str:
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True,
-                                         default=str).encode()).hexdigest()[:16]
+        """Identifies the optimisation problem (``steps`` excluded: a longer run resumes a
+        shorter one)."""
+        d = dataclasses.asdict(self)
+        d.pop("steps")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def _theta_from(p, names):

@@ -1,0 +1,36 @@
+"""Gradient tuning through the closed loop: the tune.json contract, progress and resume."""
+
+import json
+
+import pytest
+
+from rrjax.train.tune import TuneSettings, tune
+
+
+def test_tune_writes_results_and_resumes(tmp_path):
+    st = TuneSettings(track="B", params=("ggv", "lookahead"), steps=2, batch=2, held_out=2,
+                      horizon_s=1.5, grid_ggv=(1.0, 1.1), grid_lookahead=(1.0,), eval_laps=1)
+    out = tmp_path / "t"
+    doc = tune(out, st, progress=False)
+    for key in ("initial", "final", "history", "held_out", "grid_best", "random_best"):
+        assert key in doc
+    for key in ("held_out", "grid_best"):
+        assert {"lap_time_s", "crash_rate"} <= set(doc[key])
+        assert 0.0 <= doc[key]["crash_rate"] <= 1.0
+    assert doc["gradient_mode"] == "forward" and len(doc["parameters"]) == 4
+    assert len(doc["history"]) == 2
+    h = doc["history"]
+    assert all(abs(x["grad_norm"]) > 0 for x in h)        # the loop really has a gradient
+    assert doc["final"] != doc["initial"]
+    assert (out / "learning_curve.png").exists()
+    on_disk = json.loads((out / "tune.json").read_text())
+    assert on_disk["history"] == h
+    # a longer run of the same problem resumes: the first two steps are kept, one is added
+    st3 = TuneSettings(**{**st.__dict__, "steps": 3})
+    doc3 = tune(out, st3, progress=False)
+    assert doc3["history"][:2] == h and len(doc3["history"]) == 3
+
+
+def test_tune_rejects_unknown_parameters(tmp_path):
+    with pytest.raises(ValueError, match="--params"):
+        tune(tmp_path, TuneSettings(params=("ggv", "mass")), progress=False)
