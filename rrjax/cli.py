@@ -12,6 +12,7 @@
     rrjax sweep CONFIG.yaml --out DIR      a batched ablation grid into SQLite (resumable)
     rrjax reproduce [--quick] --out DIR    the paper's experiments end to end -> report.md
     rrjax tune --track B --params ggv,lookahead [--quick] --out DIR   gradient tuning
+    rrjax export --track B --stack pp-msnn-raceline [--from DIR] --out BUNDLE   deploy bundle
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -276,6 +277,16 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from rrjax.experiments.bundle import export
+
+    m = export(args.out, args.track, args.stack, args.from_dir, args.ggv,
+               progress=not args.quiet)
+    print(f"wrote {args.out}/manifest.json, arrays.npz ({len(m['arrays'])} arrays, stack "
+          f"{m['stack']['controller']} + {m['stack']['steering']} + {m['stack']['velocity']})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -350,6 +361,17 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--quiet", action="store_true")
     tn.add_argument("--out", required=True, help="output directory")
     tn.set_defaults(func=_cmd_tune)
+
+    ex = sub.add_parser("export", help="write a deploy bundle for export/rrdeploy")
+    ex.add_argument("--track", default="B", choices=["A", "B", "a", "b"])
+    ex.add_argument("--stack", default="pp-msnn-raceline",
+                    help="pp-msnn-raceline (default) or pp-kinematic-raceline")
+    ex.add_argument("--from", dest="from_dir", default=None,
+                    help="a rrjax reproduce output or a rrjax msnn train output")
+    ex.add_argument("--ggv", default="nominal", help="envelope without --from")
+    ex.add_argument("--quiet", action="store_true")
+    ex.add_argument("--out", required=True, help="bundle directory")
+    ex.set_defaults(func=_cmd_export)
 
     sw = sub.add_parser("sweep", help="a batched grid of stack choices x envelopes x "
                         "look-aheads x plants (SQLite, resumable)")

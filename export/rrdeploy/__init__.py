@@ -1,0 +1,23 @@
+"""rrdeploy: run an rrjax-exported stack on the car with numpy alone (never jax or rrjax).
+
+    import rrdeploy
+    ctrl = rrdeploy.load("bundle/")            # verifies schema, names, shapes, sha256
+    cmd = ctrl.step((x, y, psi, v, r, ax, ay)) # Command(steer, speed, diagnostics)
+
+Supported stacks: Pure Pursuit, offline speed profile, kinematic or MS-NN steering. FBGA
+re-planning and the G2-clothoid controller are not in this runtime yet: bundles asking for
+them are refused with a clear error.
+"""
+
+from rrdeploy.bundle import BundleError, load_bundle, write_bundle
+from rrdeploy.controller import Command, Controller
+
+__version__ = "0.1.0"
+
+
+def load(path) -> Controller:
+    """A :class:`Controller` for the bundle directory ``path``."""
+    return Controller.from_bundle(path)
+
+
+__all__ = ["load", "Controller", "Command", "BundleError", "load_bundle", "write_bundle"]

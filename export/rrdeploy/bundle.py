@@ -1,0 +1,82 @@
+"""Deploy bundles: ``manifest.json`` + ``arrays.npz``, verified before use."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+REQUIRED = ("line_coef_x", "line_coef_y", "line_kappa", "line_w_left", "line_w_right",
+            "line_length", "profile_v", "profile_ax", "lookahead", "vehicle")
+
+
+class BundleError(ValueError):
+    """A bundle that is missing, malformed, tampered with or of another schema."""
+
+
+def array_sha256(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(str(a.dtype).encode())
+    h.update(str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def write_bundle(out, arrays: dict, stack: dict, meta: dict | None = None) -> dict:
+    """Write a bundle directory (used by ``rrjax export``; numpy only)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
+    manifest = {
+        "schema_version": SCHEMA_VERSION,
+        "units": {"length": "m", "angle": "rad", "speed": "m/s", "acceleration": "m/s^2",
+                  "time": "s", "heading": "0 = +x, counter-clockwise"},
+        "stack": stack,
+        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype), "sha256": array_sha256(v)}
+                   for k, v in sorted(arrays.items())},
+        **(meta or {}),
+    }
+    np.savez(out / "arrays.npz", **arrays)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return manifest
+
+
+def load_bundle(path) -> tuple[dict, dict]:
+    """``(manifest, arrays)`` after checking schema, names, shapes, dtypes and hashes."""
+    path = Path(path)
+    mf, az = path / "manifest.json", path / "arrays.npz"
+    for f in (mf, az):
+        if not f.exists():
+            raise BundleError(f"{path}: not a bundle ({f.name} missing)")
+    try:
+        manifest = json.loads(mf.read_text())
+    except json.JSONDecodeError as e:
+        raise BundleError(f"{mf}: not valid JSON ({e})") from None
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise BundleError(f"{mf}: schema_version {manifest.get('schema_version')!r}, this "
+                          f"rrdeploy reads {SCHEMA_VERSION}")
+    with np.load(az, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    listed = manifest.get("arrays", {})
+    missing = sorted(set(listed) - set(arrays))
+    extra = sorted(set(arrays) - set(listed))
+    if missing or extra:
+        raise BundleError(f"{az}: arrays {missing} listed but absent, {extra} present but "
+                          "not listed in the manifest")
+    for k, spec in listed.items():
+        a = arrays[k]
+        if list(a.shape) != spec["shape"] or str(a.dtype) != spec["dtype"]:
+            raise BundleError(f"{az}: array {k!r} is {a.dtype}{list(a.shape)}, the manifest "
+                              f"says {spec['dtype']}{spec['shape']}")
+        if array_sha256(a) != spec["sha256"]:
+            raise BundleError(f"{az}: array {k!r} does not match its sha256 in the manifest "
+                              "(tampered or corrupted)")
+    for k in REQUIRED:
+        if k not in arrays:
+            raise BundleError(f"{az}: required array {k!r} missing")
+    return manifest, arrays

@@ -1,0 +1,304 @@
+"""The car-side stack step in numpy: Frenet projection, Pure Pursuit, the offline speed
+profile along the horizon, time-sampled references, kinematic or MS-NN steering, the speed
+command; with the paper's real-time behaviour and input guards.
+
+The arithmetic mirrors rrjax's ``rrjax.stack.loop.tick`` (controller part) operation for
+operation, so commands agree to float64 rounding on the same estimates.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rrdeploy.bundle import BundleError, load_bundle
+
+BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
+TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
+SUPPORTED = {"controller": ("pp",), "velocity": ("raceline",),
+             "steering": ("kinematic", "msnn")}
+
+
+@dataclass
+class Command:
+    steer: float            # [rad], within the actuator limit
+    speed: float            # [m/s], within [0, v_max]
+    diagnostics: dict = field(default_factory=dict)
+
+
+class Line:
+    """The raceline: periodic cubic pieces on uniform knots (rrjax's Track)."""
+
+    def __init__(self, a):
+        self.cx, self.cy = a["line_coef_x"].astype(float), a["line_coef_y"].astype(float)
+        self.kappa = a["line_kappa"].astype(float)
+        self.wl, self.wr = a["line_w_left"].astype(float), a["line_w_right"].astype(float)
+        self.length = float(a["line_length"])
+        self.n = self.kappa.shape[0]
+        self.ds = self.length / self.n
+        self.v = a["profile_v"].astype(float)
+        self.ax = a["profile_ax"].astype(float)
+
+    def piece(self, s):
+        s = np.mod(s, self.length)
+        i = np.clip(np.floor(s / self.ds).astype(np.int64), 0, self.n - 1)
+        return i, s - i * self.ds
+
+    @staticmethod
+    def _h(c, u):
+        return ((c[..., 0] * u + c[..., 1]) * u + c[..., 2]) * u + c[..., 3]
+
+    @staticmethod
+    def _d1(c, u):
+        return (3.0 * c[..., 0] * u + 2.0 * c[..., 1]) * u + c[..., 2]
+
+    @staticmethod
+    def _d2(c, u):
+        return 6.0 * c[..., 0] * u + 2.0 * c[..., 1]
+
+    def evaluate(self, s):
+        i, u = self.piece(s)
+        cx, cy = self.cx[i], self.cy[i]
+        x, y = self._h(cx, u), self._h(cy, u)
+        dx, dy = self._d1(cx, u), self._d1(cy, u)
+        ddx, ddy = self._d2(cx, u), self._d2(cy, u)
+        sp2 = dx * dx + dy * dy
+        sp2 = np.where(sp2 > 1e-12, sp2, 1.0)
+        kappa = (dx * ddy - dy * ddx) / (sp2 * np.sqrt(sp2))
+        return x, y, np.arctan2(dy, dx), kappa
+
+    def _lin(self, values, s):
+        u = np.mod(s, self.length) / self.ds
+        i = np.clip(np.floor(u).astype(np.int64), 0, self.n - 1)
+        a = u - i
+        return (1 - a) * values[i] + a * values[np.mod(i + 1, self.n)]
+
+    def curvature(self, s):
+        i, u = self.piece(s)
+        a = u / self.ds
+        return (1 - a) * self.kappa[i] + a * self.kappa[np.mod(i + 1, self.n)]
+
+    def newton(self, s, x, y):
+        i, u = self.piece(s)
+        cx, cy = self.cx[i], self.cy[i]
+        ex, ey = x - self._h(cx, u), y - self._h(cy, u)
+        dx, dy = self._d1(cx, u), self._d1(cy, u)
+        f = ex * dx + ey * dy
+        fp = -(dx * dx + dy * dy) + ex * self._d2(cx, u) + ey * self._d2(cy, u)
+        fp_safe = fp if fp < -1e-3 else -1.0
+        step = min(max(-f / fp_safe, -self.ds), self.ds)
+        return s + (step if fp < -1e-3 else 0.0)
+
+    def project_near(self, x, y, s_guess, steps=3):
+        s = s_guess
+        for _ in range(steps + 1):
+            s = self.newton(s, x, y)
+        s = float(np.mod(s, self.length))
+        px, py, psi, _ = self.evaluate(s)
+        n = -(x - px) * math.sin(psi) + (y - py) * math.cos(psi)
+        return s, float(n)
+
+    def project_global(self, x, y):
+        """Nearest knot over the whole line, then the local projection."""
+        s_k = np.arange(self.n) * self.ds
+        px, py = self._h(self.cx, 0.0 * s_k), self._h(self.cy, 0.0 * s_k)
+        k = int(np.argmin((px - x) ** 2 + (py - y) ** 2))
+        return self.project_near(x, y, k * self.ds)
+
+
+def _gates(v, c):
+    n = c.shape[0]
+    if n == 1:
+        return np.ones(np.shape(v) + (1,))
+    gap = c[1:] - c[:-1]
+    gap = np.where(gap > 0, gap, 1.0)
+    rise = np.clip((np.asarray(v)[..., None] - c[:-1]) / gap, 0.0, 1.0)
+    one = np.ones(np.shape(v) + (1,))
+    return np.minimum(np.concatenate([one, rise], -1), np.concatenate([1.0 - rise, one], -1))
+
+
+def msnn_predict(hd, taps, centres, kind, L, rho, v, ay, ax):
+    """The MS-NN (rrjax.msnn.model.predict) on windows ``(w + 1,)``."""
+    if kind == "baseline":
+        phi = rho * L + hd[0] * ay
+        g = _gates(v[0], centres)
+        return float(np.einsum("j,i,ij->", phi, g, taps))
+    q = hd[0] + hd[1] * v + hd[2] * ax
+    s = hd[3] + hd[4] * v + hd[5] * ax
+    phi = rho * L + q * ay + s * ay * ay
+    g = _gates(v, centres)
+    return float(np.einsum("j,ji,ij->", phi, g, taps))
+
+
+def _on_grid(x, h, fp):
+    n = fp.shape[-1]
+    u = np.clip(np.asarray(x) / h, 0.0, n - 1.0)
+    hat = np.maximum(0.0, 1.0 - np.abs(u[..., None] - np.arange(n, dtype=float)))
+    return np.sum(hat * fp, axis=-1)
+
+
+def _s_at_time(tq, t, s):
+    tq = np.asarray(tq, dtype=float)
+    dt = t[1:] - t[:-1]
+    ok = dt > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(ok, (tq[..., None] - t[:-1]) / np.where(ok, dt, 1.0),
+                        (tq[..., None] >= t[1:]).astype(float))
+    return s[0] + np.sum(np.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
+
+
+def _times(s, v):
+    ds = np.diff(s)
+    vs = v[:-1] + v[1:]
+    ok = vs > 1e-3
+    dt = np.where(ok, 2.0 * ds / np.where(ok, vs, 1.0), 2.0 * ds / 1e-3)
+    return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+class Controller:
+    """``step(estimate, t) -> Command``: one 150 Hz cycle of the exported stack."""
+
+    def __init__(self, manifest: dict, arrays: dict):
+        st = manifest["stack"]
+        for k, allowed in SUPPORTED.items():
+            if st.get(k) not in allowed:
+                raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
+                                  f"(supported: {allowed})")
+        self.stack = st
+        self.line = Line(arrays)
+        la = arrays["lookahead"].astype(float)
+        self.l_min, self.l_max, self.v_low, self.v_high = la
+        veh = arrays["vehicle"].astype(float)
+        (self.wheelbase, self.delta_max, self.v_top, self.steer_preview,
+         self.speed_preview, self.speed_scale) = veh
+        self.h_m, self.h_n = float(st["horizon_m"]), int(st["horizon_nodes"])
+        self.s_grid = np.linspace(0.0, self.h_m, self.h_n)
+        self.h = self.h_m / (self.h_n - 1)
+        self.dt = float(st.get("dt", 1.0 / 150.0))
+        if st["steering"] == "msnn":
+            self.hd = arrays["msnn_hd"].astype(float)
+            self.taps = arrays["msnn_taps"].astype(float)
+            self.centres = arrays["msnn_centres"].astype(float)
+            m = st["msnn"]
+            self.kind, self.ts, self.w = m["kind"], float(m["ts"]), int(m["w"])
+            self.L_nn = float(m["wheelbase"])
+        self.reset()
+
+    @classmethod
+    def from_bundle(cls, path) -> "Controller":
+        return cls(*load_bundle(path))
+
+    def reset(self, s0: float | None = None):
+        self.s_est = s0
+        self.last = Command(0.0, 0.0, {})
+        self.skipped = 0
+        self.overruns = 0
+        self.cycles = 0
+
+    # --------------------------------------------------------------------------- the step
+    def compute(self, x, y, psi, v, r, ax, ay):
+        """The stack arithmetic (no guards, no timing): ``(steer, speed, info)``."""
+        line = self.line
+        v_est = max(v, 0.0)
+        if self.s_est is None:
+            s, n = line.project_global(x, y)
+        else:
+            s, n = line.project_near(x, y, self.s_est + v_est * self.dt)
+        a = min(max((v_est - self.v_low) / (self.v_high - self.v_low), 0.0), 1.0)
+        l_d = self.l_min + a * (self.l_max - self.l_min)
+        s_t = float(np.mod(s + l_d, line.length))
+        tx, ty, tpsi, tk = line.evaluate(s_t)
+        dx, dy = tx - x, ty - y
+        d2 = dx * dx + dy * dy
+        ok = d2 > 1e-12
+        d = math.sqrt(d2 if ok else 1.0)
+        lam = math.atan2(dy, dx) - psi
+        lam = math.atan2(math.sin(lam), math.cos(lam))
+        rho = 2.0 * math.sin(lam) / d if ok else 0.0
+        sinc = math.sin(lam) / lam if abs(lam) > 1e-6 else 1.0 - lam * lam / 6.0
+        arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
+        beyond = line.curvature(s_t + np.maximum(self.s_grid - arc, 0.0))
+        kappa = np.where(self.s_grid < arc, rho, beyond)
+        vh = self.speed_scale * line._lin(line.v, s + self.s_grid)
+        axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
+        th = _times(self.s_grid, vh)
+        if self.stack["steering"] == "kinematic":
+            rho_k = float(_on_grid(v_est * self.steer_preview, self.h, kappa))
+            steer = math.atan(rho_k * self.wheelbase)
+        else:
+            tj = self.ts * np.arange(self.w + 1, dtype=float)
+            sj = _s_at_time(tj, th, self.s_grid)
+            rw, vw, axw = (_on_grid(sj, self.h, f) for f in (kappa, vh, axh))
+            rw = rw.copy()
+            rw[0] = rho
+            steer = msnn_predict(self.hd, self.taps, self.centres, self.kind, self.L_nn, rw, vw,
+                                 rw * vw * vw, axw)
+        speed = float(_on_grid(_s_at_time(self.speed_preview, th, self.s_grid), self.h, vh))
+        return steer, speed, {"s": s, "n": n, "lookahead_m": l_d}
+
+    def step(self, estimate, t: float | None = None) -> Command:
+        """One cycle. ``estimate``: ``(x, y, psi, v, r, ax, ay)`` (sequence or mapping).
+
+        Guards: non-finite inputs hold the last command; a pose far from the last foot point
+        (a jump or a stale start) re-projects globally; negative speeds count as 0. Outputs
+        are clipped to the actuator limits. Real time: a cycle longer than the 150 Hz budget
+        holds the last command (``overrun``); past 10 ms it is also counted as skipped.
+        """
+        t0 = time.perf_counter()
+        self.cycles += 1
+        keys = ("x", "y", "psi", "v", "r", "ax", "ay")
+        try:
+            vals = [float(estimate[k]) for k in keys] if isinstance(estimate, dict) else \
+                [float(a) for a in estimate]
+        except (TypeError, ValueError, KeyError):
+            vals = [math.nan] * 7
+        diag = {"cycle": self.cycles, "held": False}
+        if len(vals) != 7 or not all(math.isfinite(a) for a in vals):
+            diag.update(held=True, reason="non-finite or malformed estimate")
+            return self._hold(diag)
+        x, y, psi, v, r, ax, ay = vals
+        if max(abs(a) for a in vals) > 1e5:
+            diag.update(held=True, reason="implausible estimate (|value| > 1e5)")
+            return self._hold(diag)
+        if v < 0:
+            diag["negative_speed"] = v
+        if self.s_est is not None:
+            px, py, _, _ = self.line.evaluate(self.s_est)
+            if math.hypot(px - x, py - y) > 2.0:       # a jump: find the car again
+                diag["reprojected"] = True
+                self.s_est = None
+        try:
+            steer, speed, info = self.compute(x, y, psi, v, r, ax, ay)
+        except (FloatingPointError, ValueError, OverflowError) as e:
+            diag.update(held=True, reason=f"step failed: {e}")
+            return self._hold(diag)
+        if not (math.isfinite(steer) and math.isfinite(speed)):
+            diag.update(held=True, reason="non-finite command")
+            return self._hold(diag)
+        self.s_est = info["s"]
+        off = abs(info["n"])
+        wl, wr = self.line._lin(self.line.wl, info["s"]), self.line._lin(self.line.wr, info["s"])
+        if info["n"] > wl or -info["n"] > wr:
+            diag["off_track"] = True
+            speed = 0.0
+        diag.update(info, deviation_m=off)
+        cmd = Command(float(np.clip(steer, -self.delta_max, self.delta_max)),
+                      float(np.clip(speed, 0.0, self.v_top)), diag)
+        elapsed = time.perf_counter() - t0
+        diag["compute_ms"] = 1e3 * elapsed
+        if elapsed > BUDGET_S:
+            self.overruns += 1
+            diag["overrun"] = True
+            if elapsed > TIMEOUT_S:
+                self.skipped += 1
+                diag["skipped"] = True
+            return self._hold(diag)
+        self.last = cmd
+        return cmd
+
+    def _hold(self, diag):
+        diag["held"] = True
+        return Command(self.last.steer, self.last.speed, diag)

@@ -1,0 +1,148 @@
+"""``rrjax export``: the deploy bundle (the only contract between rrjax and export/rrdeploy).
+
+A directory with ``manifest.json`` (schema version, rrjax version, units, the stack
+configuration, each array's name, shape, dtype and sha256) and ``arrays.npz``. The sha256 of
+an array covers its dtype, shape and bytes (``rrdeploy.bundle.array_sha256`` is the reader's
+copy of :func:`array_sha256`; a test keeps the two in step).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+STACKS = {"pp-kinematic-raceline": ("pp", "kinematic", "raceline"),
+          "pp-msnn-raceline": ("pp", "msnn", "raceline")}
+PLANNED = ("pp-msnn-fbga", "pp-kinematic-fbga", "cl-msnn-raceline", "cl-msnn-fbga")
+
+
+def array_sha256(a: np.ndarray) -> str:
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(str(a.dtype).encode())
+    h.update(str(a.shape).encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def bundle_arrays(ref, params, cfg) -> dict:
+    """The arrays of a stack (float64): raceline, profile, look-ahead, vehicle, MS-NN, ggv."""
+    f = lambda a: np.asarray(a, dtype=np.float64)
+    line = ref.line
+    la, g = params.lookahead, params.ggv
+    out = {
+        "line_coef_x": f(line.coef_x), "line_coef_y": f(line.coef_y),
+        "line_kappa": f(line.kappa), "line_w_left": f(line.w_left),
+        "line_w_right": f(line.w_right), "line_length": f(line.length),
+        "profile_v": f(ref.v), "profile_ax": f(ref.ax),
+        "lookahead": f([la.l_min, la.l_max, la.v_low, la.v_high]),
+        "vehicle": f([params.wheelbase, params.vehicle.delta_max, params.vehicle.v_max,
+                      params.steer_preview, params.speed_preview, params.speed_scale]),
+        "ggv_v_grid": f(g.v_grid), "ggv_ax_max": f(g.ax_max), "ggv_ax_min": f(g.ax_min),
+        "ggv_ay_max": f(g.ay_max),
+        "ggv_scalars": f([g.p_acc, g.p_brk, g.grip, g.ax_scale, g.ay_scale, g.v_max]),
+    }
+    if cfg.steering == "msnn":
+        out.update(msnn_hd=f(params.msnn.hd), msnn_taps=f(params.msnn.taps),
+                   msnn_centres=f(params.msnn.centres))
+    return out
+
+
+def stack_description(cfg) -> dict:
+    d = {"controller": cfg.controller, "steering": cfg.steering, "velocity": cfg.velocity,
+         "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt}
+    if cfg.steering == "msnn":
+        m = cfg.msnn
+        d["msnn"] = {"kind": m.kind, "n": m.n, "w": m.w, "ts": m.ts, "wheelbase": m.wheelbase}
+    return d
+
+
+def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
+    import rrjax
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = bundle_arrays(ref, params, cfg)
+    manifest = {
+        "schema_version": SCHEMA_VERSION, "rrjax_version": rrjax.__version__,
+        "units": {"length": "m", "angle": "rad", "speed": "m/s", "acceleration": "m/s^2",
+                  "time": "s", "heading": "0 = +x, counter-clockwise"},
+        "stack": stack_description(cfg),
+        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype), "sha256": array_sha256(v)}
+                   for k, v in sorted(arrays.items())},
+        **(meta or {}),
+    }
+    np.savez(out / "arrays.npz", **arrays)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
+    return manifest
+
+
+def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None,
+           ggv: str = "nominal", progress: bool = True) -> dict:
+    """Build the stack (raceline, envelope, MS-NN) and write its bundle.
+
+    ``from_dir``: a ``rrjax reproduce`` output (its nominal envelope and MS-NN) or a
+    ``rrjax msnn train`` output (its MS-NN); otherwise the built-in data are used and the
+    default MS-NN is trained on the virtual car.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    from rrjax.experiments.simulate import stack_setup
+    from rrjax.train.msnn_fit import load_params
+
+    if stack not in STACKS:
+        hint = " (planned: rrdeploy does not run FBGA or CL yet)" if stack in PLANNED else ""
+        raise ValueError(f"unknown or unsupported stack {stack!r}{hint}; expected one of "
+                         f"{sorted(STACKS)}")
+    controller, steering, velocity = STACKS[stack]
+    msnn = None
+    meta = {"track": track.upper(), "source": str(from_dir) if from_dir else "built-in"}
+    env_spec = ggv
+    if from_dir is not None:
+        src = Path(from_dir)
+        if (src / "stages" / "envelopes.json").exists():
+            env = json.loads((src / "stages" / "envelopes.json").read_text())
+            meta["envelope"] = env["nominal"]
+            from rrjax.experiments.reproduce import envelope_at
+            from rrjax.stack.reference import cached_reference
+
+            scale = env["nominal_scale"]
+            env_spec = None
+            if steering == "msnn":
+                msnn = load_params(src / "msnn" / "extended_n1_w9")
+        elif (src / "params.json").exists():
+            msnn = load_params(src)
+        else:
+            raise FileNotFoundError(f"{src}: neither a reproduce output (stages/envelopes.json) "
+                                    "nor an MS-NN fit (params.json)")
+    if steering == "msnn" and msnn is None:
+        from rrjax.train.msnn_data import default_msnn
+        from rrjax.train.msnn_fit import FitConfig
+
+        if progress:
+            print("training the default MS-NN on closed-loop logs of the virtual car ...",
+                  flush=True)
+        msnn = default_msnn(Path(out) / "msnn_fit", progress=False, recipe=FitConfig.paper())
+    if env_spec is None:
+        from rrjax.experiments.reproduce import envelope_at
+        from rrjax.stack.reference import cached_reference
+        from rrjax.stack.loop import cast_floats
+
+        e = envelope_at(scale)
+        ref_, p, cfg = stack_setup(track, controller, steering, velocity, "nominal", 1,
+                                   msnn=msnn, dtype=jnp.float64)
+        ref_ = cached_reference(track, e, f"scale{scale:.4f}")
+        p = p.replace(ggv=cast_floats(e, jnp.float64))
+    else:
+        if progress:
+            print(f"raceline ({env_spec}) on Track {track.upper()} ...", flush=True)
+        ref_, p, cfg = stack_setup(track, controller, steering, velocity, env_spec, 1,
+                                   msnn=msnn, dtype=jnp.float64)
+        meta["envelope"] = env_spec
+    return write_bundle(out, ref_, p, cfg, meta)

@@ -1,0 +1,168 @@
+"""rrdeploy (export/): parity with rrjax's stack step, closed loop on the virtual car,
+bundle verification, input fuzzing, and no jax on the car."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+EXPORT = Path(__file__).resolve().parents[2] / "export"
+sys.path.insert(0, str(EXPORT))
+
+import rrdeploy  # noqa: E402
+from rrdeploy.bundle import BundleError, array_sha256 as reader_sha  # noqa: E402
+
+from rrjax.dynamics import plant, preset  # noqa: E402
+from rrjax.experiments.bundle import array_sha256 as writer_sha, write_bundle  # noqa: E402
+from rrjax.fbga_jax import GGV  # noqa: E402
+from rrjax.msnn import MSNNConfig, MSNNParams  # noqa: E402
+from rrjax.stack import StackConfig, make_params, rollout  # noqa: E402
+from rrjax.stack.loop import cast_floats, straight_start  # noqa: E402
+from rrjax.stack.reference import cached_reference  # noqa: E402
+
+
+def _stack(steering):
+    ref = cached_reference("A", GGV.cautious(), "cautious").astype(jnp.float64)
+    vp, vc = preset("paper")
+    mc = MSNNConfig("extended", 2, 9, wheelbase=0.33)
+    msnn = MSNNParams(jnp.array([0.01, 0.002, -0.003, 0.001, 0.0002, -0.0001]),
+                      jnp.asarray(np.random.default_rng(0).normal(0.1, 0.02, (2, 10))),
+                      jnp.array([2.0, 3.5]))
+    cfg = StackConfig(controller="pp", steering=steering, velocity="raceline", vehicle=vc,
+                      n_laps=1, log_every=1, msnn=mc)
+    p = cast_floats(make_params(vp, GGV.cautious(), config=cfg, msnn=msnn), jnp.float64)
+    return ref, p, cfg
+
+
+@pytest.mark.parametrize("steering", ["kinematic", "msnn"])
+def test_commands_match_rrjax_step(tmp_path, steering):
+    ref, p, cfg = _stack(steering)
+    write_bundle(tmp_path / "b", ref, p, cfg)
+    ctrl = rrdeploy.load(tmp_path / "b")
+    s0 = straight_start(ref)
+    _, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0), 300, s0)
+    L = {k: np.asarray(v) for k, v in log._asdict().items()}
+    ctrl.reset(s0)
+    steer, speed = [], []
+    for i in range(300):
+        est = tuple(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v", "est_r",
+                                             "est_ax", "est_ay"))
+        c = ctrl.compute(*est)
+        ctrl.s_est = c[2]["s"]
+        steer.append(c[0])
+        speed.append(c[1])
+    np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
+    assert np.ptp(L["steer"]) > 0.01                 # the commands really vary
+
+
+def test_closed_loop_with_rrdeploy_reproduces_the_lap(tmp_path):
+    ref, p, cfg = _stack("kinematic")
+    write_bundle(tmp_path / "b", ref, p, cfg)
+    ctrl = rrdeploy.load(tmp_path / "b")
+    vp, vc = p.vehicle, cfg.vehicle
+    from rrjax.stack.loop import init_state, lap_metrics
+
+    s0 = straight_start(ref)
+    st = init_state(ref, p, cfg, jax.random.PRNGKey(0), s0)
+    step = jax.jit(lambda ps, c, k: (plant.step(vp, ps, plant.Command(c[0], c[1]), None, vc),
+                                     plant.observe(vp, ps, k, vc)))
+    ps = st.plant
+    key = jax.random.PRNGKey(5)
+    ctrl.reset(s0)
+    length = float(ref.line.length)
+    progress, s_prev, t_lap = 0.0, s0, None
+    for i in range(int(1.3 * float(ref.lap_time) * 150)):
+        key, k = jax.random.split(key)
+        est = plant.observe(vp, ps, k, vc)
+        cmd = ctrl.step(tuple(float(a) for a in est))
+        ps, _ = step(ps, jnp.array([cmd.steer, cmd.speed]), k)
+        q = np.asarray(ps.q)
+        s, n = ctrl.line.project_near(float(q[0]), float(q[1]), s_prev)
+        progress += (s - s_prev + 0.5 * length) % length - 0.5 * length
+        s_prev = s
+        assert abs(n) < 0.2
+        if progress >= length and t_lap is None:
+            t_lap = (i + 1) / 150
+    final, _ = rollout(ref, p, cfg.__class__(**{**cfg.__dict__, "log_every": 0}),
+                       jax.random.PRNGKey(0), int(1.3 * float(ref.lap_time) * 150), s0)
+    rr = float(lap_metrics(final, cfg)["lap_time_s"][0])
+    assert t_lap is not None and abs(t_lap - rr) < 0.05 * rr
+
+
+def test_hash_rule_shared_and_tampering_refused(tmp_path):
+    a = np.arange(7.0)
+    assert reader_sha(a) == writer_sha(a)
+    ref, p, cfg = _stack("kinematic")
+    write_bundle(tmp_path / "b", ref, p, cfg)
+    z = dict(np.load(tmp_path / "b" / "arrays.npz"))
+    z["profile_v"] = z["profile_v"] * 1.01
+    np.savez(tmp_path / "b" / "arrays.npz", **z)
+    with pytest.raises(BundleError, match="profile_v.*sha256"):
+        rrdeploy.load(tmp_path / "b")
+    write_bundle(tmp_path / "c", ref, p, cfg)
+    m = json.loads((tmp_path / "c" / "manifest.json").read_text())
+    m["schema_version"] = 99
+    (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="schema_version"):
+        rrdeploy.load(tmp_path / "c")
+    m["schema_version"] = 1
+    m["stack"]["velocity"] = "fbga"
+    (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="not supported"):
+        rrdeploy.load(tmp_path / "c")
+    with pytest.raises(BundleError, match="not a bundle"):
+        rrdeploy.load(tmp_path / "nothing")
+
+
+@pytest.fixture(scope="module")
+def msnn_bundle(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bundle")
+    ref, p, cfg = _stack("msnn")
+    write_bundle(d, ref, p, cfg)
+    return d
+
+
+def test_step_never_nan_or_out_of_limits(msnn_bundle):
+    from hypothesis import given, settings, strategies as st
+
+    ctrl = rrdeploy.load(msnn_bundle)
+    line = ctrl.line
+    anyf = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
+                     st.floats(-50, 50))
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(anyf, min_size=7, max_size=7), st.booleans())
+    def check(est, fresh):
+        if fresh:
+            ctrl.reset()
+        cmd = ctrl.step(est)
+        assert math.isfinite(cmd.steer) and math.isfinite(cmd.speed)
+        assert abs(cmd.steer) <= ctrl.delta_max + 1e-12
+        assert 0.0 <= cmd.speed <= ctrl.v_top + 1e-12
+
+    check()
+    cmd = ctrl.step((float("nan"),) * 7)
+    assert cmd.diagnostics["held"]
+
+
+def test_no_jax_on_the_car(msnn_bundle):
+    code = ("import sys, rrdeploy; c = rrdeploy.load(sys.argv[1]); "
+            "x, y, psi, k = c.line.evaluate(1.0); c.step((float(x), float(y), float(psi), 2.0, "
+            "0.0, 0.0, 0.0)); assert 'jax' not in sys.modules and 'rrjax' not in sys.modules; "
+            "print('ok')")
+    r = subprocess.run([sys.executable, "-c", code, str(msnn_bundle)], capture_output=True,
+                       text=True, env={"PYTHONPATH": str(EXPORT), "PATH": "/usr/bin:/bin"},
+                       cwd="/")
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+    r = subprocess.run([sys.executable, "-m", "rrdeploy.cli", "bench", str(msnn_bundle),
+                        "--steps", "300"], capture_output=True, text=True,
+                       env={"PYTHONPATH": str(EXPORT), "PATH": "/usr/bin:/bin"}, cwd="/")
+    assert r.returncode == 0 and "p99" in r.stdout, r.stderr
