@@ -94,3 +94,23 @@ def test_msnn_train_bad_log_names_file_and_line(tmp_path, capsys):
     assert cli.main(["msnn", "train", "--train", str(bad), "--val", str(bad), "--out",
                      str(tmp_path / "o")]) == 2
     assert "bad.csv:3: column 'v'" in capsys.readouterr().err
+
+
+def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "export"))
+    import rrdeploy
+
+    out = tmp_path / "bundle"
+    assert cli.main(["export", "--track", "A", "--stack", "pp-kinematic-raceline", "--ggv",
+                     "cautious", "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["stack"]["controller"] == "pp" and m["schema_version"] == 1
+    ctrl = rrdeploy.load(out)
+    x, y, psi, k = ctrl.line.evaluate(2.0)
+    cmd = ctrl.step((float(x), float(y), float(psi), 2.5, 0.0, 0.0, 0.0))
+    assert 0 < cmd.speed <= ctrl.v_top and not cmd.diagnostics["held"]
+    assert cli.main(["export", "--stack", "cl-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
+    assert "planned" in capsys.readouterr().err
