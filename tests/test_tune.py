@@ -34,3 +34,17 @@ def test_tune_writes_results_and_resumes(tmp_path):
 def test_tune_rejects_unknown_parameters(tmp_path):
     with pytest.raises(ValueError, match="--params"):
         tune(tmp_path, TuneSettings(params=("ggv", "mass")), progress=False)
+
+
+def test_msnn_fine_tuning_runs_reverse_mode(tmp_path):
+    st = TuneSettings(track="B", params=("lookahead", "msnn"), steps=1, batch=1, held_out=1,
+                      horizon_s=0.6, grid_ggv=(1.0,), grid_lookahead=(1.0,), eval_laps=1)
+    doc = tune(tmp_path / "m", st, progress=False)
+    assert doc["gradient_mode"] == "reverse" and len(doc["parameters"]) == 2 + 6 + 10
+    h = doc["history"][0]
+    assert h["grad_norm"] > 0 and h["crash_rate"] == 0.0
+    # fine-tuning moves the supervised weights by a small fraction of their size
+    t0 = doc["initial"]["msnn"]["taps"][0]
+    t1 = doc["final"]["msnn"]["taps"][0]
+    assert max(abs(a - b) for a, b in zip(t0, t1)) < 0.05
+    assert t0 != t1

@@ -9,7 +9,7 @@ re-planning and the G2-clothoid controller are not in this runtime yet: bundles 
 them are refused with a clear error.
 """
 
-from rrdeploy.bundle import BundleError, load_bundle, write_bundle
+from rrdeploy.bundle import BundleError, load_bundle
 from rrdeploy.controller import Command, Controller
 
 __version__ = "0.1.0"
@@ -20,4 +20,4 @@ def load(path) -> Controller:
     return Controller.from_bundle(path)
 
 
-__all__ = ["load", "Controller", "Command", "BundleError", "load_bundle", "write_bundle"]
+__all__ = ["load", "Controller", "Command", "BundleError", "load_bundle"]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 from pathlib import Path
 
@@ -25,25 +24,6 @@ def array_sha256(a: np.ndarray) -> str:
     h.update(str(a.shape).encode())
     h.update(a.tobytes())
     return h.hexdigest()
-
-
-def write_bundle(out, arrays: dict, stack: dict, meta: dict | None = None) -> dict:
-    """Write a bundle directory (used by ``rrjax export``; numpy only)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.asarray(v) for k, v in arrays.items()}
-    manifest = {
-        "schema_version": SCHEMA_VERSION,
-        "units": {"length": "m", "angle": "rad", "speed": "m/s", "acceleration": "m/s^2",
-                  "time": "s", "heading": "0 = +x, counter-clockwise"},
-        "stack": stack,
-        "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype), "sha256": array_sha256(v)}
-                   for k, v in sorted(arrays.items())},
-        **(meta or {}),
-    }
-    np.savez(out / "arrays.npz", **arrays)
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
-    return manifest
 
 
 def load_bundle(path) -> tuple[dict, dict]:

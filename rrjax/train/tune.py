@@ -260,16 +260,22 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     mode = "forward" if theta0.shape[0] <= FWD_MAX else "reverse"
     say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "
         f"{prob.n_ticks} ticks x {settings.batch} randomised plants ...")
+    # optimised in normalised coordinates u, theta = theta0 + sigma u: log-scales move at the
+    # learning rate, MS-NN weights at a fraction of their own size (fine-tuning)
+    n_log = len(desc) - (0 if "msnn" not in names else
+                         int(prob.base.msnn.hd.size + prob.base.msnn.taps.size))
+    sigma = jnp.concatenate([jnp.ones((n_log,), jnp.float32),
+                             0.05 * (jnp.abs(theta0[n_log:]) + 0.01)])
     opt = optax.adam(settings.lr)
-    theta = theta0
-    state = opt.init(theta)
+    u = jnp.zeros_like(theta0)
+    state = opt.init(u)
     hist: list = []
     ck = out / "tune_state.npz"
     fp = settings.fingerprint()
     if ck.exists():
         z = np.load(ck, allow_pickle=False)
         if str(z["fingerprint"]) == fp:
-            theta = jnp.asarray(z["theta"])
+            u = jnp.asarray(z["u"])
             leaves = [jnp.asarray(z[f"opt{i}"]) for i in range(int(z["n_opt"]))]
             state = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(state), leaves)
             hist = json.loads(str(z["history"]))
@@ -278,15 +284,15 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     t_tune = time.perf_counter()
     for step in range(len(hist), settings.steps):
         key = jax.random.PRNGKey(settings.seed * 1000 + step)
-        j, (prog, crash), g = vg(theta, key)
-        g = jnp.where(jnp.isfinite(g), g, 0.0)
-        upd, state = opt.update(g, state, theta)
-        theta = optax.apply_updates(theta, upd)
+        j, (prog, crash), g = vg(theta0 + sigma * u, key)
+        g = jnp.where(jnp.isfinite(g), g, 0.0) * sigma
+        upd, state = opt.update(g, state, u)
+        u = optax.apply_updates(u, upd)
         hist.append({"step": step, "objective": float(j), "progress_laps": float(prog),
                      "crash_rate": float(crash), "grad_norm": float(jnp.linalg.norm(g))})
         leaves = jax.tree_util.tree_leaves(state)
         tmp = out / "tune_state.tmp.npz"
-        np.savez(tmp, fingerprint=np.array(fp), theta=np.asarray(theta),
+        np.savez(tmp, fingerprint=np.array(fp), u=np.asarray(u),
                  n_opt=np.array(len(leaves)), history=np.array(json.dumps(hist)),
                  **{f"opt{i}": np.asarray(a) for i, a in enumerate(leaves)})
         os.replace(tmp, ck)
@@ -294,6 +300,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
         say(f"  [{bar:<30}] step {step + 1}/{settings.steps}  J {float(j):+.4f}  progress "
             f"{float(prog):.3f} laps  crash {float(crash):.2f}")
     tune_wall = time.perf_counter() - t_tune
+    theta = theta0 + sigma * u
     rollouts = settings.steps * settings.batch
     p_final = _apply(prob.base, theta, names)
 
