@@ -26,14 +26,15 @@ from rrjax.experiments.bundle import export  # noqa: E402
 
 rows = []
 with tempfile.TemporaryDirectory() as d:
-    for stack in ("pp-kinematic-raceline", "pp-msnn-raceline"):
+    for stack in ("pp-kinematic-raceline", "pp-msnn-raceline", "pp-msnn-fbga"):
         out = Path(d) / stack
         export(out, "B", stack, None, "nominal", progress=False)
         r = bench(out, a.steps)
         rows.append((stack, r))
 print("| stack (numpy, 1 thread) | mean [ms] | p99 [ms] | max [ms] | overruns | paper (Jetson) |")
 print("|---|---:|---:|---:|---:|---|")
-paper = {"pp-kinematic-raceline": "PP ~0.5", "pp-msnn-raceline": "PP ~0.5 + MS-NN 2.3"}
+paper = {"pp-kinematic-raceline": "PP ~0.5", "pp-msnn-raceline": "PP ~0.5 + MS-NN 2.3",
+         "pp-msnn-fbga": "PP ~0.5 + MS-NN 2.3 + FBGA 1.4 = ~4.2"}
 for s, r in rows:
     print(f"| {s} | {r['mean_ms']:.4f} | {r['p99_ms']:.4f} | {r['max_ms']:.4f} | "
           f"{r['overruns']} | {paper[s]} |")

@@ -4,9 +4,10 @@
     ctrl = rrdeploy.load("bundle/")            # verifies schema, names, shapes, sha256
     cmd = ctrl.step((x, y, psi, v, r, ax, ay)) # Command(steer, speed, diagnostics)
 
-Supported stacks: Pure Pursuit, offline speed profile, kinematic or MS-NN steering. FBGA
-re-planning and the G2-clothoid controller are not in this runtime yet: bundles asking for
-them are refused with a clear error.
+Supported stacks: Pure Pursuit; the offline speed profile or FBGA re-planning (speed-
+independent ellipse or box envelopes: the closed-form solver); kinematic or MS-NN steering.
+The G2-clothoid controller is not in this runtime yet: bundles asking for it are refused with
+a clear error.
 """
 
 from rrdeploy.bundle import BundleError, load_bundle

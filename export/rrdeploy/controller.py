@@ -1,6 +1,6 @@
 """The car-side stack step in numpy: Frenet projection, Pure Pursuit, the offline speed
-profile along the horizon, time-sampled references, kinematic or MS-NN steering, the speed
-command; with the paper's real-time behaviour and input guards.
+profile or FBGA re-planning along the horizon, time-sampled references, kinematic or MS-NN
+steering, the speed command; with the paper's real-time behaviour and input guards.
 
 The arithmetic mirrors rrjax's ``rrjax.stack.loop.tick`` (controller part) operation for
 operation, so commands agree to float64 rounding on the same estimates.
@@ -15,10 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rrdeploy.bundle import BundleError, load_bundle
+from rrdeploy.fbga import Envelope, plan
 
 BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
 TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
-SUPPORTED = {"controller": ("pp",), "velocity": ("raceline",),
+SUPPORTED = {"controller": ("pp",), "velocity": ("raceline", "fbga"),
              "steering": ("kinematic", "msnn")}
 
 
@@ -178,6 +179,13 @@ class Controller:
         self.s_grid = np.linspace(0.0, self.h_m, self.h_n)
         self.h = self.h_m / (self.h_n - 1)
         self.dt = float(st.get("dt", 1.0 / 150.0))
+        if st["velocity"] == "fbga":
+            try:
+                self.env = Envelope(arrays["ggv_v_grid"], arrays["ggv_ax_max"],
+                                    arrays["ggv_ax_min"], arrays["ggv_ay_max"],
+                                    arrays["ggv_scalars"])
+            except (KeyError, ValueError) as e:
+                raise BundleError(f"bundle envelope: {e}") from None
         if st["steering"] == "msnn":
             self.hd = arrays["msnn_hd"].astype(float)
             self.taps = arrays["msnn_taps"].astype(float)
@@ -222,8 +230,14 @@ class Controller:
         arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
         beyond = line.curvature(s_t + np.maximum(self.s_grid - arc, 0.0))
         kappa = np.where(self.s_grid < arc, rho, beyond)
-        vh = self.speed_scale * line._lin(line.v, s + self.s_grid)
-        axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
+        if self.stack["velocity"] == "fbga":
+            vp, axs, _ = plan(self.env, self.s_grid, kappa, v_est, self.env.v_max)
+            vh = np.where(np.isfinite(vp), vp, 0.0)
+            axh = np.concatenate([axs, axs[-1:]])
+            axh = np.where(np.isfinite(axh), axh, 0.0)
+        else:
+            vh = self.speed_scale * line._lin(line.v, s + self.s_grid)
+            axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
         th = _times(self.s_grid, vh)
         if self.stack["steering"] == "kinematic":
             rho_k = float(_on_grid(v_est * self.steer_preview, self.h, kappa))

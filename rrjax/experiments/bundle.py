@@ -16,8 +16,10 @@ import numpy as np
 
 SCHEMA_VERSION = 1
 STACKS = {"pp-kinematic-raceline": ("pp", "kinematic", "raceline"),
-          "pp-msnn-raceline": ("pp", "msnn", "raceline")}
-PLANNED = ("pp-msnn-fbga", "pp-kinematic-fbga", "cl-msnn-raceline", "cl-msnn-fbga")
+          "pp-msnn-raceline": ("pp", "msnn", "raceline"),
+          "pp-kinematic-fbga": ("pp", "kinematic", "fbga"),
+          "pp-msnn-fbga": ("pp", "msnn", "fbga")}
+PLANNED = ("cl-kinematic-raceline", "cl-msnn-raceline", "cl-msnn-fbga")
 
 
 def array_sha256(a: np.ndarray) -> str:
@@ -97,7 +99,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     from rrjax.train.msnn_fit import load_params
 
     if stack not in STACKS:
-        hint = " (planned: rrdeploy does not run FBGA or CL yet)" if stack in PLANNED else ""
+        hint = " (planned: rrdeploy does not run the CL controller yet)" if stack in PLANNED else ""
         raise ValueError(f"unknown or unsupported stack {stack!r}{hint}; expected one of "
                          f"{sorted(STACKS)}")
     controller, steering, velocity = STACKS[stack]

@@ -28,22 +28,23 @@ from rrjax.stack.loop import cast_floats, straight_start  # noqa: E402
 from rrjax.stack.reference import cached_reference  # noqa: E402
 
 
-def _stack(steering):
+def _stack(steering, velocity="raceline"):
     ref = cached_reference("A", GGV.cautious(), "cautious").astype(jnp.float64)
     vp, vc = preset("paper")
     mc = MSNNConfig("extended", 2, 9, wheelbase=0.33)
     msnn = MSNNParams(jnp.array([0.01, 0.002, -0.003, 0.001, 0.0002, -0.0001]),
                       jnp.asarray(np.random.default_rng(0).normal(0.1, 0.02, (2, 10))),
                       jnp.array([2.0, 3.5]))
-    cfg = StackConfig(controller="pp", steering=steering, velocity="raceline", vehicle=vc,
-                      n_laps=1, log_every=1, msnn=mc)
+    cfg = StackConfig(controller="pp", steering=steering, velocity=velocity, vehicle=vc,
+                      n_laps=1, log_every=1, msnn=mc, fbga_newton_steps=0)
     p = cast_floats(make_params(vp, GGV.cautious(), config=cfg, msnn=msnn), jnp.float64)
     return ref, p, cfg
 
 
-@pytest.mark.parametrize("steering", ["kinematic", "msnn"])
-def test_commands_match_rrjax_step(tmp_path, steering):
-    ref, p, cfg = _stack(steering)
+@pytest.mark.parametrize("steering,velocity", [("kinematic", "raceline"), ("msnn", "raceline"),
+                                               ("msnn", "fbga")])
+def test_commands_match_rrjax_step(tmp_path, steering, velocity):
+    ref, p, cfg = _stack(steering, velocity)
     write_bundle(tmp_path / "b", ref, p, cfg)
     ctrl = rrdeploy.load(tmp_path / "b")
     s0 = straight_start(ref)
@@ -114,7 +115,7 @@ def test_hash_rule_shared_and_tampering_refused(tmp_path):
     with pytest.raises(BundleError, match="schema_version"):
         rrdeploy.load(tmp_path / "c")
     m["schema_version"] = 1
-    m["stack"]["velocity"] = "fbga"
+    m["stack"]["controller"] = "cl"
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):
         rrdeploy.load(tmp_path / "c")
@@ -125,7 +126,7 @@ def test_hash_rule_shared_and_tampering_refused(tmp_path):
 @pytest.fixture(scope="module")
 def msnn_bundle(tmp_path_factory):
     d = tmp_path_factory.mktemp("bundle")
-    ref, p, cfg = _stack("msnn")
+    ref, p, cfg = _stack("msnn", "fbga")
     write_bundle(d, ref, p, cfg)
     return d
 

@@ -1,0 +1,198 @@
+"""FBGA velocity re-planning in numpy: rrjax's ``exact`` solver (the authors' C++ semantics:
+constant ax per segment, forward pass bounded at the start node, backward pass at the end
+node, FORWARD / BACKWARD / TRANSITION segments, lateral cap ``kappa v^2 = ay_max``) for
+speed-independent ellipse and box envelopes, where its boundary roots are closed forms.
+Float64, mirroring ``rrjax.fbga_jax.planner`` operation for operation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+TOL = 1e-10
+V_TOP = 130.0
+K_SMALL = 1e-4
+FORWARD, BACKWARD, TRANSITION, FORWARD_NAN, BACKWARD_NAN = 1, 2, 3, 4, 5
+
+
+def _sqrt0(x):
+    return math.sqrt(x) if x > 0 else 0.0
+
+
+def _sqrt_cpp(x):
+    if x > 0:
+        return math.sqrt(x)
+    return 0.0 if x == 0 else math.nan
+
+
+def _clip(x, lo, hi):
+    """``jnp.clip`` on floats: NaN stays NaN."""
+    if x != x:
+        return x
+    return lo if x < lo else (hi if x > hi else x)
+
+
+class Envelope:
+    """A speed-independent ellipse (p = 2) or box (p = inf) envelope, with its scales."""
+
+    def __init__(self, v_grid, ax_max, ax_min, ay_max, scalars):
+        p_acc, p_brk, grip, sx, sy, v_max = (float(a) for a in scalars)
+        if np.asarray(v_grid).size != 1:
+            raise ValueError("rrdeploy FBGA supports speed-independent envelopes only")
+        tag = lambda p: "ellipse" if p == 2.0 else ("box" if math.isinf(p) else None)
+        self.acc, self.brk = tag(p_acc), tag(p_brk)
+        if self.acc is None or self.brk is None:
+            raise ValueError(f"rrdeploy FBGA supports ellipse and box envelopes, got exponents "
+                             f"{p_acc}, {p_brk}")
+        self.ay = grip * sy * float(np.ravel(ay_max)[0])
+        self.axp = grip * sx * float(np.ravel(ax_max)[0])
+        self.axm = grip * sx * float(np.ravel(ax_min)[0])
+        self.v_max = v_max
+
+    @staticmethod
+    def _shape(r, tag):
+        if tag == "box":
+            return 1.0
+        b = 1.0 - r * r
+        return math.sqrt(b) if b > 0 else 0.0
+
+    def _r(self, ay):
+        lim = self.ay if self.ay > 0 else 1.0
+        return _clip(abs(ay) / lim, 0.0, 1.0)
+
+    def upper(self, ay):
+        return self.axp * self._shape(self._r(ay), self.acc)
+
+    def lower(self, ay):
+        return self.axm * self._shape(self._r(ay), self.brk)
+
+    def signed_distance(self, ax, ay):
+        lim = self.ay
+        ay_c = _clip(ay, -lim, lim)
+        sq = lambda a, lo, hi: _clip(2.0 * (a - lo) / max(hi - lo, 1e-6) - 1.0, -10.0, 10.0)
+        x = sq(ax, self.lower(ay_c), self.upper(ay_c))
+        y = sq(ay, -lim, lim)
+        if x != x or y != y:                  # NaN propagates, as jnp.maximum does
+            return math.nan
+        return max(x - 1.0, -1.0 - x, y - 1.0, -1.0 - y)
+
+    def lateral_speed(self, abs_k, offset, factor):
+        a_ = factor * self.ay - offset
+        disc = 4.0 * abs_k * a_
+        if not (abs_k > 0 and disc >= 0):
+            return math.inf
+        return _sqrt0(disc) / (2.0 * abs_k)
+
+    def solver_start(self, k):
+        lim = self.ay if k >= 0 else -self.ay
+        return 0.5 * (self.lower(lim) + self.upper(lim))
+
+    def boundary_root(self, w_ref, two_l, k, forward):
+        abs_k = abs(k)
+        v_b = self.lateral_speed(abs_k if abs_k > 0 else 1.0, 0.0, 1.0 - TOL)
+        w_b = v_b * v_b if (abs_k > 0 and math.isfinite(v_b)) else math.inf
+        up0, lo0 = self.axp, self.axm
+        c = abs(up0 - 0.5 * TOL * (up0 - lo0) if forward else lo0 + 0.5 * TOL * (up0 - lo0))
+        q = 1.0 / two_l
+        lim = self.ay
+        m = (c * k / (lim if lim > 0 else 1.0)) ** 2
+        disc = c * c * (q * q + m) - m * q * q * w_ref * w_ref
+        w_ell = (q * q * w_ref + _sqrt0(disc)) / (q * q + m)
+        box = (self.acc if forward else self.brk) == "box"
+        w_a = w_ref + two_l * c if box else w_ell
+        w = min(w_a, w_b)
+        return (1.0 if forward else -1.0) * (w - w_ref) / two_l
+
+
+def plan(env: Envelope, s, kappa, v_start, v_end):
+    """``(v (N,), ax (N-1,), types (N-1,))`` over the horizon nodes ``s``."""
+    n = len(s)
+    L = np.diff(s)
+    top = min(env.v_max, V_TOP)
+    vmax = np.empty(n)
+    for i, k in enumerate(kappa):
+        if abs(k) < K_SMALL:
+            vmax[i] = top
+        else:
+            v = env.lateral_speed(abs(k), TOL, 1.0)
+            vmax[i] = top if not (v <= top) else v
+    vmax[-1] = min(v_end, vmax[-1])
+
+    # forward pass
+    v0 = min(v_start, vmax[0])
+    v0s, a_fw, t_fw, vnext = np.empty(n - 1), np.empty(n - 1), np.empty(n - 1, int), np.empty(n - 1)
+    for i in range(n - 1):
+        Li, k0, k1, v1t = L[i], kappa[i], kappa[i + 1], vmax[i + 1]
+        two_l, w0 = 2.0 * Li, v0 * v0
+        ay0c = _clip(k0 * w0, -env.ay, env.ay)
+        up0, lo0 = env.upper(ay0c), env.lower(ay0c)
+        a_reach = (v1t * v1t - w0) / two_l
+        axmax0 = a_reach if (lo0 <= a_reach <= up0) else up0
+
+        def f(a):
+            ve = _sqrt_cpp(2.0 * a * Li + v0 * v0)
+            return env.signed_distance(a, k1 * (ve * ve)) + TOL
+
+        direct = f(axmax0) - TOL <= TOL
+        a_solver = env.solver_start(k0)
+        found = f(a_solver) <= 0.0
+        ax_root = _clip(env.boundary_root(w0, two_l, k1, True), a_solver, axmax0)
+        ax0 = axmax0 if direct else ax_root
+        va = _sqrt_cpp(2.0 * ax0 * Li + w0)
+        ok = (direct or found) and (va <= v1t)
+        v_next = max(0.0, min(v1t, va)) if ok else max(0.0, min(v1t, v0))
+        v0s[i], a_fw[i], t_fw[i], vnext[i] = v0, (ax0 if ok else 0.0), \
+            (FORWARD if ok else FORWARD_NAN), v_next
+        v0 = v_next
+    vmax_fw = np.concatenate([[v0s[0]], vnext])
+
+    # backward pass
+    vf_last = _sqrt0(v0s[-1] ** 2 + 2.0 * a_fw[-1] * L[-1])
+    v1 = vf_last if t_fw[-1] == FORWARD else vmax_fw[-1]
+    v0o, ao, to = np.empty(n - 1), np.empty(n - 1), np.empty(n - 1, int)
+    for i in range(n - 2, -1, -1):
+        Li, k0, k1, v0, a_f, t_f = L[i], kappa[i], kappa[i + 1], v0s[i], a_fw[i], t_fw[i]
+        vm0, vm1 = vmax_fw[i], vmax_fw[i + 1]
+        two_l, w1 = 2.0 * Li, v1 * v1
+        ayfc = _clip(k1 * w1, -env.ay, env.ay)
+        upf, lof = env.upper(ayfc), env.lower(ayfc)
+        amean = (w1 - v0 * v0) / two_l
+        vb_rad = lambda b: -2.0 * b * Li + w1
+        vb = lambda b: _sqrt0(vb_rad(b))
+        reach_max = min(vm0, vb(lof))
+        reach_min = max(0.0, vb(upf)) if vb_rad(upf) >= 0 else 0.0
+        reachable = reach_min <= v0 <= reach_max
+        candidate = lof <= amean <= upf
+
+        def fb(b):
+            vs = _sqrt_cpp(-2.0 * b * Li + v1 * v1)
+            return env.signed_distance(b, k0 * (vs * vs)) + TOL
+
+        valid = vb_rad(amean) >= 0 and fb(amean) - TOL <= TOL
+        vf_fw = _sqrt0(v0 * v0 + two_l * a_f)
+        keep_forward = t_f == FORWARD and abs(vf_fw - v1) <= TOL
+        transition = (not keep_forward) and candidate and reachable and valid
+        direct = fb(lof) - TOL <= TOL
+        a_solver = env.solver_start(k1)
+        probe = lof + 0.99 * (upf - lof)
+        at_solver = fb(a_solver) <= 0.0
+        found = at_solver or fb(probe) < 0.0
+        ax_root = _clip(env.boundary_root(w1, two_l, k0, False), lof,
+                        a_solver if at_solver else probe)
+        ax_b = lof if direct else ax_root
+        ok_b = direct or found
+        v_tmp = max(0.0, min(min(vm0, vm1), min(v1, v0)))
+        a_nan = (w1 - v_tmp * v_tmp) / two_l
+        if keep_forward:
+            a, v0n, v1n, t = a_f, v0, v0, t_f
+        elif transition:
+            a, v0n, v1n, t = amean, v0, vb(amean), TRANSITION
+        elif ok_b:
+            a, v0n, v1n, t = ax_b, vb(ax_b), vb(ax_b), BACKWARD
+        else:
+            a, v0n, v1n, t = a_nan, v_tmp, v_tmp, BACKWARD_NAN
+        v0o[i], ao[i], to[i] = v0n, a, t
+        v1 = v1n
+    vf = np.sqrt(np.maximum(v0o * v0o + 2.0 * ao * L, 0.0))
+    return np.concatenate([v0o[:1], vf]), ao, to
