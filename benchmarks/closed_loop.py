@@ -10,7 +10,6 @@ paper-faithful every-tick replanning against replanning every k ticks, and a sin
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -31,7 +30,6 @@ sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
 
 from _timing import timeit  # noqa: E402
 

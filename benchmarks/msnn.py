@@ -24,7 +24,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 
 from rrjax.msnn import MSNNConfig, make_windows  # noqa: E402
 from rrjax.train.msnn_fit import FitConfig, fit  # noqa: E402

@@ -18,7 +18,6 @@ def bench(path, n: int = 2000) -> dict:
     x, y, psi, k = line.evaluate(s)
     v = line._lin(line.v, s)
     ctrl.reset(float(s[0]))
-    parts = {"projection + PP + horizon + steering + speed": []}
     total = []
     for i in range(n):
         est = (float(x[i]) + 0.02, float(y[i]) - 0.01, float(psi[i]), float(v[i]),

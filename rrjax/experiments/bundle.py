@@ -95,7 +95,12 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
-    from rrjax.experiments.simulate import stack_setup
+    from rrjax.control import LookaheadSchedule
+    from rrjax.dynamics import preset
+    from rrjax.stack import StackConfig, make_params
+    from rrjax.stack.envelopes import load_envelope
+    from rrjax.stack.loop import cast_floats, newton_steps_for
+    from rrjax.stack.reference import cached_reference
     from rrjax.train.msnn_fit import load_params
 
     if stack not in STACKS:
@@ -105,17 +110,15 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     controller, steering, velocity = STACKS[stack]
     msnn = None
     meta = {"track": track.upper(), "source": str(from_dir) if from_dir else "built-in"}
-    env_spec = ggv
+    env, key = None, ggv
     if from_dir is not None:
         src = Path(from_dir)
         if (src / "stages" / "envelopes.json").exists():
-            env = json.loads((src / "stages" / "envelopes.json").read_text())
-            meta["envelope"] = env["nominal"]
             from rrjax.experiments.reproduce import envelope_at
-            from rrjax.stack.reference import cached_reference
 
-            scale = env["nominal_scale"]
-            env_spec = None
+            doc = json.loads((src / "stages" / "envelopes.json").read_text())
+            env, key = envelope_at(doc["nominal_scale"]), f"scale{doc['nominal_scale']:.4f}"
+            meta["envelope"] = doc["nominal"]
             if steering == "msnn":
                 msnn = load_params(src / "msnn" / "extended_n1_w9")
         elif (src / "params.json").exists():
@@ -123,6 +126,9 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         else:
             raise FileNotFoundError(f"{src}: neither a reproduce output (stages/envelopes.json) "
                                     "nor an MS-NN fit (params.json)")
+    if env is None:
+        env = load_envelope(ggv)
+        meta["envelope"] = ggv
     if steering == "msnn" and msnn is None:
         from rrjax.train.msnn_data import default_msnn
         from rrjax.train.msnn_fit import FitConfig
@@ -131,20 +137,13 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
             print("training the default MS-NN on closed-loop logs of the virtual car ...",
                   flush=True)
         msnn = default_msnn(Path(out) / "msnn_fit", progress=False, recipe=FitConfig.paper())
-    if env_spec is None:
-        from rrjax.experiments.reproduce import envelope_at
-        from rrjax.stack.reference import cached_reference
-        from rrjax.stack.loop import cast_floats
-
-        e = envelope_at(scale)
-        ref_, p, cfg = stack_setup(track, controller, steering, velocity, "nominal", 1,
-                                   msnn=msnn, dtype=jnp.float64)
-        ref_ = cached_reference(track, e, f"scale{scale:.4f}")
-        p = p.replace(ggv=cast_floats(e, jnp.float64))
-    else:
-        if progress:
-            print(f"raceline ({env_spec}) on Track {track.upper()} ...", flush=True)
-        ref_, p, cfg = stack_setup(track, controller, steering, velocity, env_spec, 1,
-                                   msnn=msnn, dtype=jnp.float64)
-        meta["envelope"] = env_spec
-    return write_bundle(out, ref_, p, cfg, meta)
+    if progress:
+        print(f"raceline ({key}) on Track {track.upper()} ...", flush=True)
+    ref = cached_reference(track, env, key).astype(jnp.float64)
+    vp, vc = preset("paper")
+    cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
+                      fbga_newton_steps=newton_steps_for(env),
+                      msnn=msnn[1] if msnn is not None else StackConfig().msnn)
+    p = cast_floats(make_params(vp, env, LookaheadSchedule.pp_paper(),
+                                msnn[0] if msnn is not None else None, cfg), jnp.float64)
+    return write_bundle(out, ref, p, cfg, meta)

@@ -426,11 +426,6 @@ def _plot_search(ctx, doc):
     plt.close(fig)
 
 
-def _lap_mask(log, laps_done):
-    t = log["t"]
-    return t <= laps_done
-
-
 def _plot_table3(ctx, logs, rows):
     plt = _plt()
     names = list(logs)
@@ -580,7 +575,7 @@ def write_report(ctx: Context, res: dict) -> None:
     w("## Envelopes (found by the automated search)\n")
     w("| envelope | ay_max [m/s^2] | ax_max | ax_min | v_max [m/s] | scale of the base |")
     w("|---|---:|---:|---:|---:|---:|")
-    w(f"| cautious (paper) | 3.00 | 1.00 | -1.00 | - | - |")
+    w("| cautious (paper) | 3.00 | 1.00 | -1.00 | - | - |")
     for k in ("nominal", "extended"):
         e = env[k]
         w(f"| {k} | {e['ay_max']:.2f} | {e['ax_max']:.2f} | {e['ax_min']:.2f} | "

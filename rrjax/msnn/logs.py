@@ -128,7 +128,7 @@ def read_log_csv(path) -> DriveLog:
                 vals.append(x)
             rows.append((lineno, vals))
     if header is None:
-        raise FileFormatError(path, None, f"empty driving log (no header row)")
+        raise FileFormatError(path, None, "empty driving log (no header row)")
     if len(rows) < 2:
         raise FileFormatError(path, None, f"a driving log needs at least 2 rows, got {len(rows)}")
     names = [c for c in header if c in COLUMNS]

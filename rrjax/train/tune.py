@@ -188,10 +188,8 @@ class Problem:
 
     def value_and_grad(self):
         f = self.objective
-        n = None
 
         def vg(theta, key):
-            nonlocal n
             if theta.shape[0] <= FWD_MAX:         # forward mode: one tangent per parameter
                 (j, aux) = f(theta, key)
                 g = jax.jacfwd(lambda t: f(t, key)[0])(theta)
