@@ -68,13 +68,21 @@ class Envelope:
         return self.axm * self._shape(self._r(ay), self.brk)
 
     def signed_distance(self, ax, ay):
-        lim = self.ay
-        ay_c = _clip(ay, -lim, lim)
-        sq = lambda a, lo, hi: _clip(2.0 * (a - lo) / max(hi - lo, 1e-6) - 1.0, -10.0, 10.0)
-        x = sq(ax, self.lower(ay_c), self.upper(ay_c))
-        y = sq(ay, -lim, lim)
-        if x != x or y != y:                  # NaN propagates, as jnp.maximum does
+        """C++ ``signed_distance`` (< 0 inside), inlined: the hot function of the passes."""
+        if ax != ax or ay != ay:                  # NaN propagates, as in jnp
             return math.nan
+        lim = self.ay
+        ay_c = -lim if ay < -lim else (lim if ay > lim else ay)
+        r = abs(ay_c) / (lim if lim > 0 else 1.0)
+        r = 1.0 if r > 1.0 else r
+        b = 1.0 - r * r
+        e = math.sqrt(b) if b > 0 else 0.0
+        hi = self.axp * (1.0 if self.acc == "box" else e)
+        lo = self.axm * (1.0 if self.brk == "box" else e)
+        x = 2.0 * (ax - lo) / max(hi - lo, 1e-6) - 1.0
+        x = -10.0 if x < -10.0 else (10.0 if x > 10.0 else x)
+        y = 2.0 * (ay + lim) / max(2.0 * lim, 1e-6) - 1.0
+        y = -10.0 if y < -10.0 else (10.0 if y > 10.0 else y)
         return max(x - 1.0, -1.0 - x, y - 1.0, -1.0 - y)
 
     def lateral_speed(self, abs_k, offset, factor):
