@@ -114,3 +114,21 @@ def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
     assert 0 < cmd.speed <= ctrl.v_top and not cmd.diagnostics["held"]
     assert cli.main(["export", "--stack", "cl-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
     assert "planned" in capsys.readouterr().err
+
+
+def test_simulate_writes_per_lap_metrics_and_plot(tmp_path, capsys):
+    out = tmp_path / "sim"
+    assert cli.main(["simulate", "--track", "A", "--controller", "pp", "--steering",
+                     "kinematic", "--velocity", "raceline", "--ggv", "cautious", "--laps", "2",
+                     "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert len(doc["laps"]) == 2 and not doc["crashed"]
+    for lap in doc["laps"]:
+        for key in ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v",
+                    "max_ax", "max_ay", "crashed"):
+            assert key in lap
+        assert lap["mean_dev_cm"] < 15
+        assert abs(lap["lap_time_s"] - doc["raceline_lap_time_s"]) < 0.1 * doc["raceline_lap_time_s"]
+    assert (out / "trajectory.png").read_bytes()[:4] == b"\x89PNG"
+    assert cli.main(["simulate", "--ggv", "steep", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown envelope" in capsys.readouterr().err

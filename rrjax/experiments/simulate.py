@@ -108,7 +108,7 @@ def plot_trajectory(path, ref, runs, title: str = "") -> None:
     ax.plot(np.asarray(line.x, float), np.asarray(line.y, float), "--", color="0.6", lw=0.8,
             label="raceline")
     vmax = max(float(np.nanmax(r[0]["v"])) if len(r[0].get("v", [])) else 1.0 for r in runs)
-    lc = None
+    lc = lc_first = None
     for k, (log, label) in enumerate(runs):
         if not len(log.get("x", [])):
             continue
@@ -120,14 +120,16 @@ def plot_trajectory(path, ref, runs, title: str = "") -> None:
                             alpha=1.0 if k == 0 else 0.7)
         lc.set_array(v[:-1])
         ax.add_collection(lc)
+        if k == 0:
+            lc_first = lc
         crashed = np.asarray(log.get("crashed", np.zeros(1)), bool)
         if crashed.any():
             i = int(np.argmax(crashed))
-            ax.plot(x[i], y[i], "rx", ms=10, mew=2, label=f"{label} crash")
+            ax.plot(x[i], y[i], "rx", ms=10, mew=2, label="crash")
         ax.plot([], [], color=plt.get_cmap("viridis" if k == 0 else "autumn")(0.7),
                 label=label or f"run {k + 1}")
-    if lc is not None:
-        fig.colorbar(lc, ax=ax, label="speed [m/s]")
+    if lc_first is not None:            # the colour bar is the first (main) run's
+        fig.colorbar(lc_first, ax=ax, label="speed [m/s]")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
