@@ -286,8 +286,6 @@ def fit(config: MSNNConfig, train: Windows, val: Windows | None = None,
     if val is not None and val.rho.shape[1] != config.w + 1:
         raise ValueError(f"fit: validation windows hold {val.rho.shape[1]} samples, expected "
                          f"{config.w + 1}")
-    if recipe.mode == "nnodely" and train.size < recipe.batch_size:
-        pass  # nnodely clips the batch to the data (as we do below)
     if params0 is None:
         vs = np.asarray(train.v)
         params0 = init_params(config, (float(vs.min()), float(vs.max())), dtype)

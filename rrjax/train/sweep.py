@@ -49,7 +49,7 @@ from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import sample_plants
 from rrjax.stack.envelopes import load_envelope
 from rrjax.stack import StackConfig, make_params, ticks_for
-from rrjax.stack.batch import batched_runner
+from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
 from rrjax.stack.reference import cached_reference
 
@@ -260,7 +260,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         params += [params[-1]] * pad
         keys = [jax.random.fold_in(jax.random.PRNGKey(spec.seed), r["plant"]) for r in ch]
         keys += [keys[-1]] * pad
-        P = _shard(jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params), n_dev)
+        P = _shard(stack_params(params), n_dev)
         K = _shard(jnp.stack(keys), n_dev)
         t0 = time.perf_counter()
         m, _ = batched_runner(cfg, n_ticks)(ref, P, K, straight_start(ref64))
