@@ -42,6 +42,24 @@ class Line:
         self.ds = self.length / self.n
         self.v = a["profile_v"].astype(float)
         self.ax = a["profile_ax"].astype(float)
+        self._cxl, self._cyl = self.cx.tolist(), self.cy.tolist()   # scalar fast path
+
+    def _piece1(self, s):
+        s = s % self.length
+        i = min(max(int(math.floor(s / self.ds)), 0), self.n - 1)
+        return i, s - i * self.ds
+
+    def point(self, s):
+        """``evaluate`` for one float ``s`` in plain Python arithmetic (the hot path)."""
+        i, u = self._piece1(float(s))
+        a, b, c, d = self._cxl[i]
+        e, f, g, h = self._cyl[i]
+        x, y = ((a * u + b) * u + c) * u + d, ((e * u + f) * u + g) * u + h
+        dx, dy = (3.0 * a * u + 2.0 * b) * u + c, (3.0 * e * u + 2.0 * f) * u + g
+        ddx, ddy = 6.0 * a * u + 2.0 * b, 6.0 * e * u + 2.0 * f
+        sp2 = dx * dx + dy * dy
+        sp2 = sp2 if sp2 > 1e-12 else 1.0
+        return x, y, math.atan2(dy, dx), (dx * ddy - dy * ddx) / (sp2 * math.sqrt(sp2))
 
     def piece(self, s):
         s = np.mod(s, self.length)
@@ -77,18 +95,27 @@ class Line:
         a = u - i
         return (1 - a) * values[i] + a * values[np.mod(i + 1, self.n)]
 
+    def width(self, s):
+        """Left and right bound widths at one ``s`` (the track-limit guard)."""
+        u = (float(s) % self.length) / self.ds
+        i = min(max(int(math.floor(u)), 0), self.n - 1)
+        a, j = u - i, (i + 1) % self.n
+        return ((1 - a) * float(self.wl[i]) + a * float(self.wl[j]),
+                (1 - a) * float(self.wr[i]) + a * float(self.wr[j]))
+
     def curvature(self, s):
         i, u = self.piece(s)
         a = u / self.ds
         return (1 - a) * self.kappa[i] + a * self.kappa[np.mod(i + 1, self.n)]
 
     def newton(self, s, x, y):
-        i, u = self.piece(s)
-        cx, cy = self.cx[i], self.cy[i]
-        ex, ey = x - self._h(cx, u), y - self._h(cy, u)
-        dx, dy = self._d1(cx, u), self._d1(cy, u)
+        i, u = self._piece1(s)
+        a, b, c, d = self._cxl[i]
+        e, f_, g, h = self._cyl[i]
+        ex, ey = x - (((a * u + b) * u + c) * u + d), y - (((e * u + f_) * u + g) * u + h)
+        dx, dy = (3.0 * a * u + 2.0 * b) * u + c, (3.0 * e * u + 2.0 * f_) * u + g
         f = ex * dx + ey * dy
-        fp = -(dx * dx + dy * dy) + ex * self._d2(cx, u) + ey * self._d2(cy, u)
+        fp = -(dx * dx + dy * dy) + ex * (6.0 * a * u + 2.0 * b) + ey * (6.0 * e * u + 2.0 * f_)
         fp_safe = fp if fp < -1e-3 else -1.0
         step = min(max(-f / fp_safe, -self.ds), self.ds)
         return s + (step if fp < -1e-3 else 0.0)
@@ -97,8 +124,8 @@ class Line:
         s = s_guess
         for _ in range(steps + 1):
             s = self.newton(s, x, y)
-        s = float(np.mod(s, self.length))
-        px, py, psi, _ = self.evaluate(s)
+        s = float(s % self.length)
+        px, py, psi, _ = self.point(s)
         n = -(x - px) * math.sin(psi) + (y - py) * math.cos(psi)
         return s, float(n)
 
@@ -218,7 +245,7 @@ class Controller:
         a = min(max((v_est - self.v_low) / (self.v_high - self.v_low), 0.0), 1.0)
         l_d = self.l_min + a * (self.l_max - self.l_min)
         s_t = float(np.mod(s + l_d, line.length))
-        tx, ty, tpsi, tk = line.evaluate(s_t)
+        tx, ty, tpsi, tk = line.point(s_t)
         dx, dy = tx - x, ty - y
         d2 = dx * dx + dy * dy
         ok = d2 > 1e-12
@@ -280,7 +307,7 @@ class Controller:
         if v < 0:
             diag["negative_speed"] = v
         if self.s_est is not None:
-            px, py, _, _ = self.line.evaluate(self.s_est)
+            px, py, _, _ = self.line.point(self.s_est)
             if math.hypot(px - x, py - y) > 2.0:       # a jump: find the car again
                 diag["reprojected"] = True
                 self.s_est = None
@@ -294,7 +321,7 @@ class Controller:
             return self._hold(diag)
         self.s_est = info["s"]
         off = abs(info["n"])
-        wl, wr = self.line._lin(self.line.wl, info["s"]), self.line._lin(self.line.wr, info["s"])
+        wl, wr = self.line.width(info["s"])
         if info["n"] > wl or -info["n"] > wr:
             diag["off_track"] = True
             speed = 0.0

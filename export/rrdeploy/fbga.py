@@ -61,6 +61,16 @@ class Envelope:
         lim = self.ay if self.ay > 0 else 1.0
         return _clip(abs(ay) / lim, 0.0, 1.0)
 
+    def bounds(self, ay):
+        """``(upper(ay), lower(ay))`` with one shape evaluation."""
+        lim = self.ay if self.ay > 0 else 1.0
+        r = abs(ay) / lim
+        r = r if r != r else (1.0 if r > 1.0 else r)
+        b = 1.0 - r * r
+        e = math.sqrt(b) if b > 0 else 0.0
+        return (self.axp * (1.0 if self.acc == "box" else e),
+                self.axm * (1.0 if self.brk == "box" else e))
+
     def upper(self, ay):
         return self.axp * self._shape(self._r(ay), self.acc)
 
@@ -114,93 +124,107 @@ class Envelope:
 
 
 def plan(env: Envelope, s, kappa, v_start, v_end):
-    """``(v (N,), ax (N-1,), types (N-1,))`` over the horizon nodes ``s``."""
+    """``(v (N,), ax (N-1,), types (N-1,))`` over the horizon nodes ``s``.
+
+    The same selections as rrjax's branch-free passes, evaluated lazily: a quantity is only
+    computed when the branch that uses it is taken (a segment kept from the forward pass, or
+    reached directly, never solves for its boundary root), which is what makes the step fast.
+    """
     n = len(s)
-    L = np.diff(s)
+    s = [float(a) for a in s]
+    kappa = [float(a) for a in kappa]
+    L = [s[i + 1] - s[i] for i in range(n - 1)]
     top = min(env.v_max, V_TOP)
-    vmax = np.empty(n)
-    for i, k in enumerate(kappa):
+    vmax = []
+    for k in kappa:
         if abs(k) < K_SMALL:
-            vmax[i] = top
+            vmax.append(top)
         else:
             v = env.lateral_speed(abs(k), TOL, 1.0)
-            vmax[i] = top if not (v <= top) else v
+            vmax.append(top if not (v <= top) else v)
     vmax[-1] = min(v_end, vmax[-1])
+    bounds, sd = env.bounds, env.signed_distance
+    ay_lim = env.ay
+    start_pos, start_neg = env.solver_start(1.0), env.solver_start(-1.0)
 
     # forward pass
     v0 = min(v_start, vmax[0])
-    v0s, a_fw, t_fw, vnext = np.empty(n - 1), np.empty(n - 1), np.empty(n - 1, int), np.empty(n - 1)
+    v0s, a_fw, t_fw, vnext = [0.0] * (n - 1), [0.0] * (n - 1), [0] * (n - 1), [0.0] * (n - 1)
     for i in range(n - 1):
         Li, k0, k1, v1t = L[i], kappa[i], kappa[i + 1], vmax[i + 1]
         two_l, w0 = 2.0 * Li, v0 * v0
-        ay0c = _clip(k0 * w0, -env.ay, env.ay)
-        up0, lo0 = env.upper(ay0c), env.lower(ay0c)
+        ay0 = k0 * w0
+        ay0c = ay0 if ay0 != ay0 else (-ay_lim if ay0 < -ay_lim else
+                                       (ay_lim if ay0 > ay_lim else ay0))
+        up0, lo0 = bounds(ay0c)
         a_reach = (v1t * v1t - w0) / two_l
         axmax0 = a_reach if (lo0 <= a_reach <= up0) else up0
-
-        def f(a):
-            ve = _sqrt_cpp(2.0 * a * Li + v0 * v0)
-            return env.signed_distance(a, k1 * (ve * ve)) + TOL
-
-        direct = f(axmax0) - TOL <= TOL
-        a_solver = env.solver_start(k0)
-        found = f(a_solver) <= 0.0
-        ax_root = _clip(env.boundary_root(w0, two_l, k1, True), a_solver, axmax0)
-        ax0 = axmax0 if direct else ax_root
+        ve = _sqrt_cpp(2.0 * axmax0 * Li + w0)
+        direct = sd(axmax0, k1 * (ve * ve)) + TOL - TOL <= TOL
+        if direct:
+            ax0, ok = axmax0, True
+        else:
+            a_solver = start_pos if k0 >= 0 else start_neg
+            ve = _sqrt_cpp(2.0 * a_solver * Li + w0)
+            ok = sd(a_solver, k1 * (ve * ve)) + TOL <= 0.0
+            ax0 = _clip(env.boundary_root(w0, two_l, k1, True), a_solver, axmax0)
         va = _sqrt_cpp(2.0 * ax0 * Li + w0)
-        ok = (direct or found) and (va <= v1t)
+        ok = ok and (va <= v1t)
         v_next = max(0.0, min(v1t, va)) if ok else max(0.0, min(v1t, v0))
         v0s[i], a_fw[i], t_fw[i], vnext[i] = v0, (ax0 if ok else 0.0), \
             (FORWARD if ok else FORWARD_NAN), v_next
         v0 = v_next
-    vmax_fw = np.concatenate([[v0s[0]], vnext])
+    vmax_fw = [v0s[0]] + vnext
 
     # backward pass
     vf_last = _sqrt0(v0s[-1] ** 2 + 2.0 * a_fw[-1] * L[-1])
     v1 = vf_last if t_fw[-1] == FORWARD else vmax_fw[-1]
-    v0o, ao, to = np.empty(n - 1), np.empty(n - 1), np.empty(n - 1, int)
+    v0o, ao, to = [0.0] * (n - 1), [0.0] * (n - 1), [0] * (n - 1)
     for i in range(n - 2, -1, -1):
-        Li, k0, k1, v0, a_f, t_f = L[i], kappa[i], kappa[i + 1], v0s[i], a_fw[i], t_fw[i]
-        vm0, vm1 = vmax_fw[i], vmax_fw[i + 1]
+        Li, v0, a_f, t_f = L[i], v0s[i], a_fw[i], t_fw[i]
         two_l, w1 = 2.0 * Li, v1 * v1
-        ayfc = _clip(k1 * w1, -env.ay, env.ay)
-        upf, lof = env.upper(ayfc), env.lower(ayfc)
-        amean = (w1 - v0 * v0) / two_l
-        vb_rad = lambda b: -2.0 * b * Li + w1
-        vb = lambda b: _sqrt0(vb_rad(b))
-        reach_max = min(vm0, vb(lof))
-        reach_min = max(0.0, vb(upf)) if vb_rad(upf) >= 0 else 0.0
-        reachable = reach_min <= v0 <= reach_max
-        candidate = lof <= amean <= upf
+        if t_f == FORWARD and abs(_sqrt0(v0 * v0 + two_l * a_f) - v1) <= TOL:
+            v0o[i], ao[i], to[i] = v0, a_f, t_f           # kept from the forward pass
+            v1 = v0
+            continue
+        k0, k1 = kappa[i], kappa[i + 1]
+        vm0, vm1 = vmax_fw[i], vmax_fw[i + 1]
+        ayf = k1 * w1
+        ayfc = ayf if ayf != ayf else (-ay_lim if ayf < -ay_lim else
+                                       (ay_lim if ayf > ay_lim else ayf))
+        upf, lof = bounds(ayfc)
 
         def fb(b):
-            vs = _sqrt_cpp(-2.0 * b * Li + v1 * v1)
-            return env.signed_distance(b, k0 * (vs * vs)) + TOL
+            vs = _sqrt_cpp(-2.0 * b * Li + w1)
+            return sd(b, k0 * (vs * vs)) + TOL
 
-        valid = vb_rad(amean) >= 0 and fb(amean) - TOL <= TOL
-        vf_fw = _sqrt0(v0 * v0 + two_l * a_f)
-        keep_forward = t_f == FORWARD and abs(vf_fw - v1) <= TOL
-        transition = (not keep_forward) and candidate and reachable and valid
-        direct = fb(lof) - TOL <= TOL
-        a_solver = env.solver_start(k1)
-        probe = lof + 0.99 * (upf - lof)
-        at_solver = fb(a_solver) <= 0.0
-        found = at_solver or fb(probe) < 0.0
-        ax_root = _clip(env.boundary_root(w1, two_l, k0, False), lof,
-                        a_solver if at_solver else probe)
-        ax_b = lof if direct else ax_root
-        ok_b = direct or found
-        v_tmp = max(0.0, min(min(vm0, vm1), min(v1, v0)))
-        a_nan = (w1 - v_tmp * v_tmp) / two_l
-        if keep_forward:
-            a, v0n, v1n, t = a_f, v0, v0, t_f
-        elif transition:
-            a, v0n, v1n, t = amean, v0, vb(amean), TRANSITION
-        elif ok_b:
-            a, v0n, v1n, t = ax_b, vb(ax_b), vb(ax_b), BACKWARD
+        amean = (w1 - v0 * v0) / two_l
+        if lof <= amean <= upf:                            # a transition candidate
+            rad = -2.0 * amean * Li + w1
+            reach_max = min(vm0, _sqrt0(-2.0 * lof * Li + w1))
+            rad_up = -2.0 * upf * Li + w1
+            reach_min = max(0.0, _sqrt0(rad_up)) if rad_up >= 0 else 0.0
+            if reach_min <= v0 <= reach_max and rad >= 0 and fb(amean) - TOL <= TOL:
+                v0o[i], ao[i], to[i] = v0, amean, TRANSITION
+                v1 = _sqrt0(rad)
+                continue
+        if fb(lof) - TOL <= TOL:                           # reached directly
+            ax_b, ok_b = lof, True
         else:
-            a, v0n, v1n, t = a_nan, v_tmp, v_tmp, BACKWARD_NAN
-        v0o[i], ao[i], to[i] = v0n, a, t
-        v1 = v1n
+            a_solver = start_pos if k1 >= 0 else start_neg
+            probe = lof + 0.99 * (upf - lof)
+            at_solver = fb(a_solver) <= 0.0
+            ok_b = at_solver or fb(probe) < 0.0
+            ax_b = _clip(env.boundary_root(w1, two_l, k0, False), lof,
+                         a_solver if at_solver else probe)
+        if ok_b:
+            vb = _sqrt0(-2.0 * ax_b * Li + w1)
+            v0o[i], ao[i], to[i] = vb, ax_b, BACKWARD
+            v1 = vb
+        else:
+            v_tmp = max(0.0, min(min(vm0, vm1), min(v1, v0)))
+            v0o[i], ao[i], to[i] = v_tmp, (w1 - v_tmp * v_tmp) / two_l, BACKWARD_NAN
+            v1 = v_tmp
+    v0o, ao, L = np.asarray(v0o), np.asarray(ao), np.asarray(L)
     vf = np.sqrt(np.maximum(v0o * v0o + 2.0 * ao * L, 0.0))
-    return np.concatenate([v0o[:1], vf]), ao, to
+    return np.concatenate([v0o[:1], vf]), ao, np.asarray(to)
