@@ -158,7 +158,8 @@ def plan(env: Envelope, s, kappa, v_start, v_end):
                                        (ay_lim if ay0 > ay_lim else ay0))
         up0, lo0 = bounds(ay0c)
         a_reach = (v1t * v1t - w0) / two_l
-        axmax0 = a_reach if (lo0 <= a_reach <= up0) else up0
+        reach = lo0 <= a_reach <= up0
+        axmax0 = a_reach if reach else up0
         ve = _sqrt_cpp(2.0 * axmax0 * Li + w0)
         direct = sd(axmax0, k1 * (ve * ve)) + TOL - TOL <= TOL
         if direct:
@@ -168,7 +169,7 @@ def plan(env: Envelope, s, kappa, v_start, v_end):
             ve = _sqrt_cpp(2.0 * a_solver * Li + w0)
             ok = sd(a_solver, k1 * (ve * ve)) + TOL <= 0.0
             ax0 = _clip(env.boundary_root(w0, two_l, k1, True), a_solver, axmax0)
-        va = _sqrt_cpp(2.0 * ax0 * Li + w0)
+        va = v1t if (direct and reach) else _sqrt_cpp(2.0 * ax0 * Li + w0)   # as rrjax
         ok = ok and (va <= v1t)
         v_next = max(0.0, min(v1t, va)) if ok else max(0.0, min(v1t, v0))
         v0s[i], a_fw[i], t_fw[i], vnext[i] = v0, (ax0 if ok else 0.0), \

@@ -359,7 +359,8 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
         ay0c = jnp.clip(k0 * w0, -lim0, lim0)
         up0, lo0 = ggv.ax_upper(ay0c, v0), ggv.ax_lower(ay0c, v0)
         a_reach = (v1t * v1t - w0) / two_l
-        axmax0 = jnp.where((a_reach >= lo0) & (a_reach <= up0), a_reach, up0)
+        reach = (a_reach >= lo0) & (a_reach <= up0)
+        axmax0 = jnp.where(reach, a_reach, up0)
         va = lambda a: _sqrt_cpp(2.0 * a * Li + w0)
 
         def f(a, p):  # signed distance of the end node + tol (C++ operation order)
@@ -377,8 +378,12 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
             ax_root = _boundary_root(ggv, w0, two_l, k1, True, newton_steps)
             ax_root = jnp.clip(ax_root, a_solver, axmax0)
         ax0 = jnp.where(direct, axmax0, ax_root)
-        ok = (direct | found) & (va(ax0) <= v1t)
-        v_next = jnp.where(ok, jnp.maximum(0.0, jnp.minimum(v1t, va(ax0))),
+        # Reaching the cap directly ends at v1t exactly: its recomputed sqrt may round one ulp
+        # above v1t (compiled arithmetic differs from the C++'s), which must not turn the
+        # segment into FORWARD_NAN.
+        v_end = jnp.where(direct & reach, v1t, va(ax0))
+        ok = (direct | found) & (v_end <= v1t)
+        v_next = jnp.where(ok, jnp.maximum(0.0, jnp.minimum(v1t, v_end)),
                            jnp.maximum(0.0, jnp.minimum(v1t, v0)))
         seg_type = jnp.where(ok, FORWARD, FORWARD_NAN)
         return v_next, (v0, jnp.where(ok, ax0, 0.0), seg_type, v_next)

@@ -96,3 +96,21 @@ def test_exact_solver_agrees_with_fbga_py_where_its_root_finder_converges():
         got = np.asarray(fbga(s, k, 1.0, ggv, solver="exact").v)
         assert np.mean(np.abs(got - v_ref) <= 1e-6) > 0.9
         assert abs(float(fbga(s, k, 1.0, ggv, solver="exact").lap_time) - t_ref) < 1e-3 * t_ref
+
+
+@pytest.mark.parametrize("solver", ["cpp", "exact"])
+def test_box_segments_reaching_the_cap_exactly_stay_forward(solver):
+    """Under the box the forward pass often reaches the next node's lateral cap exactly;
+    compiled arithmetic can round that end speed one ulp above the cap, which once turned
+    the segment into FORWARD_NAN (a held speed, up to 0.3 m/s off on 14 of 300 horizons).
+    The stack's 41-node horizons, compared with the C++ on every node."""
+    rng = np.random.default_rng(3)
+    for case in range(60):
+        ggv = GGV.box(rng.uniform(1, 5), -rng.uniform(1, 8), rng.uniform(2, 10))
+        s = np.linspace(0.0, rng.uniform(3.0, 12.0), 41)
+        k = 0.8 * np.sin(s * rng.uniform(0.2, 1.5) + rng.uniform(0, 6)) * rng.uniform(0, 1.5)
+        k[rng.uniform(size=41) < 0.1] = 0.0
+        v0, v_end = rng.uniform(0.0, 9.0), (130.0 if case % 2 else rng.uniform(0.5, 6.0))
+        v_ref, _ = _peer(ggv, s, k, v0, v_end)
+        got = fbga(s, k, v0, ggv, v_end=v_end, solver=solver)
+        np.testing.assert_allclose(np.asarray(got.v), v_ref, rtol=0, atol=1e-9)
