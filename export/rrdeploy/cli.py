@@ -18,17 +18,24 @@ def bench(path, n: int = 2000) -> dict:
     x, y, psi, k = line.evaluate(s)
     v = line._lin(line.v, s)
     ctrl.reset(float(s[0]))
-    total = []
+    total, modules = [], []
     for i in range(n):
         est = (float(x[i]) + 0.02, float(y[i]) - 0.01, float(psi[i]), float(v[i]),
                float(v[i] * k[i]), 0.0, float(v[i] ** 2 * k[i]))
         t = time.perf_counter()
         ctrl.step(est)
         total.append(time.perf_counter() - t)
-    total = 1e3 * np.asarray(total)
-    return {"steps": n, "mean_ms": float(total.mean()), "p99_ms": float(np.percentile(total, 99)),
-            "max_ms": float(total.max()), "overruns": ctrl.overruns, "skipped": ctrl.skipped,
-            "stack": ctrl.stack}
+        modules.append(ctrl.timing)
+    st = ctrl.stack
+    cols = {"whole step": np.asarray(total)}
+    names = (f"tracking ({st['controller'].upper()})", f"velocity ({st['velocity']})",
+             f"steering ({st['steering']})")
+    for name, col in zip(names, np.asarray(modules).T):
+        cols[name] = col
+    rows = {k: {"mean_ms": 1e3 * float(c.mean()), "p99_ms": 1e3 * float(np.percentile(c, 99)),
+                "max_ms": 1e3 * float(c.max())} for k, c in cols.items()}
+    return {"steps": n, **rows["whole step"], "modules": rows, "overruns": ctrl.overruns,
+            "skipped": ctrl.skipped, "stack": st}
 
 
 def main(argv=None) -> int:
@@ -45,10 +52,12 @@ def main(argv=None) -> int:
         return 2
     st = r["stack"]
     print(f"stack: {st['controller']} + {st['steering']} steering + {st['velocity']} speed")
-    print("| step | mean [ms] | p99 [ms] | max [ms] | overruns | skipped |")
-    print("|---|---:|---:|---:|---:|---:|")
-    print(f"| whole step | {r['mean_ms']:.4f} | {r['p99_ms']:.4f} | {r['max_ms']:.4f} | "
-          f"{r['overruns']} | {r['skipped']} |")
+    print(f"{r['steps']} steps around the raceline; budget {1e3 / 150:.2f} ms (150 Hz); "
+          f"overruns {r['overruns']}, skipped {r['skipped']}")
+    print("| module | mean [ms] | p99 [ms] | max [ms] |")
+    print("|---|---:|---:|---:|")
+    for name, m in r["modules"].items():
+        print(f"| {name} | {m['mean_ms']:.4f} | {m['p99_ms']:.4f} | {m['max_ms']:.4f} |")
     return 0
 
 

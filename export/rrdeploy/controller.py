@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rrdeploy.bundle import BundleError, load_bundle
+from rrdeploy.clothoid import g2
 from rrdeploy.fbga import Envelope, plan
 
 BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
 TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
-SUPPORTED = {"controller": ("pp",), "velocity": ("raceline", "fbga"),
+SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
              "steering": ("kinematic", "msnn")}
 
 
@@ -232,11 +233,14 @@ class Controller:
         self.skipped = 0
         self.overruns = 0
         self.cycles = 0
+        self.timing = (0.0, 0.0, 0.0)
 
     # --------------------------------------------------------------------------- the step
     def compute(self, x, y, psi, v, r, ax, ay):
         """The stack arithmetic (no guards, no timing): ``(steer, speed, info)``."""
         line = self.line
+        clock = time.perf_counter
+        t0 = clock()
         v_est = max(v, 0.0)
         if self.s_est is None:
             s, n = line.project_global(x, y)
@@ -246,17 +250,8 @@ class Controller:
         l_d = self.l_min + a * (self.l_max - self.l_min)
         s_t = float(np.mod(s + l_d, line.length))
         tx, ty, tpsi, tk = line.point(s_t)
-        dx, dy = tx - x, ty - y
-        d2 = dx * dx + dy * dy
-        ok = d2 > 1e-12
-        d = math.sqrt(d2 if ok else 1.0)
-        lam = math.atan2(dy, dx) - psi
-        lam = math.atan2(math.sin(lam), math.cos(lam))
-        rho = 2.0 * math.sin(lam) / d if ok else 0.0
-        sinc = math.sin(lam) / lam if abs(lam) > 1e-6 else 1.0 - lam * lam / 6.0
-        arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
-        beyond = line.curvature(s_t + np.maximum(self.s_grid - arc, 0.0))
-        kappa = np.where(self.s_grid < arc, rho, beyond)
+        kappa, rho0, info = self._horizon(x, y, psi, v, r, s_t, tx, ty, tpsi, tk)
+        t1 = clock()
         if self.stack["velocity"] == "fbga":
             vp, axs, _ = plan(self.env, self.s_grid, kappa, v_est, self.env.v_max)
             vh = np.where(np.isfinite(vp), vp, 0.0)
@@ -266,6 +261,7 @@ class Controller:
             vh = self.speed_scale * line._lin(line.v, s + self.s_grid)
             axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
         th = _times(self.s_grid, vh)
+        t2 = clock()
         if self.stack["steering"] == "kinematic":
             rho_k = float(_on_grid(v_est * self.steer_preview, self.h, kappa))
             steer = math.atan(rho_k * self.wheelbase)
@@ -274,11 +270,44 @@ class Controller:
             sj = _s_at_time(tj, th, self.s_grid)
             rw, vw, axw = (_on_grid(sj, self.h, f) for f in (kappa, vh, axh))
             rw = rw.copy()
-            rw[0] = rho
+            rw[0] = rho0
             steer = msnn_predict(self.hd, self.taps, self.centres, self.kind, self.L_nn, rw, vw,
                                  rw * vw * vw, axw)
         speed = float(_on_grid(_s_at_time(self.speed_preview, th, self.s_grid), self.h, vh))
-        return steer, speed, {"s": s, "n": n, "lookahead_m": l_d}
+        # per-module wall times [s] of this cycle: tracking (projection, look-ahead, PP/CL
+        # horizon), velocity (FBGA or the offline profile), steering (MS-NN or kinematic)
+        self.timing = (t1 - t0, t2 - t1, clock() - t2)
+        return steer, speed, {"s": s, "n": n, "lookahead_m": l_d, **info}
+
+    def _pp(self, x, y, psi, s_t, tx, ty):
+        """Pure Pursuit's arc to the look-ahead point, then the raceline: ``(kappa, rho)``."""
+        dx, dy = tx - x, ty - y
+        d2 = dx * dx + dy * dy
+        ok = d2 > 1e-12
+        d = math.sqrt(d2 if ok else 1.0)
+        lam = math.atan2(dy, dx) - psi
+        lam = math.atan2(math.sin(lam), math.cos(lam))
+        rho = 2.0 * math.sin(lam) / d if ok else 0.0
+        sinc = math.sin(lam) / lam if abs(lam) > 1e-6 else 1.0 - lam * lam / 6.0
+        arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
+        beyond = self.line.curvature(s_t + np.maximum(self.s_grid - arc, 0.0))
+        return np.where(self.s_grid < arc, rho, beyond), rho
+
+    def _horizon(self, x, y, psi, v, r, s_t, tx, ty, tpsi, tk):
+        """The curvature horizon ``(kappa (N,), rho at the car, info)`` of PP or CL."""
+        if self.stack["controller"] == "pp":
+            kappa, rho = self._pp(x, y, psi, s_t, tx, ty)
+            return kappa, rho, {}
+        # CL: the G2 clothoid from the car's pose and measured curvature r / max(v, 0.5) to
+        # the look-ahead pose and curvature, then the raceline; PP if the solve fails
+        curve = g2(x, y, psi, r / max(v, 0.5), tx, ty, tpsi, tk)
+        if not curve.ok:
+            kappa, rho = self._pp(x, y, psi, s_t, tx, ty)
+            return kappa, rho, {"clothoid_failed": True}
+        total = curve.total_length
+        beyond = self.line.curvature(s_t + np.maximum(self.s_grid - total, 0.0))
+        kappa = np.where(self.s_grid < total, curve.kappa(self.s_grid), beyond)
+        return kappa, curve.kappa0[0], {"clothoid_length_m": total}
 
     def step(self, estimate, t: float | None = None) -> Command:
         """One cycle. ``estimate``: ``(x, y, psi, v, r, ax, ay)`` (sequence or mapping).

@@ -15,11 +15,8 @@ from pathlib import Path
 import numpy as np
 
 SCHEMA_VERSION = 1
-STACKS = {"pp-kinematic-raceline": ("pp", "kinematic", "raceline"),
-          "pp-msnn-raceline": ("pp", "msnn", "raceline"),
-          "pp-kinematic-fbga": ("pp", "kinematic", "fbga"),
-          "pp-msnn-fbga": ("pp", "msnn", "fbga")}
-PLANNED = ("cl-kinematic-raceline", "cl-msnn-raceline", "cl-msnn-fbga")
+STACKS = {f"{c}-{st}-{v}": (c, st, v) for c in ("pp", "cl") for st in ("kinematic", "msnn")
+          for v in ("raceline", "fbga")}
 
 
 def array_sha256(a: np.ndarray) -> str:
@@ -104,9 +101,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     from rrjax.train.msnn_fit import load_params
 
     if stack not in STACKS:
-        hint = " (planned: rrdeploy does not run the CL controller yet)" if stack in PLANNED else ""
-        raise ValueError(f"unknown or unsupported stack {stack!r}{hint}; expected one of "
-                         f"{sorted(STACKS)}")
+        raise ValueError(f"unknown stack {stack!r}; expected one of {sorted(STACKS)}")
     controller, steering, velocity = STACKS[stack]
     msnn = None
     meta = {"track": track.upper(), "source": str(from_dir) if from_dir else "built-in"}
@@ -144,6 +139,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
                       fbga_newton_steps=newton_steps_for(env),
                       msnn=msnn[1] if msnn is not None else StackConfig().msnn)
-    p = cast_floats(make_params(vp, env, LookaheadSchedule.pp_paper(),
+    la = LookaheadSchedule.cl_paper() if controller == "cl" else LookaheadSchedule.pp_paper()
+    p = cast_floats(make_params(vp, env, la,
                                 msnn[0] if msnn is not None else None, cfg), jnp.float64)
     return write_bundle(out, ref, p, cfg, meta)

@@ -28,40 +28,44 @@ from rrjax.stack.loop import cast_floats, straight_start  # noqa: E402
 from rrjax.stack.reference import cached_reference  # noqa: E402
 
 
-def _stack(steering, velocity="raceline"):
+def _stack(steering, velocity="raceline", controller="pp"):
     ref = cached_reference("A", GGV.cautious(), "cautious").astype(jnp.float64)
     vp, vc = preset("paper")
     mc = MSNNConfig("extended", 2, 9, wheelbase=0.33)
     msnn = MSNNParams(jnp.array([0.01, 0.002, -0.003, 0.001, 0.0002, -0.0001]),
                       jnp.asarray(np.random.default_rng(0).normal(0.1, 0.02, (2, 10))),
                       jnp.array([2.0, 3.5]))
-    cfg = StackConfig(controller="pp", steering=steering, velocity=velocity, vehicle=vc,
+    cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
                       n_laps=1, log_every=1, msnn=mc, fbga_newton_steps=0)
     p = cast_floats(make_params(vp, GGV.cautious(), config=cfg, msnn=msnn), jnp.float64)
     return ref, p, cfg
 
 
-@pytest.mark.parametrize("steering,velocity", [("kinematic", "raceline"), ("msnn", "raceline"),
-                                               ("msnn", "fbga")])
-def test_commands_match_rrjax_step(tmp_path, steering, velocity):
-    ref, p, cfg = _stack(steering, velocity)
+@pytest.mark.parametrize("controller,steering,velocity", [
+    ("pp", "kinematic", "raceline"), ("pp", "msnn", "raceline"), ("pp", "msnn", "fbga"),
+    ("cl", "kinematic", "raceline"), ("cl", "msnn", "fbga")])
+def test_commands_match_rrjax_step(tmp_path, controller, steering, velocity):
+    ref, p, cfg = _stack(steering, velocity, controller)
     write_bundle(tmp_path / "b", ref, p, cfg)
     ctrl = rrdeploy.load(tmp_path / "b")
     s0 = straight_start(ref)
     _, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0), 300, s0)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
     ctrl.reset(s0)
-    steer, speed = [], []
+    steer, speed, fallbacks = [], [], 0
     for i in range(300):
         est = tuple(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v", "est_r",
                                              "est_ax", "est_ay"))
         c = ctrl.compute(*est)
         ctrl.s_est = c[2]["s"]
+        fallbacks += bool(c[2].get("clothoid_failed"))
         steer.append(c[0])
         speed.append(c[1])
     np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
     np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
     assert np.ptp(L["steer"]) > 0.01                 # the commands really vary
+    if controller == "cl":                           # the clothoid really solved
+        assert fallbacks == 0
 
 
 def test_closed_loop_with_rrdeploy_reproduces_the_lap(tmp_path):
@@ -115,7 +119,7 @@ def test_hash_rule_shared_and_tampering_refused(tmp_path):
     with pytest.raises(BundleError, match="schema_version"):
         rrdeploy.load(tmp_path / "c")
     m["schema_version"] = 1
-    m["stack"]["controller"] = "cl"
+    m["stack"]["controller"] = "mpc"
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):
         rrdeploy.load(tmp_path / "c")
