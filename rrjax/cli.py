@@ -365,9 +365,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="write a deploy bundle for export/rrdeploy")
     ex.add_argument("--track", default="B", choices=["A", "B", "a", "b"])
     ex.add_argument("--stack", default="pp-msnn-raceline",
-                    help="pp-msnn-raceline (default) or pp-kinematic-raceline")
+                    help="{pp,cl}-{kinematic,msnn}-{raceline,fbga} (default pp-msnn-raceline)")
     ex.add_argument("--from", dest="from_dir", default=None,
-                    help="a rrjax reproduce output or a rrjax msnn train output")
+                    help="a rrjax reproduce, rrjax tune or rrjax msnn train output")
     ex.add_argument("--ggv", default="nominal", help="envelope without --from")
     ex.add_argument("--quiet", action="store_true")
     ex.add_argument("--out", required=True, help="bundle directory")

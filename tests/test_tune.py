@@ -2,9 +2,15 @@
 
 import json
 
+import numpy as np
 import pytest
 
+from rrjax.experiments.bundle import export
 from rrjax.train.tune import TuneSettings, tune
+
+
+def _bundle(path):
+    return dict(np.load(path / "arrays.npz")), json.loads((path / "manifest.json").read_text())
 
 
 def test_tune_writes_results_and_resumes(tmp_path):
@@ -29,6 +35,22 @@ def test_tune_writes_results_and_resumes(tmp_path):
     st3 = TuneSettings(**{**st.__dict__, "steps": 3})
     doc3 = tune(out, st3, progress=False)
     assert doc3["history"][:2] == h and len(doc3["history"]) == 3
+    # rrjax export --from the tune run: the tuned envelope scales and look-ahead go to the car
+    export(tmp_path / "bundle", "B", "pp-kinematic-fbga", out, progress=False)
+    a, m = _bundle(tmp_path / "bundle")
+    f = doc3["final"]
+    np.testing.assert_allclose(a["lookahead"][:2], [f["lookahead"]["l_min"],
+                                                    f["lookahead"]["l_max"]], rtol=1e-6)
+    np.testing.assert_allclose(a["ggv_scalars"][3:5], [f["ggv"]["ax_scale"],
+                                                       f["ggv"]["ay_scale"]], rtol=1e-6)
+    assert m["tuned_stack"] == "pp-kinematic-fbga" and m["source"] == str(out)
+    # a damaged tune.json is refused with the field named
+    bad = json.loads((out / "tune.json").read_text())
+    bad["final"]["lookahead"]["l_min"] = -1.0
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "tune.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="final.lookahead.l_min"):
+        export(tmp_path / "b2", "B", "pp-kinematic-fbga", tmp_path / "bad", progress=False)
 
 
 def test_tune_rejects_unknown_parameters(tmp_path):
@@ -48,3 +70,8 @@ def test_msnn_fine_tuning_runs_reverse_mode(tmp_path):
     t1 = doc["final"]["msnn"]["taps"][0]
     assert max(abs(a - b) for a, b in zip(t0, t1)) < 0.05
     assert t0 != t1
+    # the fine-tuned MS-NN is what the bundle carries
+    export(tmp_path / "bundle", "B", "pp-msnn-fbga", tmp_path / "m", progress=False)
+    a, _ = _bundle(tmp_path / "bundle")
+    np.testing.assert_allclose(a["msnn_taps"], doc["final"]["msnn"]["taps"], rtol=1e-6)
+    np.testing.assert_allclose(a["msnn_hd"], doc["final"]["msnn"]["hd"], rtol=1e-6)

@@ -84,9 +84,10 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
            ggv: str = "nominal", progress: bool = True) -> dict:
     """Build the stack (raceline, envelope, MS-NN) and write its bundle.
 
-    ``from_dir``: a ``rrjax reproduce`` output (its nominal envelope and MS-NN) or a
-    ``rrjax msnn train`` output (its MS-NN); otherwise the built-in data are used and the
-    default MS-NN is trained on the virtual car.
+    ``from_dir``: a ``rrjax reproduce`` output (its nominal envelope and MS-NN), a
+    ``rrjax tune`` output (its track, raceline envelope, tuned envelope scales, look-ahead and
+    MS-NN), or a ``rrjax msnn train`` output (its MS-NN); otherwise the built-in data are used
+    and the default MS-NN is trained on the virtual car.
     """
     import jax
     import jax.numpy as jnp
@@ -105,10 +106,31 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     controller, steering, velocity = STACKS[stack]
     msnn = None
     meta = {"track": track.upper(), "source": str(from_dir) if from_dir else "built-in"}
-    env, key = None, ggv
+    env, key, tuned = None, ggv, None
+    say = (lambda m: print(m, flush=True)) if progress else (lambda m: None)
     if from_dir is not None:
         src = Path(from_dir)
-        if (src / "stages" / "envelopes.json").exists():
+        if (src / "tune.json").exists():
+            tuned = _read_tune(src / "tune.json")
+            if tuned["track"] != track.upper():
+                say(f"the tune run is on Track {tuned['track']}: exporting that track")
+                meta["track"] = track = tuned["track"]
+            env, key = load_envelope(tuned["ggv"]), tuned["ggv"]
+            meta.update(envelope=tuned["ggv"], tuned=tuned["final"],
+                        tuned_stack=tuned["stack"])
+            if tuned["stack"] != stack:
+                say(f"note: the tune run tuned {tuned['stack']}; its parameters are exported "
+                    f"into {stack}")
+            if steering == "msnn" and (src / "msnn" / "params.json").exists():
+                msnn = load_params(src / "msnn")
+                if "msnn" in tuned["final"]:
+                    hd = jnp.asarray(tuned["final"]["msnn"]["hd"], jnp.float32)
+                    taps = jnp.asarray(tuned["final"]["msnn"]["taps"], jnp.float32)
+                    if hd.shape != msnn[0].hd.shape or taps.shape != msnn[0].taps.shape:
+                        raise ValueError(f"{src / 'tune.json'}: final.msnn shapes {hd.shape}, "
+                                         f"{taps.shape} do not match {src / 'msnn'}")
+                    msnn = (msnn[0].replace(hd=hd, taps=taps), msnn[1])
+        elif (src / "stages" / "envelopes.json").exists():
             from rrjax.experiments.reproduce import envelope_at
 
             doc = json.loads((src / "stages" / "envelopes.json").read_text())
@@ -119,8 +141,8 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         elif (src / "params.json").exists():
             msnn = load_params(src)
         else:
-            raise FileNotFoundError(f"{src}: neither a reproduce output (stages/envelopes.json) "
-                                    "nor an MS-NN fit (params.json)")
+            raise FileNotFoundError(f"{src}: neither a reproduce output (stages/envelopes.json), "
+                                    "a tune output (tune.json) nor an MS-NN fit (params.json)")
     if env is None:
         env = load_envelope(ggv)
         meta["envelope"] = ggv
@@ -128,18 +150,46 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         from rrjax.train.msnn_data import default_msnn
         from rrjax.train.msnn_fit import FitConfig
 
-        if progress:
-            print("training the default MS-NN on closed-loop logs of the virtual car ...",
-                  flush=True)
+        say("training the default MS-NN on closed-loop logs of the virtual car ...")
         msnn = default_msnn(Path(out) / "msnn_fit", progress=False, recipe=FitConfig.paper())
-    if progress:
-        print(f"raceline ({key}) on Track {track.upper()} ...", flush=True)
+    say(f"raceline ({key}) on Track {track.upper()} ...")
     ref = cached_reference(track, env, key).astype(jnp.float64)
     vp, vc = preset("paper")
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
                       fbga_newton_steps=newton_steps_for(env),
                       msnn=msnn[1] if msnn is not None else StackConfig().msnn)
     la = LookaheadSchedule.cl_paper() if controller == "cl" else LookaheadSchedule.pp_paper()
-    p = cast_floats(make_params(vp, env, la,
-                                msnn[0] if msnn is not None else None, cfg), jnp.float64)
+    if tuned is not None and "lookahead" in tuned["final"]:
+        t = tuned["final"]["lookahead"]
+        la = la.replace(l_min=jnp.asarray(float(t["l_min"])), l_max=jnp.asarray(float(t["l_max"])))
+    if tuned is not None and "ggv" in tuned["final"]:
+        t = tuned["final"]["ggv"]
+        env = env.replace(ax_scale=jnp.asarray(float(t["ax_scale"])),
+                          ay_scale=jnp.asarray(float(t["ay_scale"])))
+    p = cast_floats(make_params(vp, env, la, msnn[0] if msnn is not None else None, cfg),
+                    jnp.float64)
     return write_bundle(out, ref, p, cfg, meta)
+
+
+def _read_tune(path: Path) -> dict:
+    """The stack and tuned values of a ``rrjax tune`` run, checked field by field."""
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    try:
+        st, final = doc["settings"], doc["final"]
+        names = tuple(st["params"])
+        track, ggv = str(st["track"]).upper(), str(st["ggv"])
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: missing field {e} (expected settings.track, settings.ggv, "
+                         "settings.params and final from rrjax tune)") from None
+    for name, fields in (("ggv", ("ax_scale", "ay_scale")), ("lookahead", ("l_min", "l_max"))):
+        if name in names:
+            for f in fields:
+                v = final.get(name, {}).get(f)
+                if not isinstance(v, (int, float)) or not v > 0:
+                    raise ValueError(f"{path}: final.{name}.{f} must be a positive number, "
+                                     f"got {v!r}")
+    steering = "msnn" if "msnn" in names else "kinematic"
+    return {"track": track, "ggv": ggv, "final": final, "stack": f"pp-{steering}-fbga"}

@@ -171,3 +171,24 @@ def test_no_jax_on_the_car(msnn_bundle):
                         "--steps", "300"], capture_output=True, text=True,
                        env={"PYTHONPATH": str(EXPORT), "PATH": "/usr/bin:/bin"}, cwd="/")
     assert r.returncode == 0 and "p99" in r.stdout, r.stderr
+
+
+def test_ros2_node_conversion_without_ros(msnn_bundle):
+    """The ROS 2 node's message-to-estimate logic, with no ROS installed: a pose given as a
+    quaternion and a body twist gives the same command as the estimate itself."""
+    from rrdeploy import ros2_node
+
+    assert "rclpy" not in sys.modules
+    rng = np.random.default_rng(2)
+    for psi in rng.uniform(-math.pi, math.pi, 20):
+        q = (0.0, 0.0, math.sin(psi / 2), math.cos(psi / 2))
+        assert abs(math.remainder(ros2_node.yaw_from_quaternion(*q) - psi, 2 * math.pi)) < 1e-12
+    assert math.isnan(ros2_node.yaw_from_quaternion(0.0, 0.0, 0.0, 0.0))
+    a, b = rrdeploy.load(msnn_bundle), rrdeploy.load(msnn_bundle)
+    x, y, psi, k = a.line.point(3.0)
+    est = ros2_node.estimate_from_odometry(x + 0.03, y, 0.0, 0.0, math.sin(psi / 2),
+                                           math.cos(psi / 2), 2.0, 0.1, 2.0 * k, 0.2, 0.5)
+    assert est[3] == pytest.approx(math.hypot(2.0, 0.1))
+    c1, c2 = a.step(est), b.step((x + 0.03, y, psi, math.hypot(2.0, 0.1), 2.0 * k, 0.2, 0.5))
+    assert (c1.steer, c1.speed) == pytest.approx((c2.steer, c2.speed), abs=1e-12)
+    assert ros2_node.estimate_from_odometry(0, 0, 0, 0, 0, 1, -1.0, 0, 0)[3] == -1.0
