@@ -98,6 +98,10 @@ def _cmd_plant_report(args) -> int:
     from rrjax.dynamics.report import plant_report
 
     params, config = preset(args.preset)
+    if args.plant is not None:
+        import dataclasses
+
+        config = dataclasses.replace(config, model=args.plant)
     report = plant_report(params, config, args.out)
     print(json.dumps(report, indent=2))
     return 0
@@ -222,14 +226,15 @@ def _cmd_simulate(args) -> int:
             msnn = load_params(args.msnn)
     print(f"raceline ({args.ggv}) on Track {args.track.upper()} ...", flush=True)
     ref, p, cfg = stack_setup(args.track, args.controller, args.steering, args.velocity,
-                              args.ggv, args.laps, args.preset, msnn)
+                              args.ggv, args.laps, args.preset, msnn, plant=args.plant)
     print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
           f"{args.steering}, velocity {args.velocity}) ...", flush=True)
     res = run(ref, p, cfg, seed=args.seed)
     label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
     doc = write_run(args.out, res, {"track": args.track.upper(), "controller": args.controller,
                                     "steering": args.steering, "velocity": args.velocity,
-                                    "ggv": args.ggv, "preset": args.preset, "seed": args.seed,
+                                    "ggv": args.ggv, "preset": args.preset,
+                                    "plant": cfg.vehicle.model, "seed": args.seed,
                                     "label": label})
     print(json.dumps(doc["laps"], indent=2))
     print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
@@ -287,6 +292,9 @@ def _cmd_export(args) -> int:
     return 0
 
 
+PLANTS = ("kinematic", "linear", "mf", "mjx")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -338,6 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--msnn", default=None,
                      help="MS-NN params.json (rrjax msnn train); default: train one")
     sim.add_argument("--preset", default="paper", help="vehicle preset")
+    sim.add_argument("--plant", default=None, choices=PLANTS,
+                     help="vehicle model (default: the preset's; mjx = the MuJoCo multibody "
+                          "car, needs the mjx extra)")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     sim.add_argument("--quiet", action="store_true")
     sim.add_argument("--out", required=True, help="output directory")
@@ -387,6 +398,8 @@ def build_parser() -> argparse.ArgumentParser:
     psub.required = True
     rep = psub.add_parser("report", help="identify max ay/ax, braking, steering-step t63, g-g-v")
     rep.add_argument("--preset", default="paper", help="paper (default), forzaeth, f1tenth_gym")
+    rep.add_argument("--plant", default=None, choices=PLANTS,
+                     help="vehicle model (default: the preset's)")
     rep.add_argument("--out", required=True, help="output directory")
     rep.set_defaults(func=_cmd_plant_report)
     return parser

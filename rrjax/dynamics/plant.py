@@ -59,6 +59,7 @@ class PlantState:
     imu: jax.Array  # (2,) body accelerations of the last tick [m/s^2]
     sensor_buffer: jax.Array  # (S, 7) delayed true measurements, oldest first
     t: jax.Array  # time [s]
+    mj: jax.Array  # multibody car (model "mjx"): out-of-plane state (mjx_car.N_MJ,); else (0,)
 
 
 def _truth(state: PlantState):
@@ -74,11 +75,29 @@ def init(params: VehicleParams, pose, config: VehicleConfig = VehicleConfig()) -
     v = pose[3] if pose.shape[0] > 3 else 0.0 * pose[0]
     q = jnp.stack([pose[0], pose[1], pose[2], v, 0.0 * v, 0.0 * v])
     zero = 0.0 * v
+    if config.model == "mjx":
+        from rrjax.dynamics.mjx_car import init_mj
+
+        mj = init_mj(params, q, zero, config.mjx)
+    else:
+        mj = jnp.zeros((0,), q.dtype)
     st = PlantState(q=q, delta=zero, steer_buffer=jnp.zeros((config.steer_delay_ticks,), q.dtype),
                     accel=zero, speed_integral=zero, imu=jnp.zeros((2,), q.dtype),
-                    sensor_buffer=jnp.zeros((config.sensor_delay_ticks, 7), q.dtype), t=zero)
+                    sensor_buffer=jnp.zeros((config.sensor_delay_ticks, 7), q.dtype), t=zero,
+                    mj=mj)
     truth = _truth(st)
     return st.replace(sensor_buffer=jnp.broadcast_to(truth, st.sensor_buffer.shape))
+
+
+def with_steering(state: PlantState, delta, config: VehicleConfig = VehicleConfig()
+                  ) -> PlantState:
+    """The state with the steering already at ``delta`` (a flying start): the single-track
+    angle, and for the multibody car its steering joints and servo filter states too."""
+    delta = jnp.asarray(delta, state.q.dtype)
+    st = state.replace(delta=delta)
+    if config.model == "mjx":
+        st = st.replace(mj=st.mj.at[14:16].set(delta).at[16:18].set(0.0).at[18:20].set(delta))
+    return st
 
 
 def _push(buffer, value):
@@ -121,20 +140,34 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
     delta = steering_actuator(params, state.delta, delayed, dt)
     accel, integral = speed_loop(params, state.q[3], state.accel, state.speed_integral,
                                  command.speed, dt)
-    f = lambda q: chassis_derivative(params, config.model, q, delta, accel)
-    q = rk4(f, state.q, dt, config.substeps)
-    # Braking stops the car within the tick instead of reversing it.
-    stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
-    q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
-    accel = jnp.where(stopped, 0.0, accel)
-    q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
-    dq = f(q)
-    imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
+    mj = state.mj
+    if config.model == "mjx":
+        from rrjax.dynamics.mjx_car import step_mjx
+
+        q, mj, delta = step_mjx(params, state.q, state.mj, delayed, accel, config.mjx, dt)
+        stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
+        q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
+        accel = jnp.where(stopped, 0.0, accel)
+        # body-frame accelerations over the tick (heading frame, finite difference)
+        dv = (q[3:5] - state.q[3:5]) / dt
+        r_mid = 0.5 * (q[5] + state.q[5])
+        imu = jnp.stack([dv[0] - 0.5 * (q[4] + state.q[4]) * r_mid,
+                         dv[1] + 0.5 * (q[3] + state.q[3]) * r_mid])
+    else:
+        f = lambda q: chassis_derivative(params, config.model, q, delta, accel)
+        q = rk4(f, state.q, dt, config.substeps)
+        # Braking stops the car within the tick instead of reversing it.
+        stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
+        q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
+        accel = jnp.where(stopped, 0.0, accel)
+        q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
+        dq = f(q)
+        imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
     # The buffer holds the measurements of the last D ticks before this one, oldest first.
     _, sensor_buffer = _push(state.sensor_buffer, _truth(state))
     return state.replace(q=q, delta=delta, steer_buffer=steer_buffer, accel=accel,
                          speed_integral=integral, imu=imu, sensor_buffer=sensor_buffer,
-                         t=state.t + dt)
+                         t=state.t + dt, mj=mj)
 
 
 def observe(params: VehicleParams, state: PlantState, key, config: VehicleConfig = VehicleConfig()

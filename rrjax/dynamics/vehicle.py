@@ -37,19 +37,51 @@ from flax import struct
 G = 9.81
 
 
+MODELS = ("kinematic", "linear", "mf", "mjx")
+
+
+@dataclasses.dataclass(frozen=True)
+class MJXCar:
+    """Geometry and suspension of the multibody (``model="mjx"``) car that
+    :class:`VehicleParams` does not hold (static; see ``rrjax.dynamics.mjx_car``)."""
+
+    wheel_radius: float = 0.05          # [m]
+    track: float = 0.27                 # [m], wheel centre to wheel centre
+    wheel_mass: float = 0.1             # [kg] each (part of the vehicle's mass)
+    roll_inertia_ratio: float = 0.4     # Ix / Iz
+    pitch_inertia_ratio: float = 1.0    # Iy / Iz
+    susp_frequency: float = 6.0         # [Hz] heave natural frequency of a corner
+    susp_damping_ratio: float = 0.5
+    susp_travel: float = 0.03           # [m] each way
+    steer_kp: float = 20.0              # steering servo stiffness [N m / rad]
+    steer_kv: float = 0.2               # steering servo damping [N m s / rad]
+    substeps: int = 8                   # MuJoCo steps per control tick (1200 Hz at 150 Hz)
+
+    def __post_init__(self):
+        for k in ("wheel_radius", "track", "wheel_mass", "roll_inertia_ratio",
+                  "pitch_inertia_ratio", "susp_frequency", "susp_damping_ratio", "susp_travel",
+                  "steer_kp", "steer_kv"):
+            v = getattr(self, k)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"MJXCar.{k} must be > 0, got {v}")
+        if self.substeps < 1:
+            raise ValueError(f"MJXCar.substeps must be >= 1, got {self.substeps}")
+
+
 @dataclasses.dataclass(frozen=True)
 class VehicleConfig:
     """Structural (static) choices of the plant."""
 
-    model: str = "mf"  # "kinematic" | "linear" | "mf"
+    model: str = "mf"  # "kinematic" | "linear" | "mf" | "mjx" (the MuJoCo multibody car)
     substeps: int = 2  # RK4 sub-steps per control tick (300 Hz RK4: stable to ~1000 1/s)
     dt: float = 1.0 / 150.0  # control tick [s]
     steer_delay_ticks: int = 8  # steering dead time (ring buffer) [ticks]
     sensor_delay_ticks: int = 1  # estimate delay [ticks]
+    mjx: MJXCar = MJXCar()  # the multibody car's extra geometry (model "mjx" only)
 
     def __post_init__(self):
-        if self.model not in ("kinematic", "linear", "mf"):
-            raise ValueError(f"model must be 'kinematic', 'linear' or 'mf', got {self.model!r}")
+        if self.model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
         if self.substeps < 1 or self.dt <= 0:
             raise ValueError("substeps must be >= 1 and dt > 0")
         if self.steer_delay_ticks < 0 or self.sensor_delay_ticks < 0:

@@ -51,11 +51,14 @@ def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
 
 def stack_setup(track: str, controller: str, steering: str, velocity: str, ggv: str,
                 laps: int, preset: str = "paper", msnn=None, dtype=jnp.float32, log_every=1,
-                **cfg_kw):
-    """``(ref, params, config)`` of a run (the reference solved and memoised per envelope)."""
+                plant: str | None = None, **cfg_kw):
+    """``(ref, params, config)`` of a run (the reference solved and memoised per envelope);
+    ``plant`` overrides the preset's vehicle model (e.g. ``"mjx"``)."""
     env = load_envelope(ggv)
     ref = cached_reference(track, env, ggv).astype(dtype)
     vp, vc = vehicle_preset(preset)
+    if plant is not None:
+        vc = dataclasses.replace(vc, model=plant)
     msnn_cfg = msnn[1] if msnn is not None else StackConfig().msnn
     cfg_kw.setdefault("fbga_newton_steps", newton_steps_for(env))
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,

@@ -302,7 +302,8 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
     delta0 = jnp.arctan(pt.kappa * p.vehicle.wheelbase).astype(dtype)
     # a flying start: yaw rate of the line, steering (and the commands in its dead-time
     # buffer) already at the kinematic angle, the speed loop already delivering nothing
-    ps = ps.replace(delta=delta0, q=ps.q.at[5].set(v * pt.kappa),
+    ps = plant.with_steering(ps, delta0, cfg.vehicle)
+    ps = ps.replace(q=ps.q.at[5].set(v * pt.kappa),
                     steer_buffer=jnp.full_like(ps.steer_buffer, delta0),
                     imu=jnp.stack([jnp.zeros((), dtype), v * v * pt.kappa]))
     ps = ps.replace(sensor_buffer=jnp.broadcast_to(plant._truth(ps), ps.sensor_buffer.shape))

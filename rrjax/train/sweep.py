@@ -16,6 +16,7 @@ Config (YAML)::
     seed: 0
     batch: 64                   # rollouts per compiled batch (rounded up to the devices)
     preset: paper
+    plant: mf                   # vehicle model (default: the preset's); mjx = MuJoCo car
 
 Every row (configuration x plant) is one rollout; rows sharing an envelope share one raceline
 and one compiled program: the choices that vary inside the group are ``"switch"`` variants
@@ -75,6 +76,7 @@ class SweepSpec:
     batch: int = 64
     preset: str = "paper"
     msnn: str | None = None
+    plant: str | None = None      # the preset's vehicle model unless given ("mjx": MuJoCo car)
 
     def fingerprint(self) -> str:
         d = dataclasses.asdict(self)
@@ -95,7 +97,8 @@ def load_spec(path) -> SweepSpec:
         raise ValueError(f"{path}: not valid YAML ({e})") from None
     if not isinstance(doc, dict):
         raise ValueError(f"{path}: expected a mapping at the top level")
-    known = {"track", "laps", "grid", "plants", "spreads", "seed", "batch", "preset", "msnn"}
+    known = {"track", "laps", "grid", "plants", "spreads", "seed", "batch", "preset", "msnn",
+             "plant"}
     unknown = sorted(set(doc) - known)
     if unknown:
         raise ValueError(f"{path}: unknown key(s) {unknown}; expected some of {sorted(known)}")
@@ -128,12 +131,16 @@ def load_spec(path) -> SweepSpec:
                 raise ValueError(f"{path}: grid.lookahead_scale must be > 0, got {v}")
         kw[k] = tuple(v)
     for k, typ in (("track", str), ("laps", int), ("plants", int), ("seed", int),
-                   ("batch", int), ("preset", str), ("msnn", str)):
+                   ("batch", int), ("preset", str), ("msnn", str), ("plant", str)):
         if k in doc and doc[k] is not None:
             try:
                 kw[k] = typ(doc[k])
             except (TypeError, ValueError):
                 raise ValueError(f"{path}: {k} must be a {typ.__name__}, got {doc[k]!r}") from None
+    from rrjax.dynamics.vehicle import MODELS
+
+    if "plant" in kw and kw["plant"] not in MODELS:
+        raise ValueError(f"{path}: plant must be one of {MODELS}, got {kw['plant']!r}")
     if "track" in kw and kw["track"].upper() not in ("A", "B"):
         raise ValueError(f"{path}: track must be A or B, got {kw['track']!r}")
     for k in ("laps", "plants", "batch"):
@@ -205,6 +212,8 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
     done = {r[0] for r in db.execute("SELECT row_key FROM done")}
     rows = rows_of(spec)
     vp, vc = vehicle_preset(spec.preset)
+    if spec.plant is not None:
+        vc = dataclasses.replace(vc, model=spec.plant)
     cars = sample_plants(vp, jax.random.PRNGKey(spec.seed + 1), spec.plants,
                          dict(spec.spreads) if spec.spreads else None)
     msnn = None
