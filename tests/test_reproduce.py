@@ -35,11 +35,15 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     assert set(res["table3"]) == {"CL", "PP", "CL + MS-NN", "PP + MS-NN"}
     assert not res["table3"]["PP"]["crashed"]                      # the cautious baseline
     assert len(res["table4"]) == 8
+    s2r = res["sim_to_real"]["rows"]                                # the MJX car (mjx extra)
+    assert len(s2r) == 8 and all(0.0 <= r["crash_rate"] <= 1.0 for r in s2r)
+    assert any(r["lap_time_s"] is not None for r in s2r)
     assert {"PP", "CL", "FBGA (PP)", "FBGA (CL)", "MS-NN"} <= set(res["compute_times"]["modules"])
     env = res["envelopes"]
     assert env["nominal"]["ay_max"] > 3.0                          # above the cautious one
     report = (out / "report.md").read_text()
-    for title in ("Table II", "AIC grid", "Table III", "Table IV", "Compute times", "Findings"):
+    for title in ("Table II", "AIC grid", "Table III", "Table IV", "Sim-to-real", "Compute times",
+                  "Findings"):
         assert title in report
     for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",
                 "compute_times", "envelope_search"):

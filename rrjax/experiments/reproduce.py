@@ -62,6 +62,7 @@ class Settings:
     msnn_epochs: int = 6000
     grid_epochs: int = 6000
     timing_calls: int = 300
+    sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
 
     @classmethod
     def make(cls, quick: bool) -> "Settings":
@@ -70,7 +71,7 @@ class Settings:
         return cls(quick=True, nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
-                   timing_calls=100)
+                   timing_calls=100, sim_seeds=1)
 
 
 def base_envelope() -> GGV:
@@ -119,10 +120,11 @@ class Context:
         tmp.replace(p)
         return doc
 
-    def config(self, controller, steering, velocity, laps, env: GGV, log_every=0):
+    def config(self, controller, steering, velocity, laps, env: GGV, log_every=0, plant=None):
         msnn_cfg = self.msnn[1] if self.msnn is not None else StackConfig().msnn
+        vc = self.vc if plant is None else dataclasses.replace(self.vc, model=plant)
         return StackConfig(controller=controller, steering=steering, velocity=velocity,
-                           vehicle=self.vc, n_laps=laps, log_every=log_every, msnn=msnn_cfg,
+                           vehicle=vc, n_laps=laps, log_every=log_every, msnn=msnn_cfg,
                            fbga_newton_steps=newton_steps_for(env))
 
     def params(self, cfg, env, controller, steering, velocity):
@@ -143,15 +145,16 @@ def _json_default(o):
 
 # ------------------------------------------------------------------ runs
 
-def run_batch(ctx: Context, refs, stacks, laps, envs, seeds=(0,), log_every=0):
+def run_batch(ctx: Context, refs, stacks, laps, envs, seeds=(0,), log_every=0, plant=None):
     """Run ``stacks`` = [(controller, steering, velocity)] on each reference of ``refs`` (one
-    per envelope of ``envs``) for every seed, as one batched rollout. Returns a list of
+    per envelope of ``envs``) for every seed, as one batched rollout (on the preset's car, or
+    the vehicle model ``plant``). Returns a list of
     ``{"ref": i, "stack": j, "seed": k, "metrics": {...}, "log": {...}}``."""
     ctrl = {c for c, _, _ in stacks}
     steer = {s for _, s, _ in stacks}
     vel = {v for _, _, v in stacks}
     pick = lambda vals: next(iter(vals)) if len(vals) == 1 else "switch"
-    cfg = ctx.config(pick(ctrl), pick(steer), pick(vel), laps, envs[0], log_every)
+    cfg = ctx.config(pick(ctrl), pick(steer), pick(vel), laps, envs[0], log_every, plant)
     jobs, params, refs_b, keys, s0s = [], [], [], [], []
     for i, (ref, env) in enumerate(zip(refs, envs)):
         for j, (c, s, v) in enumerate(stacks):
@@ -373,6 +376,49 @@ def stage_table4(ctx: Context, env_doc: dict) -> dict:
     return ctx.save("table4", {"rows": rows,
                                "raceline_lap_time_s": {"nominal": float(refs[0].lap_time),
                                                        "extended": float(refs[1].lap_time)}})
+
+
+def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
+    """The Table IV stacks, tuned on the single-track car (envelopes, look-aheads, MS-NN),
+    driven on the MuJoCo multibody car (``rrjax.dynamics.mjx_car``): roll, pitch, per-wheel
+    loads, suspension, steering servos. Needs the ``mjx`` extra; skipped (and retried on the
+    next run) without it."""
+    done = ctx.stage("sim_to_real")
+    if done is not None:
+        return done
+    try:
+        from rrjax.dynamics.mjx_car import _require_mjx
+
+        _require_mjx()
+    except ImportError as e:
+        ctx.say(f"sim-to-real table skipped: {e}")
+        return {"skipped": str(e)}
+    seeds = tuple(range(ctx.settings.sim_seeds))
+    ctx.say(f"sim-to-real: the Table IV stacks on the MuJoCo multibody car ({len(seeds)} "
+            "sensor-noise seeds each) ...")
+    scales = {"nominal": env_doc["nominal_scale"], "extended": env_doc["extended_scale"]}
+    envs = [envelope_at(scales[k]) for k in ("nominal", "extended")]
+    refs = [cached_reference("B", e, f"scale{scales[k]:.4f}", N_KNOTS)
+            for k, e in zip(("nominal", "extended"), envs)]
+    t = time.perf_counter()
+    jobs = run_batch(ctx, refs, [s for _, _, s in T4_STACKS], ctx.settings.laps, envs,
+                     seeds=seeds, plant="mjx")
+    rows = []
+    for (i, j) in sorted({(job["ref"], job["stack"]) for job in jobs}):
+        mine = [job for job in jobs if job["ref"] == i and job["stack"] == j]
+        name, rep, _ = T4_STACKS[j]
+        per = [_lap_summary(job["metrics"]) for job in mine]
+        times = [r["lap_time_s"] for r in per if r["lap_time_s"] is not None and not r["crashed"]]
+        rows.append({"controller": name, "replanning": rep,
+                     "ggv": ("nominal", "extended")[i],
+                     "lap_time_s": float(np.mean(times)) if times else None,
+                     "mean_dev_cm": float(np.mean([r["mean_dev_cm"] for r in per])),
+                     "max_dev_cm": float(np.max([r["max_dev_cm"] for r in per])),
+                     "max_ay": float(np.max([r["max_ay"] for r in per])),
+                     "crash_rate": float(np.mean([r["crashed"] for r in per])),
+                     "runs": len(per)})
+    return ctx.save("sim_to_real", {"rows": rows, "seeds": len(seeds),
+                                    "wall_s": time.perf_counter() - t})
 
 
 def stage_compute(ctx: Context) -> dict:
@@ -643,6 +689,31 @@ def write_report(ctx: Context, res: dict) -> None:
     w("\nFigures: `figures/table4_gg.png` (executed accelerations), "
       "`figures/table4_trajectory.png` (the fastest run coloured by speed, with a crashing one "
       "or the nominal one overlaid).\n")
+    s2r = res.get("sim_to_real", {})
+    w("## Sim-to-real: the single-track-tuned stacks on the MuJoCo multibody car\n")
+    if "rows" not in s2r:
+        w(f"Not run: {s2r.get('skipped', 'no result')} (install the `mjx` extra and rerun: "
+          "finished stages are kept).\n")
+    else:
+        t4r = {(r["controller"], r["replanning"], r["ggv"]): r for r in res["table4"]}
+        w("| controller | replanning | g-g-v | lap time, single track [s] | lap time, MJX [s] | "
+          "change | mean dev, single track [cm] | mean dev, MJX [cm] | max dev, MJX [cm] | "
+          "crash rate, MJX |")
+        w("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
+        for r in s2r["rows"]:
+            a = t4r[(r["controller"], r["replanning"], r["ggv"])]
+            lt_a = "crash" if a["crashed"] else _fmt(a["lap_time_s"])
+            lt_b = "crash" if r["lap_time_s"] is None else _fmt(r["lap_time_s"])
+            ch = None if (a["crashed"] or r["lap_time_s"] is None) else \
+                _pct(r["lap_time_s"], a["lap_time_s"])
+            w(f"| {r['controller']} | {r['replanning']} | {r['ggv']} | {lt_a} | {lt_b} | "
+              f"{_fmt(ch, '+.1f') + ' %' if ch is not None else '-'} | {a['mean_dev_cm']:.2f} | "
+              f"{r['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | {r['crash_rate']:.2f} |")
+        w(f"\nThe envelopes, look-aheads and MS-NN were all chosen on the single-track car; the "
+          f"MJX car adds roll, pitch and heave on suspension, per-wheel loads and tyres (lateral "
+          f"load transfer, friction circle), and steering servos as filter actuators "
+          f"(`rrjax.dynamics.mjx_car`). {s2r['seeds']} sensor-noise seed(s) per stack; lap "
+          "times over completed laps of runs that did not crash.\n")
     ct = res["compute_times"]
     w(f"## Compute times per module ({ct['device']}, one car, jit-compiled, per call)\n")
     w("| module | median [ms] | mean [ms] | p95 [ms] | max [ms] | paper mean (Jetson) [ms] |")
@@ -681,9 +752,10 @@ def reproduce(out, quick: bool = False, progress: bool = True) -> dict:
     ms = stage_msnn(ctx)
     t3 = stage_table3(ctx)
     t4 = stage_table4(ctx, env)
+    s2r = stage_sim_to_real(ctx, env)
     ct = stage_compute(ctx)
     res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
-           "table4": t4["rows"], "compute_times": ct, "envelopes": env,
+           "table4": t4["rows"], "sim_to_real": s2r, "compute_times": ct, "envelopes": env,
            "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
            "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
            "raceline_lap_time_s": {"A_cautious": t3["raceline_lap_time_s"],
