@@ -127,7 +127,8 @@ def car_mjcf(p: VehicleParams, spec: MJXCar = MJXCar(), dt: float = 1.0 / 150.0)
         f'ctrlrange="{-float(p.delta_max)} {float(p.delta_max)}"/>' for n in ("fl", "fr"))
     return f"""<mujoco model="roboracer">
   <compiler angle="radian"/>
-  <option timestep="{ts}" gravity="0 0 {-G}" integrator="Euler"/>
+  <option timestep="{ts}" gravity="0 0 {-G}" integrator="Euler" iterations="{spec.solver_iterations}"
+          ls_iterations="{2 * spec.solver_iterations}"/>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 1" condim="1" contype="1" conaffinity="2"/>
     <body name="chassis" pos="0 0 {h}">

@@ -56,6 +56,7 @@ class MJXCar:
     steer_kp: float = 20.0              # steering servo stiffness [N m / rad]
     steer_kv: float = 0.2               # steering servo damping [N m s / rad]
     substeps: int = 8                   # MuJoCo steps per control tick (1200 Hz at 150 Hz)
+    solver_iterations: int = 4          # constraint solver (4 frictionless contacts, limits)
 
     def __post_init__(self):
         for k in ("wheel_radius", "track", "wheel_mass", "roll_inertia_ratio",
@@ -64,8 +65,9 @@ class MJXCar:
             v = getattr(self, k)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"MJXCar.{k} must be > 0, got {v}")
-        if self.substeps < 1:
-            raise ValueError(f"MJXCar.substeps must be >= 1, got {self.substeps}")
+        if self.substeps < 1 or self.solver_iterations < 1:
+            raise ValueError(f"MJXCar.substeps and solver_iterations must be >= 1, got "
+                             f"{self.substeps}, {self.solver_iterations}")
 
 
 @dataclasses.dataclass(frozen=True)

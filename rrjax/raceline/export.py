@@ -49,6 +49,7 @@ def write_raceline(out, track, result, ggv, envelope_name: str):
         "solver_time_s": result.solve_time_s,
         "solver_status": result.status,
         "solver_iterations": result.iterations,
+        "dT_dparams": result.dT_dparams,
         "length_m": float(line.length),
         "max_v_mps": float(np.max(data.v)),
         "feasible": bool(prof.feasible),

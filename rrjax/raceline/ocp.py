@@ -24,7 +24,9 @@ diamond as linear constraints; every term is smooth on its domain, and the optim
 both halves of a split at once, since that only wastes grip). ``p`` of the lateral term is the
 larger of the two exponents. Known limitation: exponents strictly between 1 and 2 can stall
 IPOPT (the terms' curvature blows up near 0); ellipse, diamond, exponents >= 2 and speed
-tables solve. Discretisation:
+tables solve. The gradient of the optimal lap time with respect to the envelope's scales and
+top speed comes from the constraint multipliers (envelope theorem), ``OCPResult.dT_dparams``.
+Discretisation:
 trapezoidal collocation on the reference line's knots. The initial guess is the centre line
 with FBGA's speed profile, so IPOPT starts feasible in the dynamics. Deterministic.
 """
@@ -51,15 +53,21 @@ class OCPResult:
     solve_time_s: float
     status: str
     iterations: int
+    # d lap_time / d parameter at the optimum (envelope theorem: the multipliers of the g-g-v
+    # and top-speed constraints times the constraints' parameter derivatives)
+    dT_dparams: dict | None = None
 
 
 class RacelineError(RuntimeError):
     """The raceline could not be computed (bad track or envelope, or the solver failed)."""
 
 
-def _ggv_casadi(ggv, ca, v):
-    """Symbolic ``(ax_max(v), ax_min(v), ay_lim(v))`` of a GGV (piecewise-linear in v)."""
-    g, sx, sy = float(ggv.grip), float(ggv.ax_scale), float(ggv.ay_scale)
+def _ggv_casadi(ggv, ca, v, sx=None, sy=None):
+    """Symbolic ``(ax_max(v), ax_min(v), ay_lim(v))`` of a GGV (piecewise-linear in v); the
+    scales may be CasADi parameters."""
+    g = float(ggv.grip)
+    sx = float(ggv.ax_scale) if sx is None else sx
+    sy = float(ggv.ay_scale) if sy is None else sy
     grid = np.asarray(ggv.v_grid, dtype=float)
 
     def interp(values):
@@ -137,11 +145,18 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     opti.subject_to(nxt(chi) == chi + 0.5 * ds * (f_chi + nxt(f_chi)))
     opti.subject_to(nxt(v) == v + 0.5 * ds * (f_v + nxt(f_v)))
     T = ds * ca.sum1(dt)  # trapezoidal on a closed uniform grid
-    axM, axm, ayL = _ggv_casadi(ggv, ca, v)
-    opti.subject_to(_power(ca, axp / axM, p_acc) + _power(ca, axn / axm, p_brk)
-                    + _power(ca, ayp / ayL, p_lat) + _power(ca, -ayn / ayL, p_lat) <= 1)
+    # the envelope's scales and top speed as parameters: their multipliers give dT/dparams
+    par = opti.parameter(3)
+    opti.set_value(par, [float(ggv.ax_scale), float(ggv.ay_scale), v_top])
+    axM, axm, ayL = _ggv_casadi(ggv, ca, v, par[0], par[1])
+    g_env = (_power(ca, axp / axM, p_acc) + _power(ca, axn / axm, p_brk)
+             + _power(ca, ayp / ayL, p_lat) + _power(ca, -ayn / ayL, p_lat))
+    c_env = g_env <= 1
+    opti.subject_to(c_env)
     opti.subject_to(opti.bounded(-wr, n, wl))
-    opti.subject_to(opti.bounded(v_min, v, v_top))
+    opti.subject_to(v >= v_min)
+    c_top = v - par[2] <= 0
+    opti.subject_to(c_top)
     opti.subject_to(opti.bounded(-0.8, chi, 0.8))
     opti.subject_to(axp >= 0)
     opti.subject_to(axn <= 0)
@@ -180,11 +195,20 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         raise RacelineError(f"IPOPT failed: {stats.get('return_status', str(e))}") from None
     elapsed = time.perf_counter() - t0
     ax = val(axp) + val(axn)
+    # envelope theorem: dT*/dp = lambda^T dg/dp over the constraints that depend on p
+    lam = np.concatenate([np.asarray(val(opti.dual(c_env))).ravel(),
+                          np.asarray(val(opti.dual(c_top))).ravel()])
+    jac_fn = ca.Function("ggv_param_jacobian", [opti.x, opti.p],
+                         [ca.jacobian(ca.vertcat(g_env, v - par[2]), par)])
+    jac = np.asarray(jac_fn(val(opti.x), val(opti.p)).full())
+    grad = lam @ jac
     return OCPResult(s=s, n=np.asarray(val(n)).ravel(), chi=np.asarray(val(chi)).ravel(),
                      v=np.asarray(val(v)).ravel(), ax=np.asarray(ax).ravel(),
                      ay=np.asarray(val(ay)).ravel(), lap_time=float(val(T)),
                      solve_time_s=elapsed, status=stats.get("return_status", "?"),
-                     iterations=int(stats.get("iter_count", -1)))
+                     iterations=int(stats.get("iter_count", -1)),
+                     dT_dparams={"ax_scale": float(grad[0]), "ay_scale": float(grad[1]),
+                                 "v_max": float(grad[2])})
 
 
 def _centreline_speed(track, ggv, v_min):

@@ -29,6 +29,11 @@ def test_circle_lap_time_is_two_pi_r_over_sqrt_ay_r():
     expected = 2 * np.pi * r_in / np.sqrt(ay * r_in)
     assert abs(res.lap_time - expected) / expected < 2e-3
     np.testing.assert_allclose(res.n, w - car / 2 - margin, atol=2e-3)
+    # envelope theorem: T = 2 pi sqrt(r / (s ay)) in the lateral scale s, so dT/ds = -T / 2;
+    # the longitudinal scale and the top speed are inactive
+    g = res.dT_dparams
+    assert g["ay_scale"] == pytest.approx(-res.lap_time / 2, rel=1e-4)
+    assert abs(g["ax_scale"]) < 1e-5 and abs(g["v_max"]) < 1e-5
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +49,22 @@ def test_ocp_line_is_faster_than_the_centre_line_with_fbga(track_a_solution):
     centre = float(fbga_cyclic(s, k, GGV.cautious()).lap_time)
     assert res.status == "Solve_Succeeded"
     assert res.lap_time < 0.95 * centre
+
+
+def test_lap_time_gradient_matches_finite_differences(track_a_solution):
+    track, res = track_a_solution
+    g = GGV.cautious()
+    for name in ("ax_scale", "ay_scale"):
+        h = 1e-3 * float(getattr(g, name))
+        t = [solve_min_time(track, g.replace(**{name: getattr(g, name) + d}),
+                            warm_start=res).lap_time for d in (h, -h)]
+        fd = (t[0] - t[1]) / (2 * h)
+        assert res.dT_dparams[name] == pytest.approx(fd, rel=1e-3), name
+    assert res.dT_dparams["ay_scale"] < res.dT_dparams["ax_scale"] < 0   # lateral grip matters most
+    # a top speed below the line's own binds, and its multiplier is the gradient
+    capped = solve_min_time(track, g.replace(v_max=2.0), warm_start=res)
+    t2 = solve_min_time(track, g.replace(v_max=2.0 + 1e-3), warm_start=capped).lap_time
+    assert capped.dT_dparams["v_max"] == pytest.approx((t2 - capped.lap_time) / 1e-3, rel=2e-2)
 
 
 def test_exported_line_respects_its_envelope_and_the_track(track_a_solution, tmp_path):
@@ -65,7 +86,8 @@ def test_exported_line_respects_its_envelope_and_the_track(track_a_solution, tmp
     seg = np.diff(np.append(data.s, data.length))
     own = np.sum(2 * seg / (v + np.roll(v, -1)))
     assert abs(own - info["lap_time_s"]) / info["lap_time_s"] < 5e-3
-    assert json.loads((tmp_path / "raceline.json").read_text())["feasible"] is True
+    doc = json.loads((tmp_path / "raceline.json").read_text())
+    assert doc["feasible"] is True and doc["dT_dparams"]["ay_scale"] < 0
 
 
 def test_too_narrow_track_is_a_clear_error():
