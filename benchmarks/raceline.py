@@ -16,36 +16,19 @@ import time
 
 import numpy as np
 
-from rrjax.fbga_jax import GGV, fbga_cyclic
+from rrjax.fbga_jax import GGV
 from rrjax.raceline import solve_min_time
 from rrjax.raceline.export import raceline_from_ocp
-from rrjax.track import Track, builtin
+from rrjax.raceline.qp import qp_line
+from rrjax.track import builtin
 
 
-def min_curvature_lap(track, ggv, w_veh, every=4, iterations=12):
-    """TUM recipe: iterated minimum-curvature QP (``opt_min_curv``, re-linearised about the
-    last line with half steps until its curvature error is < 0.01 1/m, as TUM's iterative
-    QP does), on every ``every``-th centreline knot; then FBGA on the line."""
-    import trajectory_planning_helpers as tph
-
-    ref = np.c_[np.asarray(track.x), np.asarray(track.y), np.asarray(track.w_right),
-                np.asarray(track.w_left)].astype(float)[::every]
+def min_curvature_lap(track, ggv, w_veh):
+    """TUM recipe: iterated minimum-curvature QP (``rrjax.raceline.qp.min_curvature`` wraps
+    ``opt_min_curv``), then FBGA on the line: ``(lap time, solve time)``."""
     t0 = time.perf_counter()
-    for _ in range(iterations):
-        closed = np.vstack([ref[:, :2], ref[:1, :2]])
-        _, _, M, normvec = tph.calc_splines.calc_splines(path=closed)
-        alpha, err = tph.opt_min_curv.opt_min_curv(
-            reftrack=ref, normvectors=normvec, A=M, kappa_bound=3.0, w_veh=w_veh,
-            print_debug=False, plot_debug=False, closed=True)
-        alpha = 0.5 * alpha
-        ref = np.c_[ref[:, :2] + normvec * alpha[:, None], ref[:, 2] - alpha, ref[:, 3] + alpha]
-        if err < 0.01:
-            break
-    solve = time.perf_counter() - t0
-    line = Track.from_points(ref[:, :2], 0.5, 0.5)
-    s = np.append(np.asarray(line.s), float(line.length))
-    k = np.append(np.asarray(line.kappa), float(line.kappa[0]))
-    return float(fbga_cyclic(s, k, ggv).lap_time), solve
+    _, prof = qp_line(track, ggv, "min_curvature", car_width=w_veh - 0.1, safety_margin=0.05)
+    return float(prof.lap_time), time.perf_counter() - t0
 
 
 def main():

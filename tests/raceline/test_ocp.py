@@ -108,3 +108,31 @@ def test_other_envelope_kinds_solve_and_beat_the_centre_line(make):
     s = np.append(np.asarray(track.s), float(track.length))
     k = np.append(np.asarray(track.kappa), float(track.kappa[0]))
     assert res.lap_time < float(fbga_cyclic(s, k, ggv, solver="exact").lap_time)
+
+
+def test_shortest_path_on_an_annulus_is_the_inner_circle():
+    from rrjax.raceline.qp import shortest_path
+
+    R, w, car, margin = 3.0, 0.5, 0.3, 0.05
+    a, pts = shortest_path(_circle_track(R, w), car_width=car, safety_margin=margin)
+    r_in = R - (w - car / 2 - margin)
+    np.testing.assert_allclose(np.hypot(pts[:, 0], pts[:, 1]), r_in, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["A", "B"])
+def test_ocp_line_beats_the_min_curvature_and_shortest_path_pipelines(name, track_a_solution):
+    """The TUM recipe (its own minimum-curvature QP, then the forward-backward speed profile)
+    and the shortest path, both with FBGA on the same envelope, are slower than the OCP."""
+    pytest.importorskip("trajectory_planning_helpers")
+    from rrjax.raceline.qp import qp_line
+
+    g = GGV.cautious()
+    track, res = track_a_solution if name == "A" else (builtin("B"), None)
+    res = res if res is not None else solve_min_time(track, g)
+    _, prof, _ = raceline_from_ocp(track, res, g)
+    ocp = float(prof.lap_time)
+    mc_line, mc = qp_line(track, g, "min_curvature")
+    sp_line, sp = qp_line(track, g, "shortest_path")
+    assert ocp < float(mc.lap_time) < float(sp.lap_time)
+    assert ocp < 0.99 * float(mc.lap_time)            # the issue's target: >= 1 % faster
+    assert float(sp_line.length) < float(mc_line.length) < float(track.length)
