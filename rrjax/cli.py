@@ -25,20 +25,23 @@ from pathlib import Path
 
 
 def _load_track(spec: str):
-    """A built-in name (A, B) or a TUM centreline CSV path (built in float64: offline work)."""
+    """A built-in name (A, B), a TUM centreline CSV or a ForzaETH global_waypoints.json (built
+    in float64: offline work)."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
     from rrjax.track import builtin, builtin_names
-    from rrjax.track.io import track_from_csv
+    from rrjax.track.io import track_from_csv, track_from_forzaeth
 
     if spec.upper() in builtin_names():
         return builtin(spec)
     path = Path(spec)
+    if path.suffix.lower() == ".json":
+        return track_from_forzaeth(path)
     if path.suffix.lower() == ".csv" or path.exists():
         return track_from_csv(path)
-    raise SystemExit(f"rrjax: unknown track {spec!r}: expected {' or '.join(builtin_names())} "
-                     "or a TUM centreline CSV file")
+    raise SystemExit(f"rrjax: unknown track {spec!r}: expected {' or '.join(builtin_names())}, "
+                     "a TUM centreline CSV or a ForzaETH global_waypoints.json")
 
 
 def _track_summary(track) -> dict:
@@ -130,7 +133,8 @@ def _cmd_raceline(args) -> int:
     result = solve_min_time(track, ggv)
     info = write_raceline(args.out, track, result, ggv, args.ggv)
     print(json.dumps(info, indent=2))
-    print(f"wrote {args.out}/raceline.csv, raceline.json, raceline.png")
+    print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
+          "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
     return 0
 
 

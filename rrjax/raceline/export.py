@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rrjax.track.io import RacelineData, write_raceline_csv
+from rrjax.track.io import (RacelineData, write_f1tenth_gym_raceline, write_forzaeth_json,
+                            write_raceline_csv)
 
 
 def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None):
@@ -28,19 +29,32 @@ def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None 
     s = np.append(np.asarray(line.s, dtype=float), float(line.length))
     k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
     prof = fbga_cyclic(s, k, ggv, solver="exact")
-    v = np.asarray(prof.v, dtype=float)
-    data = RacelineData(s=s[:-1], x=np.asarray(line.x, dtype=float), y=np.asarray(line.y, dtype=float),
-                        psi=np.asarray(line.psi, dtype=float), kappa=k[:-1], v=v[:-1],
+    return line, prof, _line_data(line, prof)
+
+
+def _line_data(line, prof) -> RacelineData:
+    """A line (Track) and its cyclic FBGA profile as exportable rows."""
+    return RacelineData(s=np.asarray(line.s, dtype=float), x=np.asarray(line.x, dtype=float),
+                        y=np.asarray(line.y, dtype=float), psi=np.asarray(line.psi, dtype=float),
+                        kappa=np.asarray(line.kappa, dtype=float),
+                        v=np.asarray(prof.v, dtype=float)[:-1],
                         ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
-    return line, prof, data
 
 
 def write_raceline(out, track, result, ggv, envelope_name: str):
-    """Write ``raceline.csv`` (TUM) and ``raceline.json``; returns the JSON dict."""
+    """Write ``raceline.csv`` (TUM), ``raceline_f1tenth_gym.csv``, ``global_waypoints.json``
+    (ForzaETH: the raceline, the shortest path as its second line, the centre line) and
+    ``raceline.json``; returns the JSON dict."""
+    from rrjax.raceline.qp import qp_line
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     line, prof, data = raceline_from_ocp(track, result, ggv)
     write_raceline_csv(out / "raceline.csv", data)
+    write_f1tenth_gym_raceline(out / "raceline_f1tenth_gym.csv", data)
+    sp_line, sp_prof = qp_line(track, ggv, "shortest_path")
+    write_forzaeth_json(out / "global_waypoints.json", track, data, float(prof.lap_time),
+                        _line_data(sp_line, sp_prof))
     info = {
         "track": track.name,
         "envelope": envelope_name,

@@ -269,3 +269,125 @@ def read_ax_max_machines_csv(path) -> GGVTable:
 
 def write_ax_max_machines_csv(path, table: GGVTable) -> None:
     _write_table(path, "v_mps,ax_max_mps2", np.c_[table.v, table.ax_max], ",")
+
+
+# ---------------------------------------------------------------------- f1tenth_gym, ForzaETH
+_GYM_HEADER = ("rrjax raceline for f1tenth_gym (delimiter ';', skip 3 rows; x 1, y 2, "
+               "theta 3, v 5)", "heading psi_rad: 0 along +y (TUM convention), open lap",
+               _RACELINE_COLUMNS[7])
+
+
+def write_f1tenth_gym_raceline(path, line: RacelineData) -> None:
+    """The raceline as f1tenth_gym's waypoint CSV (read by ``np.loadtxt(delimiter=';',
+    skiprows=3)``, as its waypoint follower and ``Raceline.from_raceline_file`` do; TUM's
+    columns and heading convention; the lap open, no closing row)."""
+    rows = np.c_[line.s, line.x, line.y, _wrap(np.asarray(line.psi) - np.pi / 2),
+                 line.kappa, line.v, line.ax]
+    tmp = Path(f"{path}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for h in _GYM_HEADER:
+            f.write(f"# {h}\n")
+        for row in rows:
+            f.write("; ".join(f"{v:.17g}" for v in row) + "\n")
+    os.replace(tmp, path)
+
+
+_WPNT_KEYS = ("id", "s_m", "d_m", "x_m", "y_m", "d_right", "d_left", "psi_rad", "kappa_radpm",
+              "vx_mps", "ax_mps2")
+
+
+def _wpnts(s, x, y, d_right, d_left, psi, kappa, v, ax):
+    return {"header": {"frame_id": "map"},
+            "wpnts": [{"id": i, "s_m": float(s[i]), "d_m": 0.0, "x_m": float(x[i]),
+                       "y_m": float(y[i]), "d_right": float(d_right[i]),
+                       "d_left": float(d_left[i]), "psi_rad": float(psi[i]),
+                       "kappa_radpm": float(kappa[i]), "vx_mps": float(v[i]),
+                       "ax_mps2": float(ax[i])} for i in range(len(s))]}
+
+
+def write_forzaeth_json(path, track, line: RacelineData, lap_time_s: float,
+                        shortest: RacelineData | None = None) -> None:
+    """ForzaETH race stack's ``global_waypoints.json``: ``centerline_waypoints`` (the track),
+    ``global_traj_wpnts_iqp`` (the raceline: the slot the stack drives), optionally
+    ``global_traj_wpnts_sp`` (a second line), ``est_lap_time``, ``map_info_str`` and empty
+    marker arrays. Headings ``psi_rad`` 0 along +x; ``d_left`` / ``d_right`` the distances to
+    the bounds at each waypoint."""
+    import json
+
+    def widths(data):
+        f = track.project(np.asarray(data.x), np.asarray(data.y))
+        wl, wr = (np.asarray(a, float) for a in track.bounds_width(f.s))
+        n = np.asarray(f.n, float)
+        return np.maximum(wr + n, 0.0), np.maximum(wl - n, 0.0)
+
+    def block(data):
+        dr, dl = widths(data)
+        return _wpnts(data.s, data.x, data.y, dr, dl, data.psi, data.kappa, data.v, data.ax)
+
+    z = np.zeros(track.n_knots)
+    centre = _wpnts(np.asarray(track.s), np.asarray(track.x), np.asarray(track.y),
+                    np.asarray(track.w_right), np.asarray(track.w_left), np.asarray(track.psi),
+                    np.asarray(track.kappa), z, z)
+    doc = {"map_info_str": {"data": f"rrjax raceline on {track.name}: estimated lap time "
+                                    f"{lap_time_s:.4f} s"},
+           "est_lap_time": {"data": float(lap_time_s)},
+           "centerline_markers": {"markers": []}, "centerline_waypoints": centre,
+           "global_traj_markers_iqp": {"markers": []}, "global_traj_wpnts_iqp": block(line),
+           "global_traj_markers_sp": {"markers": []},
+           "global_traj_wpnts_sp": block(shortest if shortest is not None else line),
+           "trackbounds_markers": {"markers": []}}
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+
+
+def read_forzaeth_json(path, which: str = "centerline_waypoints") -> dict:
+    """Waypoints of a ForzaETH ``global_waypoints.json`` as arrays (``x_m``, ``y_m``,
+    ``d_left``, ``d_right``, ...; ``which`` = ``centerline_waypoints``,
+    ``global_traj_wpnts_iqp`` or ``global_traj_wpnts_sp``). Errors name the file, the key and
+    the waypoint."""
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (ForzaETH global_waypoints.json)")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise FileFormatError(path, e.lineno, f"not valid JSON: {e.msg}") from None
+    block = doc.get(which) if isinstance(doc, dict) else None
+    if not isinstance(block, dict) or not isinstance(block.get("wpnts"), list):
+        raise FileFormatError(path, None, f"expected an object {which!r} with a list 'wpnts'")
+    wp = block["wpnts"]
+    if len(wp) < 4:
+        raise FileFormatError(path, None, f"{which}.wpnts needs >= 4 waypoints, got {len(wp)}")
+    out = {}
+    for key in ("s_m", "x_m", "y_m", "d_right", "d_left", "psi_rad", "kappa_radpm", "vx_mps",
+                "ax_mps2"):
+        col = []
+        for i, w in enumerate(wp):
+            v = w.get(key) if isinstance(w, dict) else None
+            if key in ("x_m", "y_m", "d_right", "d_left") and not isinstance(v, (int, float)):
+                raise FileFormatError(path, None, f"{which}.wpnts[{i}].{key}: expected a "
+                                                  f"number, got {v!r}")
+            col.append(float(v) if isinstance(v, (int, float)) else np.nan)
+        out[key] = np.asarray(col)
+    for key in ("d_right", "d_left"):
+        bad = np.flatnonzero(~(out[key] > 0))
+        if bad.size:
+            raise FileFormatError(path, None, f"{which}.wpnts[{bad[0]}].{key} must be > 0, got "
+                                              f"{out[key][bad[0]]!r}")
+    return out
+
+
+def track_from_forzaeth(path, ds: float = 0.05, smoothing_rms: float = 0.0):
+    """A :class:`~rrjax.track.Track` from a ForzaETH ``global_waypoints.json``'s centre line
+    (the duplicated closing waypoint, if any, dropped)."""
+    from rrjax.track import Track
+
+    w = read_forzaeth_json(path)
+    xy = np.c_[w["x_m"], w["y_m"]]
+    if np.hypot(*(xy[-1] - xy[0])) < 1e-6:
+        xy, w = xy[:-1], {k: v[:-1] for k, v in w.items()}
+    return Track.from_points(xy, w["d_left"], w["d_right"], ds=ds, smoothing_rms=smoothing_rms,
+                             name=Path(path).stem)

@@ -88,6 +88,44 @@ def test_exported_line_respects_its_envelope_and_the_track(track_a_solution, tmp
     assert abs(own - info["lap_time_s"]) / info["lap_time_s"] < 5e-3
     doc = json.loads((tmp_path / "raceline.json").read_text())
     assert doc["feasible"] is True and doc["dT_dparams"]["ay_scale"] < 0
+    # the same line for f1tenth_gym (its loader: np.loadtxt, ';', 3 rows skipped) and for
+    # the ForzaETH stack (global_waypoints.json), and the ForzaETH file read back as a track
+    from rrjax.track.io import read_forzaeth_json, track_from_forzaeth
+
+    gym = np.loadtxt(tmp_path / "raceline_f1tenth_gym.csv", delimiter=";", skiprows=3)
+    tum = np.loadtxt(tmp_path / "raceline.csv", delimiter=";")[:-1]     # TUM: closed
+    np.testing.assert_array_equal(gym, tum)
+    fz = read_forzaeth_json(tmp_path / "global_waypoints.json", "global_traj_wpnts_iqp")
+    np.testing.assert_allclose(np.c_[fz["x_m"], fz["y_m"], fz["vx_mps"]],
+                               np.c_[data.x, data.y, data.v], atol=1e-12)
+    width = np.asarray(track.bounds_width(track.project(data.x, data.y).s)).sum(0)
+    np.testing.assert_allclose(fz["d_left"] + fz["d_right"], width, atol=1e-6)
+    np.testing.assert_allclose(np.cos(fz["psi_rad"] - data.psi), 1.0, atol=1e-12)  # 0 = +x
+    sp = read_forzaeth_json(tmp_path / "global_waypoints.json", "global_traj_wpnts_sp")
+    assert np.sum(np.hypot(np.diff(sp["x_m"]), np.diff(sp["y_m"]))) < float(track.length)
+    back = track_from_forzaeth(tmp_path / "global_waypoints.json")
+    assert float(back.length) == pytest.approx(float(track.length), rel=1e-4)
+
+
+def test_bad_forzaeth_files_name_the_key(tmp_path):
+    from rrjax.track.io import FileFormatError, read_forzaeth_json
+
+    p = tmp_path / "w.json"
+    p.write_text("{\"centerline_waypoints\": {\"wpnts\": 3}}")
+    with pytest.raises(FileFormatError, match="list 'wpnts'"):
+        read_forzaeth_json(p)
+    wp = [{"x_m": float(i), "y_m": 0.0, "d_left": 0.5, "d_right": 0.5} for i in range(5)]
+    wp[3]["d_left"] = -0.1
+    p.write_text(json.dumps({"centerline_waypoints": {"wpnts": wp}}))
+    with pytest.raises(FileFormatError, match=r"wpnts\[3\].d_left must be > 0"):
+        read_forzaeth_json(p)
+    wp[3]["d_left"], wp[2]["x_m"] = 0.5, "a"
+    p.write_text(json.dumps({"centerline_waypoints": {"wpnts": wp}}))
+    with pytest.raises(FileFormatError, match=r"wpnts\[2\].x_m: expected a number"):
+        read_forzaeth_json(p)
+    p.write_text("{not json")
+    with pytest.raises(FileFormatError, match="w.json:1: not valid JSON"):
+        read_forzaeth_json(p)
 
 
 def test_too_narrow_track_is_a_clear_error():
