@@ -38,10 +38,14 @@ def _load_track(spec: str):
     path = Path(spec)
     if path.suffix.lower() == ".json":
         return track_from_forzaeth(path)
+    if path.suffix.lower() in (".yaml", ".yml"):
+        from rrjax.track.occupancy import track_from_map
+
+        return track_from_map(path)           # start nearest the map origin, counter-clockwise
     if path.suffix.lower() == ".csv" or path.exists():
         return track_from_csv(path)
     raise SystemExit(f"rrjax: unknown track {spec!r}: expected {' or '.join(builtin_names())}, "
-                     "a TUM centreline CSV or a ForzaETH global_waypoints.json")
+                     "a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS map.yaml")
 
 
 def _track_summary(track) -> dict:
@@ -322,7 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("track", help="A, B, or a TUM centreline CSV")
     info.set_defaults(func=_cmd_track_info)
     rl = sub.add_parser("raceline", help="offline minimum-time raceline (point mass, g-g-v)")
-    rl.add_argument("--track", required=True, help="A, B, or a TUM centreline CSV")
+    rl.add_argument("--track", required=True,
+                    help="A, B, a TUM centreline CSV, a ForzaETH global_waypoints.json or a "
+                         "ROS map.yaml (+ image)")
     rl.add_argument("--ggv", default="cautious", help="cautious (default) or a TUM ggv.csv")
     rl.add_argument("--out", required=True, help="output directory")
     rl.set_defaults(func=_cmd_raceline)
