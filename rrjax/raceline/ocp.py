@@ -122,6 +122,9 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
             f"{float(track.w_left[narrow[0]] + track.w_right[narrow[0]]):.3f} m is below "
             f"car width + 2 x margin = {2 * margin:.3f} m")
     v_top = float(min(float(ggv.v_max), 130.0))
+    if not v_top > v_min:
+        raise RacelineError(f"envelope top speed v_max = {v_top} m/s is not above the OCP's "
+                            f"minimum speed v_min = {v_min} m/s: no lap is feasible")
     p_acc, p_brk = float(ggv.p_acc), float(ggv.p_brk)
     p_lat = max(p_acc, p_brk) if np.isfinite(max(p_acc, p_brk)) else 2.0
 

@@ -174,3 +174,9 @@ def test_ocp_line_beats_the_min_curvature_and_shortest_path_pipelines(name, trac
     assert ocp < float(mc.lap_time) < float(sp.lap_time)
     assert ocp < 0.99 * float(mc.lap_time)            # the target: >= 1 % faster
     assert float(sp_line.length) < float(mc_line.length) < float(track.length)
+
+
+def test_envelope_without_a_feasible_speed_is_refused_with_the_reason():
+    # top speed below the OCP's minimum speed: no feasible lap, said before IPOPT runs
+    with pytest.raises(RacelineError, match="v_max"):
+        solve_min_time(_circle_track(3.0, 0.5), GGV.ellipse(1.0, -1.0, 3.0, v_max=0.1))
