@@ -26,7 +26,7 @@ larger of the two exponents. Known limitation: exponents strictly between 1 and 
 IPOPT (the terms' curvature blows up near 0); ellipse, diamond, exponents >= 2 and speed
 tables solve. The gradient of the optimal lap time with respect to the envelope's scales and
 top speed comes from the constraint multipliers (envelope theorem), ``OCPResult.dT_dparams``.
-Discretisation:
+Optional jerk limit on both accelerations. Discretisation:
 trapezoidal collocation on the reference line's knots. The initial guess is the centre line
 with FBGA's speed profile, so IPOPT starts feasible in the dynamics. Deterministic.
 """
@@ -99,8 +99,12 @@ def _power(ca, x, p):
 
 def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
                    v_min: float = 0.2, warm_start: OCPResult | None = None,
-                   max_iter: int = 1000, print_level: int = 0) -> OCPResult:
+                   jerk_max: float | None = None, max_iter: int = 1000,
+                   print_level: int = 0) -> OCPResult:
     """Solve the minimum-time OCP on ``track`` (a :class:`rrjax.track.Track`) under ``ggv``.
+
+    ``jerk_max`` [m/s^3]: optional limit on the rate of change of both accelerations between
+    consecutive nodes, ``|a_{i+1} - a_i| <= jerk_max dt_i`` (``dt_i`` the time between them).
 
     Raises :class:`RacelineError` with IPOPT's status when the solve fails, and before solving
     when the track is narrower than the car plus margins.
@@ -161,6 +165,12 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     c_top = v - par[2] <= 0
     opti.subject_to(c_top)
     opti.subject_to(opti.bounded(-0.8, chi, 0.8))
+    if jerk_max is not None:
+        if not jerk_max > 0:
+            raise RacelineError(f"jerk_max must be > 0 m/s^3, got {jerk_max}")
+        dt_seg = 0.5 * ds * (dt + nxt(dt))                    # time between nodes i and i+1
+        for a_ in (axp + axn, ay):
+            opti.subject_to(opti.bounded(-jerk_max * dt_seg, nxt(a_) - a_, jerk_max * dt_seg))
     opti.subject_to(axp >= 0)
     opti.subject_to(axn <= 0)
     opti.subject_to(ayp >= 0)

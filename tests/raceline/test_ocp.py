@@ -180,3 +180,19 @@ def test_envelope_without_a_feasible_speed_is_refused_with_the_reason():
     # top speed below the OCP's minimum speed: no feasible lap, said before IPOPT runs
     with pytest.raises(RacelineError, match="v_max"):
         solve_min_time(_circle_track(3.0, 0.5), GGV.ellipse(1.0, -1.0, 3.0, v_max=0.1))
+
+
+def test_jerk_limit_holds_between_nodes_and_costs_time(track_a_solution):
+    track, free = track_a_solution
+    j = 5.0
+    res = solve_min_time(track, GGV.cautious(), jerk_max=j, warm_start=free)
+    ds = float(track.length) / len(res.s)
+    dt = (1 - res.n * np.asarray(track.kappa)) / (res.v * np.cos(res.chi))   # s per metre
+    t_seg = 0.5 * ds * (dt + np.roll(dt, -1))
+    for a in (res.ax, res.ay):
+        assert np.max(np.abs(np.roll(a, -1) - a) / t_seg) <= j * (1 + 1e-6)
+    rate_free = np.max(np.abs(np.roll(free.ax, -1) - free.ax) / t_seg)
+    assert rate_free > 3 * j                                  # the limit is active
+    assert free.lap_time < res.lap_time < 1.01 * free.lap_time
+    with pytest.raises(RacelineError, match="jerk_max"):
+        solve_min_time(track, GGV.cautious(), jerk_max=0.0)
