@@ -112,8 +112,15 @@ def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
     x, y, psi, k = ctrl.line.evaluate(2.0)
     cmd = ctrl.step((float(x), float(y), float(psi), 2.5, 0.0, 0.0, 0.0))
     assert 0 < cmd.speed <= ctrl.v_top and not cmd.diagnostics["held"]
-    assert cli.main(["export", "--stack", "cl-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
-    assert "planned" in capsys.readouterr().err
+    # the clothoid controller exports too; an unknown stack is refused
+    assert cli.main(["export", "--track", "A", "--stack", "cl-kinematic-raceline", "--ggv",
+                     "cautious", "--out", str(tmp_path / "cl"), "--quiet"]) == 0
+    cl = rrdeploy.load(tmp_path / "cl")
+    assert cl.stack["controller"] == "cl"
+    cmd = cl.step((float(x), float(y), float(psi), 2.5, 2.5 * float(k), 0.0, 0.0))
+    assert not cmd.diagnostics["held"] and "clothoid_length_m" in cmd.diagnostics
+    assert cli.main(["export", "--stack", "mpc-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown stack" in capsys.readouterr().err
 
 
 def test_simulate_writes_per_lap_metrics_and_plot(tmp_path, capsys):
