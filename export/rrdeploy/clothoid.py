@@ -1,7 +1,8 @@
 """The G2 clothoid (CL) controller's curve in numpy: the 3-arc G2 Hermite interpolant of
 Bertolazzi & Frego (2018), as ``rrjax.control.clothoid.g2`` computes it (same G1 guess, same
-end-arc heuristic, same fixed Newton counts, same acceptance test), so the curvature horizon
-matches rrjax's to float64 rounding.
+end-arc heuristic, same acceptance test; every Newton step here on the fine 24-node rule,
+where rrjax takes its first steps on a coarse one), so both converge to the same curve and
+the curvature horizon matches rrjax's to float64 rounding.
 
 The generalised Fresnel integrals use rrjax's 24-node Gauss-Legendre rule; the 2x2 Newton's
 Jacobian comes from a complex step (exact to rounding, one complex evaluation for both

@@ -29,8 +29,11 @@ import jax.numpy as jnp
 
 from rrjax.control.fresnel import fresnel_cs
 
-G1_NEWTON_STEPS = 7
-G2_NEWTON_STEPS = 6  # the C++ needs <= 4 from the same guess (2000-case check)
+G1_NEWTON_STEPS = 6
+G2_NEWTON_STEPS = 5  # the C++ needs <= 4 from the same guess (2000-case check)
+COARSE_NODES = 10    # Gauss-Legendre nodes of all but the last Newton step (the last and the
+                     # outputs use fresnel.N_NODES): the iterate only has to land in the fine
+                     # rule's quadratic basin
 D_MAX = jnp.pi  # Clothoids' default Dmax
 d_MAX = jnp.pi / 8  # Clothoids' default dmax
 
@@ -101,8 +104,9 @@ def g1(x0, y0, th0, x1, y1, th1) -> G1Curve:
     phi1 = _range_symm(th1 - phi)
     delta = phi1 - phi0
     f = lambda a: fresnel_cs(2 * a, delta - a, phi0)[1]
+    f_coarse = lambda a: fresnel_cs(2 * a, delta - a, phi0, n=COARSE_NODES)[1]
     a0 = jax.lax.stop_gradient(_guess_a(phi0, phi1))
-    a_star = _newton_scalar(f, a0, G1_NEWTON_STEPS)
+    a_star = _newton_scalar(f, _newton_scalar(f_coarse, a0, G1_NEWTON_STEPS - 1), 1)
     a = _implicit_scalar(f, a_star)
     x_int = fresnel_cs(2 * a, delta - a, phi0)[0]
     x_ok = x_int > 0
@@ -189,15 +193,16 @@ def _arc_params(c, K0, K1, sM, thM):
     return dK0, dK1, dKM, KM
 
 
-def _residual(x, data):
+def _residual(x, data, n=None):
     sM, thM = x[0], x[1]
     s0, s1, K0, K1, th0, th1 = data
     c = _g2_coefficients(s0, s1, K0, K1, th0, th1)
     dK0, dK1, dKM, KM = _arc_params(c, K0, K1, sM, thM)
-    X0, Y0 = fresnel_cs(dK0, K0, th0)
-    X1, Y1 = fresnel_cs(dK1, -K1, th1)
-    Xp, Yp = fresnel_cs(dKM, KM, thM)
-    Xm, Ym = fresnel_cs(dKM, -KM, thM)
+    kw = {} if n is None else {"n": n}
+    X0, Y0 = fresnel_cs(dK0, K0, th0, **kw)
+    X1, Y1 = fresnel_cs(dK1, -K1, th1, **kw)
+    Xp, Yp = fresnel_cs(dKM, KM, thM, **kw)
+    Xm, Ym = fresnel_cs(dKM, -KM, thM, **kw)
     return jnp.stack([s0 * X0 + s1 * X1 + sM * (Xm + Xp) - 2.0,
                       s0 * Y0 + s1 * Y1 + sM * (Ym + Yp)])
 
@@ -248,13 +253,17 @@ def _g2_single(x0, y0, th0_in, k0, x1, y1, th1_in, k1) -> G2Curve:
     data_sg = jax.tree_util.tree_map(jax.lax.stop_gradient, data)
     F = lambda x, d: _residual(x, d)
 
-    def newton(x, _):
-        Fx = F(x, data_sg)
-        J = jax.jacfwd(F)(x, data_sg)
-        return x - _solve2(J, Fx), None
+    def newton_with(Fn):
+        def newton(x, _):
+            Fx = Fn(x, data_sg)
+            J = jax.jacfwd(Fn)(x, data_sg)
+            return x - _solve2(J, Fx), None
+        return newton
 
-    x_star, _ = jax.lax.scan(newton, jax.lax.stop_gradient(jnp.stack([sM0, thM0])), None,
-                             length=G2_NEWTON_STEPS)
+    F_coarse = lambda x, d: _residual(x, d, COARSE_NODES)
+    x_c, _ = jax.lax.scan(newton_with(F_coarse), jax.lax.stop_gradient(jnp.stack([sM0, thM0])),
+                          None, length=G2_NEWTON_STEPS - 1)
+    x_star, _ = newton_with(F)(x_c, None)
     # Implicit function theorem: one Newton step with the Jacobian stopped.
     J = jax.lax.stop_gradient(jax.jacfwd(F)(x_star, data_sg))
     Fx = F(x_star, data)
