@@ -255,8 +255,8 @@ def _g2_single(x0, y0, th0_in, k0, x1, y1, th1_in, k1) -> G2Curve:
 
     def newton_with(Fn):
         def newton(x, _):
-            Fx = Fn(x, data_sg)
-            J = jax.jacfwd(Fn)(x, data_sg)
+            # residual and Jacobian from one forward-mode pass (the residual as aux)
+            J, Fx = jax.jacfwd(lambda z: (Fn(z, data_sg),) * 2, has_aux=True)(x)
             return x - _solve2(J, Fx), None
         return newton
 
