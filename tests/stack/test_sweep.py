@@ -74,6 +74,7 @@ def test_interrupted_sweep_resumes_to_the_same_database(tmp_path):
     ("track: C\n", "track must be A or B"),
     ("grid:\n  horizon: [1]\n", "unknown key"),
     ("speed: 3\n", "unknown key"),
+    ("plant: mujoco\n", "plant must be one of"),
 ])
 def test_bad_sweep_configs_name_the_key(tmp_path, text, match):
     p = tmp_path / "bad.yaml"
@@ -81,3 +82,11 @@ def test_bad_sweep_configs_name_the_key(tmp_path, text, match):
     with pytest.raises(ValueError, match=match) as e:
         load_spec(p)
     assert "bad.yaml" in str(e.value)
+
+
+def test_sweep_plant_key_selects_the_vehicle_model(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text("plant: mjx\n")
+    assert load_spec(p).plant == "mjx"
+    p.write_text("laps: 1\n")
+    assert load_spec(p).plant is None              # the preset's own model
