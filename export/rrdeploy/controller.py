@@ -342,7 +342,7 @@ class Controller:
                 self.s_est = None
         try:
             steer, speed, info = self.compute(x, y, psi, v, r, ax, ay)
-        except (FloatingPointError, ValueError, OverflowError) as e:
+        except (ArithmeticError, ValueError) as e:        # incl. ZeroDivisionError
             diag.update(held=True, reason=f"step failed: {e}")
             return self._hold(diag)
         if not (math.isfinite(steer) and math.isfinite(speed)):

@@ -135,10 +135,19 @@ def msnn_bundle(tmp_path_factory):
     return d
 
 
-def test_step_never_nan_or_out_of_limits(msnn_bundle):
+@pytest.fixture(scope="module")
+def cl_bundle(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cl_bundle")
+    ref, p, cfg = _stack("msnn", "fbga", "cl")
+    write_bundle(d, ref, p, cfg)
+    return d
+
+
+@pytest.mark.parametrize("which", ["msnn_bundle", "cl_bundle"])
+def test_step_never_nan_or_out_of_limits(which, request):
     from hypothesis import given, settings, strategies as st
 
-    ctrl = rrdeploy.load(msnn_bundle)
+    ctrl = rrdeploy.load(request.getfixturevalue(which))
     line = ctrl.line
     anyf = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
                      st.floats(-50, 50))
