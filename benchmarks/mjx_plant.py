@@ -4,7 +4,7 @@ run and device; plus the compile time of each.
 
     python benchmarks/mjx_plant.py [--batches 1,16,256] [--steps 150]
 
-The MJX car does ``MJXCar.substeps`` (8) MuJoCo steps per tick (1200 Hz) with 4 contacts;
+The MJX car does ``MJXCar.substeps`` (4) MuJoCo steps per tick (600 Hz) with 4 contacts;
 the single-track car 2 RK4 sub-steps.
 """
 

@@ -55,7 +55,7 @@ class MJXCar:
     susp_travel: float = 0.03           # [m] each way
     steer_kp: float = 20.0              # steering servo stiffness [N m / rad]
     steer_kv: float = 0.2               # steering servo damping [N m s / rad]
-    substeps: int = 8                   # MuJoCo steps per control tick (1200 Hz at 150 Hz)
+    substeps: int = 4                   # MuJoCo steps per control tick (600 Hz at 150 Hz)
     solver_iterations: int = 4          # constraint solver (4 frictionless contacts, limits)
 
     def __post_init__(self):
