@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import time
 
-import numpy as np
 
 from rrjax.fbga_jax import GGV
 from rrjax.raceline import solve_min_time

@@ -50,19 +50,8 @@ class Envelope:
         self.axm = grip * sx * float(np.ravel(ax_min)[0])
         self.v_max = v_max
 
-    @staticmethod
-    def _shape(r, tag):
-        if tag == "box":
-            return 1.0
-        b = 1.0 - r * r
-        return math.sqrt(b) if b > 0 else 0.0
-
-    def _r(self, ay):
-        lim = self.ay if self.ay > 0 else 1.0
-        return _clip(abs(ay) / lim, 0.0, 1.0)
-
     def bounds(self, ay):
-        """``(upper(ay), lower(ay))`` with one shape evaluation."""
+        """``(ax_upper(ay), ax_lower(ay))``: the traction and braking limits at ``ay``."""
         lim = self.ay if self.ay > 0 else 1.0
         r = abs(ay) / lim
         r = r if r != r else (1.0 if r > 1.0 else r)
@@ -70,12 +59,6 @@ class Envelope:
         e = math.sqrt(b) if b > 0 else 0.0
         return (self.axp * (1.0 if self.acc == "box" else e),
                 self.axm * (1.0 if self.brk == "box" else e))
-
-    def upper(self, ay):
-        return self.axp * self._shape(self._r(ay), self.acc)
-
-    def lower(self, ay):
-        return self.axm * self._shape(self._r(ay), self.brk)
 
     def signed_distance(self, ax, ay):
         """C++ ``signed_distance`` (< 0 inside), inlined: the hot function of the passes."""
@@ -103,8 +86,8 @@ class Envelope:
         return _sqrt0(disc) / (2.0 * abs_k)
 
     def solver_start(self, k):
-        lim = self.ay if k >= 0 else -self.ay
-        return 0.5 * (self.lower(lim) + self.upper(lim))
+        up, lo = self.bounds(self.ay if k >= 0 else -self.ay)
+        return 0.5 * (lo + up)
 
     def boundary_root(self, w_ref, two_l, k, forward):
         abs_k = abs(k)

@@ -40,7 +40,7 @@ into ``q`` takes effect) and reads both back after the MuJoCo steps.
 from __future__ import annotations
 
 import functools
-import math
+import types
 
 import jax
 import jax.numpy as jnp
@@ -80,19 +80,24 @@ def _sprung_x(p, spec: MJXCar):
     return -2 * mw * (p.lf - p.lr) / (p.m - 4 * mw)
 
 
-def _corner(p, spec: MJXCar):
-    """Per-wheel offsets from the CoG (x forward, y left) and static loads [N]."""
-    L = float(p.lf + p.lr)
-    lf, lr, ht = float(p.lf), float(p.lr), 0.5 * spec.track
-    pos = [(lf, ht), (lf, -ht), (-lr, ht), (-lr, -ht)]
-    m = float(p.m)
-    front, rear = m * G * lr / L / 2, m * G * lf / L / 2
-    return pos, [front, front, rear, rear]
+def _suspension(p, spec: MJXCar, xp=jnp):
+    """Per wheel (fl, fr, rl, rr): position ``wx, wy`` from the CoG (x forward, y left),
+    spring stiffness ``k``, damping ``c`` and spring reference ``ref`` (preloaded: the spring
+    carries the sprung share of the static axle load at ``q = 0``). Traced ``p`` with ``xp =
+    jnp``; with ``xp = np`` and float fields, in float64 (the MJCF)."""
+    L = p.lf + p.lr
+    ht = 0.5 * spec.track
+    wx = xp.stack([p.lf, p.lf, -p.lr, -p.lr])
+    wy = xp.asarray([ht, -ht, ht, -ht], wx.dtype)
+    fz = xp.stack([p.m * G * p.lr / L / 2] * 2 + [p.m * G * p.lf / L / 2] * 2)
+    sprung = fz - spec.wheel_mass * G
+    k = sprung / G * (2 * xp.pi * spec.susp_frequency) ** 2
+    c = 2 * spec.susp_damping_ratio * xp.sqrt(k * sprung / G)
+    return wx, wy, k, c, -sprung / k
 
 
 def car_mjcf(p: VehicleParams, spec: MJXCar = MJXCar(), dt: float = 1.0 / 150.0) -> str:
     """The MJCF of the car for concrete parameters ``p`` (see the module docstring)."""
-    pos, loads = _corner(p, spec)
     m, mw = float(p.m), spec.wheel_mass
     if not m > 4 * mw:
         raise ValueError(f"vehicle mass {m} kg must exceed the four wheels' {4 * mw} kg")
@@ -103,11 +108,9 @@ def car_mjcf(p: VehicleParams, spec: MJXCar = MJXCar(), dt: float = 1.0 / 150.0)
     ts = dt / spec.substeps
     iw = 0.5 * mw * rw * rw
     bodies = []
-    for name, (x, y), fz in zip(WHEELS, pos, loads):
-        sprung = fz - mw * G
-        k = sprung / G * (2 * math.pi * spec.susp_frequency) ** 2
-        c = 2 * spec.susp_damping_ratio * math.sqrt(k * sprung / G)
-        ref = -sprung / k          # preload: the spring carries the sprung corner at q = 0
+    flt = types.SimpleNamespace(m=m, lf=float(p.lf), lr=float(p.lr))
+    susp = zip(*(a.tolist() for a in _suspension(flt, spec, np)))
+    for name, (x, y, k, c, ref) in zip(WHEELS, susp):
         steer = ""
         if name[0] == "f":
             steer = (f'<joint name="steer_{name}" type="hinge" axis="0 0 1" '
@@ -183,14 +186,7 @@ def _car_model(p: VehicleParams, spec: MJXCar, dt: float, dtype):
     mx, qadr, vadr, chassis, wheels, susp_j = _model(spec, dt)
     mx = _cast(mx, dtype)
     mw, rw = spec.wheel_mass, spec.wheel_radius
-    L = p.lf + p.lr
-    ht = 0.5 * spec.track
-    wx = jnp.stack([p.lf, p.lf, -p.lr, -p.lr])
-    wy = jnp.asarray([ht, -ht, ht, -ht], wx.dtype)
-    fz = jnp.stack([p.m * G * p.lr / L / 2] * 2 + [p.m * G * p.lf / L / 2] * 2)
-    sprung = fz - mw * G
-    k = sprung / G * (2 * jnp.pi * spec.susp_frequency) ** 2
-    c = 2 * spec.susp_damping_ratio * jnp.sqrt(k * sprung / G)
+    wx, wy, k, c, ref = _suspension(p, spec)
     body_mass = mx.body_mass.at[chassis].set(p.m - 4 * mw)
     inertia = jnp.stack([spec.roll_inertia_ratio * p.Iz, spec.pitch_inertia_ratio * p.Iz, p.Iz])
     body_inertia = mx.body_inertia.at[chassis].set(inertia)
@@ -199,11 +195,11 @@ def _car_model(p: VehicleParams, spec: MJXCar, dt: float, dtype):
     body_pos = mx.body_pos.at[wheels].set(jnp.stack([wx, wy, jnp.full_like(wx, rw) - hs], -1))
     jnt_stiffness = mx.jnt_stiffness.at[susp_j].set(k)
     dof_damping = mx.dof_damping.at[vadr[:4]].set(c)
-    qpos_spring = mx.qpos_spring.at[qadr[:4]].set(-sprung / k)
+    qpos_spring = mx.qpos_spring.at[qadr[:4]].set(ref)
     return mx.replace(body_mass=body_mass, body_inertia=body_inertia, body_ipos=body_ipos,
                       body_pos=body_pos,
                       jnt_stiffness=jnt_stiffness, dof_damping=dof_damping,
-                      qpos_spring=qpos_spring), qadr, vadr, chassis, (wx, wy, k, c, -sprung / k)
+                      qpos_spring=qpos_spring), qadr, vadr, chassis, (wx, wy, k, c, ref)
 
 
 # ---------------------------------------------------------------- rotations (ZYX Euler)

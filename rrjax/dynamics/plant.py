@@ -137,7 +137,6 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
     del key
     dt = config.dt
     delayed, steer_buffer = _push(state.steer_buffer, jnp.asarray(command.steer, state.q.dtype))
-    delta = steering_actuator(params, state.delta, delayed, dt)
     accel, integral = speed_loop(params, state.q[3], state.accel, state.speed_integral,
                                  command.speed, dt)
     mj = state.mj
@@ -145,23 +144,23 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
         from rrjax.dynamics.mjx_car import step_mjx
 
         q, mj, delta = step_mjx(params, state.q, state.mj, delayed, accel, config.mjx, dt)
-        stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
-        q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
-        accel = jnp.where(stopped, 0.0, accel)
+    else:
+        delta = steering_actuator(params, state.delta, delayed, dt)
+        q = rk4(lambda z: chassis_derivative(params, config.model, z, delta, accel), state.q, dt,
+                config.substeps)
+    # Braking stops the car within the tick instead of reversing it.
+    stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
+    q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
+    accel = jnp.where(stopped, 0.0, accel)
+    if config.model == "mjx":
         # body-frame accelerations over the tick (heading frame, finite difference)
         dv = (q[3:5] - state.q[3:5]) / dt
         r_mid = 0.5 * (q[5] + state.q[5])
         imu = jnp.stack([dv[0] - 0.5 * (q[4] + state.q[4]) * r_mid,
                          dv[1] + 0.5 * (q[3] + state.q[3]) * r_mid])
     else:
-        f = lambda q: chassis_derivative(params, config.model, q, delta, accel)
-        q = rk4(f, state.q, dt, config.substeps)
-        # Braking stops the car within the tick instead of reversing it.
-        stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
-        q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
-        accel = jnp.where(stopped, 0.0, accel)
         q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
-        dq = f(q)
+        dq = chassis_derivative(params, config.model, q, delta, accel)
         imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
     # The buffer holds the measurements of the last D ticks before this one, oldest first.
     _, sensor_buffer = _push(state.sensor_buffer, _truth(state))

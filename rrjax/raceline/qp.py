@@ -52,7 +52,6 @@ def _solve_lsq(A, b, lo, hi, what):
 def shortest_path(track, car_width: float = 0.31, safety_margin: float = 0.05):
     """``(alpha (N,), points (N, 2))`` of the shortest closed path inside the track."""
     c, nrm, lo, hi = _setup(track, car_width, safety_margin)
-    N = len(c)
     # |p_{i+1} - p_i|^2 = |dc_i + a_{i+1} n_{i+1} - a_i n_i|^2
     dc = np.roll(c, -1, 0) - c
     # the difference vector's x and y components as affine maps of alpha
