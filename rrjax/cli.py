@@ -24,28 +24,62 @@ import sys
 from pathlib import Path
 
 
-def _load_track(spec: str):
-    """A built-in name (A, B), a TUM centreline CSV or a ForzaETH global_waypoints.json (built
-    in float64: offline work)."""
-    import jax
+def _parse_start(text):
+    if text is None:
+        return None
+    try:
+        x, y = (float(v) for v in str(text).split(","))
+    except ValueError:
+        raise ValueError(f"--start must be X,Y in metres (e.g. 1.5,-2), got {text!r}") from None
+    return x, y
 
-    jax.config.update("jax_enable_x64", True)
-    from rrjax.track import builtin, builtin_names
-    from rrjax.track.io import track_from_csv, track_from_forzaeth
 
-    if spec.upper() in builtin_names():
-        return builtin(spec)
-    path = Path(spec)
-    if path.suffix.lower() == ".json":
-        return track_from_forzaeth(path)
-    if path.suffix.lower() in (".yaml", ".yml"):
-        from rrjax.track.occupancy import track_from_map
+def _check_track_args(args) -> None:
+    """Validate --track (and the map options) before any work."""
+    from rrjax.scenario import check_track_spec
 
-        return track_from_map(path)           # start nearest the map origin, counter-clockwise
-    if path.suffix.lower() == ".csv" or path.exists():
-        return track_from_csv(path)
-    raise SystemExit(f"rrjax: unknown track {spec!r}: expected {' or '.join(builtin_names())}, "
-                     "a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS map.yaml")
+    check_track_spec(args.track)
+    _parse_start(getattr(args, "start", None))
+    sm = getattr(args, "smoothing", None)
+    if sm is not None and not sm >= 0:
+        raise ValueError(f"--smoothing must be a distance >= 0 m, got {sm}")
+
+
+def _load_track(args):
+    """The track of ``args.track``: a built-in name, a TUM centreline CSV, a ForzaETH
+    global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64)."""
+    from rrjax.scenario import offline_precision, resolve_track
+
+    offline_precision()
+    _check_track_args(args)
+    return resolve_track(args.track, direction=getattr(args, "direction", None),
+                         start=_parse_start(getattr(args, "start", None)),
+                         smoothing_rms=getattr(args, "smoothing", None))
+
+
+def _load_ggv(args):
+    """The envelope of ``args.ggv`` with a top speed (``--v-max``, else the preset car's)."""
+    from rrjax.scenario import offline_precision, resolve_envelope
+
+    offline_precision()
+    return resolve_envelope(args.ggv, v_max=getattr(args, "v_max", None),
+                            preset=getattr(args, "preset", "paper"))
+
+
+def _check_common(args) -> None:
+    """Every argument that names something is checked before any slow work starts."""
+    from rrjax.dynamics import preset
+    from rrjax.scenario import check_envelope_spec
+
+    if getattr(args, "track", None) is not None:
+        _check_track_args(args)
+    if getattr(args, "ggv", None) is not None:
+        check_envelope_spec(args.ggv)
+    if getattr(args, "preset", None) is not None:
+        preset(args.preset)
+    v = getattr(args, "v_max", None)
+    if v is not None and not v > 0:
+        raise ValueError(f"--v-max must be a speed > 0 m/s, got {v}")
 
 
 def _track_summary(track) -> dict:
@@ -69,14 +103,14 @@ def _track_summary(track) -> dict:
 def _cmd_track_info(args) -> int:
     import json
 
-    print(json.dumps(_track_summary(_load_track(args.track)), indent=2))
+    print(json.dumps(_track_summary(_load_track(args)), indent=2))
     return 0
 
 
 def _cmd_track_export(args) -> int:
     from rrjax.track.io import track_to_csv
 
-    track = _load_track(args.track)
+    track = _load_track(args)
     track_to_csv(track, args.out)
     print(f"wrote {args.out} ({track.n_knots} points, {float(track.length):.3f} m)")
     return 0
@@ -85,7 +119,7 @@ def _cmd_track_export(args) -> int:
 def _cmd_track_show(args) -> int:
     from rrjax.track.plot import plot_track
 
-    track = _load_track(args.track)
+    track = _load_track(args)
     plot_track(track, args.out)
     info = _track_summary(track)
     print(
@@ -114,31 +148,33 @@ def _cmd_plant_report(args) -> int:
     return 0
 
 
-def _load_ggv(spec: str):
-    from rrjax.fbga_jax import GGV
-
-    if spec == "cautious":
-        return GGV.cautious()
-    path = Path(spec)
-    if path.exists():
-        return GGV.from_tum(path)
-    raise SystemExit(f"rrjax: unknown envelope {spec!r}: expected 'cautious' or a TUM ggv.csv")
-
-
 def _cmd_raceline(args) -> int:
     import json
+    import warnings
 
-    from rrjax.raceline import solve_min_time
+    from rrjax.dynamics import preset
     from rrjax.raceline.export import write_raceline
+    from rrjax.raceline.pipeline import RacelineWarning, solve_raceline, steering_curvature_limit
 
-    track = _load_track(args.track)
-    ggv = _load_ggv(args.ggv)
-    print(f"solving the minimum-time raceline on {track.name} ({track.n_knots} nodes) ...")
-    result = solve_min_time(track, ggv)
-    info = write_raceline(args.out, track, result, ggv, args.ggv)
+    _check_common(args)
+    ggv = _load_ggv(args)
+    track = _load_track(args)
+    vp, _ = preset(args.preset)
+    print(f"solving the minimum-time raceline on {track.name} ({track.n_knots} nodes, "
+          f"{float(track.length):.1f} m, top speed {float(ggv.v_max):.2f} m/s) ...", flush=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RacelineWarning)     # reported below, with the files
+        rl = solve_raceline(track, ggv, kappa_max=steering_curvature_limit(vp),
+                            progress=None if args.quiet else (lambda m: print(m, flush=True)))
+    info = write_raceline(args.out, track, rl, ggv, args.ggv)
     print(json.dumps(info, indent=2))
     print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
           "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
+    if not info["feasible"]:
+        print("rrjax: warning: the exported line is not feasible: "
+              + ("; ".join(info["problems"]) or "FBGA found no feasible profile"),
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -215,11 +251,13 @@ def _add_fit_options(p):
 def _cmd_simulate(args) -> int:
     import json
 
-    import jax
-
-    jax.config.update("jax_enable_x64", True)       # offline raceline in float64
     from rrjax.experiments.simulate import run, stack_setup, write_run
+    from rrjax.scenario import track_label
 
+    _check_common(args)
+    if args.laps < 1:
+        raise ValueError(f"--laps must be >= 1, got {args.laps}")
+    track = _load_track(args)
     msnn = None
     if args.steering == "msnn":
         from rrjax.train.msnn_fit import load_params
@@ -232,14 +270,15 @@ def _cmd_simulate(args) -> int:
             msnn = default_msnn(Path(args.out) / "msnn", progress=not args.quiet)
         else:
             msnn = load_params(args.msnn)
-    print(f"raceline ({args.ggv}) on Track {args.track.upper()} ...", flush=True)
-    ref, p, cfg = stack_setup(args.track, args.controller, args.steering, args.velocity,
-                              args.ggv, args.laps, args.preset, msnn, plant=args.plant)
+    print(f"raceline ({args.ggv}) on {track_label(args.track)} ...", flush=True)
+    ref, p, cfg = stack_setup(track, args.controller, args.steering, args.velocity,
+                              args.ggv, args.laps, args.preset, msnn, plant=args.plant,
+                              v_max=args.v_max)
     print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
           f"{args.steering}, velocity {args.velocity}) ...", flush=True)
     res = run(ref, p, cfg, seed=args.seed)
     label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
-    doc = write_run(args.out, res, {"track": args.track.upper(), "controller": args.controller,
+    doc = write_run(args.out, res, {"track": track_label(args.track), "controller": args.controller,
                                     "steering": args.steering, "velocity": args.velocity,
                                     "ggv": args.ggv, "preset": args.preset,
                                     "plant": cfg.vehicle.model, "seed": args.seed,
@@ -278,8 +317,12 @@ def _cmd_tune(args) -> int:
 
     from rrjax.train.tune import TuneSettings, tune
 
+    from rrjax.scenario import is_builtin
+
+    _check_common(args)
     names = tuple(p.strip() for p in args.params.split(",") if p.strip())
-    kw = {"track": args.track.upper(), "params": names}
+    kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
+          "params": names}
     if args.steps is not None:
         kw["steps"] = args.steps
     st = TuneSettings.make(args.quick, **kw)
@@ -292,6 +335,11 @@ def _cmd_tune(args) -> int:
 
 def _cmd_export(args) -> int:
     from rrjax.experiments.bundle import export
+    from rrjax.scenario import is_builtin
+
+    _check_common(args)
+    if is_builtin(args.track):
+        args.track = args.track.upper()
 
     m = export(args.out, args.track, args.stack, args.from_dir, args.ggv,
                progress=not args.quiet)
@@ -301,6 +349,35 @@ def _cmd_export(args) -> int:
 
 
 PLANTS = ("kinematic", "linear", "mf", "mjx")
+TRACK_HELP = ("A, B, a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS map.yaml "
+              "(+ image)")
+ENVELOPE_HELP = "cautious, nominal, extended or a TUM ggv.csv"
+
+
+def _add_map_args(p) -> None:
+    p.add_argument("--direction", default=None, choices=["ccw", "cw"],
+                   help="map.yaml imports: driving direction (default ccw)")
+    p.add_argument("--start", default=None, metavar="X,Y",
+                   help="map.yaml imports: start near this point [m] (default the map origin)")
+    p.add_argument("--smoothing", type=float, default=None, metavar="M",
+                   help="RMS smoothing of the centre line [m] (default: interpolate; maps: "
+                        "one pixel)")
+
+
+def _add_scenario_args(p, track_default, ggv_default) -> None:
+    """--track (+ map options), --ggv, --preset, --v-max: one vocabulary in every command."""
+    if track_default is None:
+        p.add_argument("--track", required=True, help=TRACK_HELP)
+    else:
+        p.add_argument("--track", default=track_default,
+                       help=TRACK_HELP + " (default: %(default)s)")
+    _add_map_args(p)
+    p.add_argument("--ggv", default=ggv_default,
+                   help=ENVELOPE_HELP + " (default: %(default)s)")
+    p.add_argument("--preset", default="paper",
+                   help="vehicle preset: paper, forzaeth, f1tenth_gym (default: %(default)s)")
+    p.add_argument("--v-max", dest="v_max", type=float, default=None,
+                   help="envelope top speed [m/s] (default: 0.96 x the preset car's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -315,21 +392,22 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = track.add_subparsers(dest="track_command", metavar="ACTION")
     tsub.required = True
     show = tsub.add_parser("show", help="plot bounds, centreline and curvature to a PNG")
-    show.add_argument("track", help="A, B, or a TUM centreline CSV")
+    show.add_argument("track", help=TRACK_HELP)
+    _add_map_args(show)
     show.add_argument("--out", default="track.png", help="output image (PNG)")
     show.set_defaults(func=_cmd_track_show)
     export = tsub.add_parser("export", help="write the TUM centreline CSV")
-    export.add_argument("track", help="A, B, or a TUM centreline CSV")
+    export.add_argument("track", help=TRACK_HELP)
+    _add_map_args(export)
     export.add_argument("--out", required=True, help="output CSV")
     export.set_defaults(func=_cmd_track_export)
     info = tsub.add_parser("info", help="print length, widths and curvature range as JSON")
-    info.add_argument("track", help="A, B, or a TUM centreline CSV")
+    info.add_argument("track", help=TRACK_HELP)
+    _add_map_args(info)
     info.set_defaults(func=_cmd_track_info)
     rl = sub.add_parser("raceline", help="offline minimum-time raceline (point mass, g-g-v)")
-    rl.add_argument("--track", required=True,
-                    help="A, B, a TUM centreline CSV, a ForzaETH global_waypoints.json or a "
-                         "ROS map.yaml (+ image)")
-    rl.add_argument("--ggv", default="cautious", help="cautious (default) or a TUM ggv.csv")
+    _add_scenario_args(rl, track_default=None, ggv_default="cautious")
+    rl.add_argument("--quiet", action="store_true", help="no progress output")
     rl.add_argument("--out", required=True, help="output directory")
     rl.set_defaults(func=_cmd_raceline)
 
@@ -346,16 +424,13 @@ def build_parser() -> argparse.ArgumentParser:
     mg.set_defaults(func=_cmd_msnn_grid)
 
     sim = sub.add_parser("simulate", help="one closed-loop run of the stack on the virtual car")
-    sim.add_argument("--track", default="A", choices=["A", "B", "a", "b"])
+    _add_scenario_args(sim, track_default="A", ggv_default="cautious")
     sim.add_argument("--controller", default="pp", choices=["pp", "cl"])
     sim.add_argument("--steering", default="kinematic", choices=["kinematic", "msnn"])
     sim.add_argument("--velocity", default="raceline", choices=["raceline", "fbga"])
-    sim.add_argument("--ggv", default="cautious",
-                     help="cautious (default), nominal, extended, or a TUM ggv.csv")
     sim.add_argument("--laps", type=int, default=3)
     sim.add_argument("--msnn", default=None,
                      help="MS-NN params.json (rrjax msnn train); default: train one")
-    sim.add_argument("--preset", default="paper", help="vehicle preset")
     sim.add_argument("--plant", default=None, choices=PLANTS,
                      help="vehicle model (default: the preset's; mjx = the MuJoCo multibody "
                           "car, needs the mjx extra)")
@@ -374,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tn = sub.add_parser("tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
                         "through the closed loop over randomised plants")
-    tn.add_argument("--track", default="B", choices=["A", "B", "a", "b"])
+    tn.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
     tn.add_argument("--params", default="ggv,lookahead",
                     help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
@@ -384,12 +459,13 @@ def build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(func=_cmd_tune)
 
     ex = sub.add_parser("export", help="write a deploy bundle for export/rrdeploy")
-    ex.add_argument("--track", default="B", choices=["A", "B", "a", "b"])
+    ex.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
     ex.add_argument("--stack", default="pp-msnn-raceline",
                     help="{pp,cl}-{kinematic,msnn}-{raceline,fbga} (default pp-msnn-raceline)")
     ex.add_argument("--from", dest="from_dir", default=None,
                     help="a rrjax reproduce, rrjax tune or rrjax msnn train output")
-    ex.add_argument("--ggv", default="nominal", help="envelope without --from")
+    ex.add_argument("--ggv", default="nominal",
+                    help=ENVELOPE_HELP + ", without --from (default: %(default)s)")
     ex.add_argument("--quiet", action="store_true")
     ex.add_argument("--out", required=True, help="bundle directory")
     ex.set_defaults(func=_cmd_export)
@@ -422,6 +498,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"rrjax: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("rrjax: interrupted (finished stages and files are kept; run again to resume "
+              "where the command supports it)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

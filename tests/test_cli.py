@@ -52,11 +52,23 @@ def test_raceline_command_writes_csv_json_and_plot(tmp_path, capsys):
     assert (out / "raceline.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_unknown_envelope_is_reported():
-    import pytest
-
-    with pytest.raises(SystemExit, match="unknown envelope"):
-        cli.main(["raceline", "--track", "A", "--ggv", "nope", "--out", "x"])
+def test_unknown_envelope_and_track_are_reported_before_any_work(tmp_path, capsys):
+    # every command checks --ggv and --track first, with the same words
+    for cmd in (["raceline", "--track", "A"], ["simulate"], ["export"]):
+        assert cli.main(cmd + ["--ggv", "nope", "--out", str(tmp_path / "x")]) == 2, cmd
+        assert "unknown envelope 'nope'" in capsys.readouterr().err
+    for cmd in (["raceline"], ["simulate"], ["export"], ["tune"]):
+        assert cli.main(cmd + ["--track", "Q", "--out", str(tmp_path / "x")]) == 2, cmd
+        assert "unknown track 'Q'" in capsys.readouterr().err
+        assert cli.main(cmd + ["--track", str(tmp_path / "no.csv"),
+                               "--out", str(tmp_path / "x")]) == 2, cmd
+        assert "no such track file" in capsys.readouterr().err
+    assert cli.main(["simulate", "--laps", "0", "--out", str(tmp_path / "x")]) == 2
+    assert "--laps must be >= 1" in capsys.readouterr().err
+    assert cli.main(["raceline", "--track", "A", "--v-max", "-1", "--out",
+                     str(tmp_path / "x")]) == 2
+    assert "--v-max" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_msnn_train_writes_metrics_and_grid_ranks(tmp_path, capsys):

@@ -204,6 +204,10 @@ class Controller:
         (self.wheelbase, self.delta_max, self.v_top, self.steer_preview,
          self.speed_preview, self.speed_scale) = veh
         self.h_m, self.h_n = float(st["horizon_m"]), int(st["horizon_nodes"])
+        share = st.get("cl_preview_share")          # absent in older bundles: no extension
+        if share is not None and not (isinstance(share, (int, float)) and 0 < share <= 1):
+            raise BundleError(f"stack cl_preview_share must be in (0, 1] or null, got {share!r}")
+        self.cl_share = None if share is None else float(share)
         self.s_grid = np.linspace(0.0, self.h_m, self.h_n)
         self.h = self.h_m / (self.h_n - 1)
         self.dt = float(st.get("dt", 1.0 / 150.0))
@@ -248,6 +252,10 @@ class Controller:
             s, n = line.project_near(x, y, self.s_est + v_est * self.dt)
         a = min(max((v_est - self.v_low) / (self.v_high - self.v_low), 0.0), 1.0)
         l_d = self.l_min + a * (self.l_max - self.l_min)
+        if self.stack["controller"] == "cl" and self.cl_share:
+            # the steering preview point in the clothoid's first cl_preview_share (rrjax's
+            # StackConfig.cl_preview_share)
+            l_d = max(l_d, v_est * self.steer_preview / self.cl_share)
         s_t = float(np.mod(s + l_d, line.length))
         tx, ty, tpsi, tk = line.point(s_t)
         kappa, rho0, info = self._horizon(x, y, psi, v, r, s_t, tx, ty, tpsi, tk)

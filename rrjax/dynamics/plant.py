@@ -116,13 +116,22 @@ def steering_actuator(params: VehicleParams, delta, delta_cmd, dt):
 
 
 def speed_loop(params: VehicleParams, vx, accel, integral, v_ref, dt):
-    """PI speed loop with traction, power and brake limits, then the acceleration lag."""
+    """PI speed loop with traction, power and brake limits, then the acceleration lag.
+
+    Anti-windup by conditional integration: the integrator holds while the command is
+    saturated and the error pushes further into the limit (a speed the car cannot reach, a
+    straight at full power), so it never stores the error of a long saturated stretch and
+    the car brakes when the reference drops (a VESC's speed PID clamps its integrator
+    the same way)."""
     err = v_ref - vx
-    integral = integral + err * dt
-    a_cmd = params.speed_kp * err + params.speed_ki * integral
     fast = vx > params.v_switch
     a_hi = jnp.where(fast, params.a_max * params.v_switch / jnp.where(fast, vx, 1.0), params.a_max)
     a_hi = jnp.where(vx >= params.v_max, 0.0, a_hi)
+    trial = integral + err * dt
+    a_try = params.speed_kp * err + params.speed_ki * trial
+    windup = ((a_try > a_hi) & (err > 0)) | ((a_try < params.a_min) & (err < 0))
+    integral = jnp.where(windup, integral, trial)
+    a_cmd = params.speed_kp * err + params.speed_ki * integral
     a_cmd = jnp.clip(a_cmd, params.a_min, a_hi)
     a_cmd = jnp.where((vx <= 0.0) & (a_cmd < 0.0), 0.0, a_cmd)  # braking does not reverse
     beta = 1.0 - jnp.exp(-dt / jnp.maximum(params.accel_tau, 1e-6))

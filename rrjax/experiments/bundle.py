@@ -53,7 +53,8 @@ def bundle_arrays(ref, params, cfg) -> dict:
 
 def stack_description(cfg) -> dict:
     d = {"controller": cfg.controller, "steering": cfg.steering, "velocity": cfg.velocity,
-         "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt}
+         "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt,
+         "cl_preview_share": cfg.cl_preview_share}
     if cfg.steering == "msnn":
         m = cfg.msnn
         d["msnn"] = {"kind": m.kind, "n": m.n, "w": m.w, "ts": m.ts, "wheelbase": m.wheelbase}
@@ -105,14 +106,16 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         raise ValueError(f"unknown stack {stack!r}; expected one of {sorted(STACKS)}")
     controller, steering, velocity = STACKS[stack]
     msnn = None
-    meta = {"track": track.upper(), "source": str(from_dir) if from_dir else "built-in"}
+    from rrjax.scenario import track_label
+
+    meta = {"track": track_label(track), "source": str(from_dir) if from_dir else "built-in"}
     env, key, tuned = None, ggv, None
     say = (lambda m: print(m, flush=True)) if progress else (lambda m: None)
     if from_dir is not None:
         src = Path(from_dir)
         if (src / "tune.json").exists():
             tuned = _read_tune(src / "tune.json")
-            if tuned["track"] != track.upper():
+            if tuned["track"] != track_label(track):
                 say(f"the tune run is on Track {tuned['track']}: exporting that track")
                 meta["track"] = track = tuned["track"]
             env, key = load_envelope(tuned["ggv"]), tuned["ggv"]
@@ -152,7 +155,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
 
         say("training the default MS-NN on closed-loop logs of the virtual car ...")
         msnn = default_msnn(Path(out) / "msnn_fit", progress=False, recipe=FitConfig.paper())
-    say(f"raceline ({key}) on Track {track.upper()} ...")
+    say(f"raceline ({key}) on {track_label(track)} ...")
     ref = cached_reference(track, env, key).astype(jnp.float64)
     vp, vc = preset("paper")
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,

@@ -41,7 +41,7 @@ from rrjax.experiments import paper
 from rrjax.fbga_jax import GGV
 from rrjax.stack import StackConfig, make_params, ticks_for
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.envelopes import TOP_SPEED
+from rrjax.stack.envelopes import TOP_SPEED, load_envelope
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
 from rrjax.stack.reference import cached_reference, stack_references
 
@@ -334,8 +334,8 @@ def stage_table3(ctx: Context) -> dict:
     if done is not None:
         return done
     ctx.say("Table III: Track A, cautious raceline, no replanning, 4 stacks ...")
-    env = GGV.cautious()
-    ref = cached_reference("A", env, "cautious")
+    env = load_envelope("cautious")
+    ref = cached_reference("A", env)
     jobs = run_batch(ctx, [ref], [s for _, s in T3_STACKS], ctx.settings.laps, [env],
                      log_every=1)
     rows = {}

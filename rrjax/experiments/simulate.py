@@ -12,10 +12,8 @@ import numpy as np
 
 from rrjax.control import LookaheadSchedule
 from rrjax.dynamics import preset as vehicle_preset
-from rrjax.stack.envelopes import load_envelope
 from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
-from rrjax.stack.reference import cached_reference
 
 LAP_KEYS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
             "max_ay", "mean_v_err", "rms_v_err", "max_v_err", "crashed")
@@ -49,14 +47,19 @@ def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
     return rows
 
 
-def stack_setup(track: str, controller: str, steering: str, velocity: str, ggv: str,
+def stack_setup(track, controller: str, steering: str, velocity: str, ggv,
                 laps: int, preset: str = "paper", msnn=None, dtype=jnp.float32, log_every=1,
-                plant: str | None = None, **cfg_kw):
-    """``(ref, params, config)`` of a run (the reference solved and memoised per envelope);
+                plant: str | None = None, v_max: float | None = None, **cfg_kw):
+    """``(ref, params, config)`` of a run. ``track``: a Track or any track spec (``A``, ``B``,
+    a CSV, JSON or map.yaml); ``ggv``: an envelope name, file or GGV, capped at the car's top
+    speed (``v_max``, default the preset's); the reference is solved once per value
+    (:func:`rrjax.scenario.reference`, the path curvature limited by the car's steering);
     ``plant`` overrides the preset's vehicle model (e.g. ``"mjx"``)."""
-    env = load_envelope(ggv)
-    ref = cached_reference(track, env, ggv).astype(dtype)
+    from rrjax.scenario import reference, resolve_envelope
+
+    env = resolve_envelope(ggv, v_max=v_max, preset=preset)
     vp, vc = vehicle_preset(preset)
+    ref = reference(track, env, vehicle=vp).astype(dtype)
     if plant is not None:
         vc = dataclasses.replace(vc, model=plant)
     msnn_cfg = msnn[1] if msnn is not None else StackConfig().msnn

@@ -12,7 +12,8 @@ from rrjax.track.io import (RacelineData, write_f1tenth_gym_raceline, write_forz
                             write_raceline_csv)
 
 
-def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None):
+def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None,
+                      smoothing_rms: float = 0.0):
     """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
     from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
     from rrjax.fbga_jax import fbga_cyclic
@@ -25,7 +26,8 @@ def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None 
     wl = np.asarray(track.w_left, dtype=float) - result.n
     wr = np.asarray(track.w_right, dtype=float) + result.n
     line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
-                             n_knots=n_knots, name=f"{track.name} raceline")
+                             n_knots=n_knots, smoothing_rms=smoothing_rms,
+                             name=f"{track.name} raceline")
     s = np.append(np.asarray(line.s, dtype=float), float(line.length))
     k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
     prof = fbga_cyclic(s, k, ggv, solver="exact")
@@ -41,35 +43,54 @@ def _line_data(line, prof) -> RacelineData:
                         ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
 
 
-def write_raceline(out, track, result, ggv, envelope_name: str):
+def write_raceline(out, track, result, ggv=None, envelope_name: str = ""):
     """Write ``raceline.csv`` (TUM), ``raceline_f1tenth_gym.csv``, ``global_waypoints.json``
     (ForzaETH: the raceline, the shortest path as its second line, the centre line) and
-    ``raceline.json``; returns the JSON dict."""
+    ``raceline.json``; returns the JSON dict.
+
+    ``result`` is a :class:`rrjax.raceline.pipeline.Raceline` (checked; ``ggv`` is then only
+    used for the shortest path's speeds) or a bare :class:`OCPResult` on ``track`` (exported
+    and checked here). ``feasible`` in the JSON is true only when FBGA's profile is feasible
+    and the export agrees with the OCP (``problems`` says where not).
+    """
+    from rrjax.raceline.pipeline import Raceline, check_export
     from rrjax.raceline.qp import qp_line
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    line, prof, data = raceline_from_ocp(track, result, ggv)
-    write_raceline_csv(out / "raceline.csv", data)
-    write_f1tenth_gym_raceline(out / "raceline_f1tenth_gym.csv", data)
-    sp_line, sp_prof = qp_line(track, ggv, "shortest_path")
-    write_forzaeth_json(out / "global_waypoints.json", track, data, float(prof.lap_time),
-                        _line_data(sp_line, sp_prof))
+    if isinstance(result, Raceline):
+        rl = result
+    else:
+        line, prof, data = raceline_from_ocp(track, result, ggv)
+        rl = Raceline(track, result, line, prof, data,
+                      check_export(track, result, line, prof), [])
+    write_raceline_csv(out / "raceline.csv", rl.data)
+    write_f1tenth_gym_raceline(out / "raceline_f1tenth_gym.csv", rl.data)
+    sp_line, sp_prof = qp_line(rl.track, ggv, "shortest_path")   # on the re-based track
+    write_forzaeth_json(out / "global_waypoints.json", track, rl.data,
+                        float(rl.profile.lap_time), _line_data(sp_line, sp_prof))
+    res = rl.result
     info = {
         "track": track.name,
         "envelope": envelope_name,
-        "lap_time_s": float(prof.lap_time),
-        "ocp_lap_time_s": result.lap_time,
-        "solver_time_s": result.solve_time_s,
-        "solver_status": result.status,
-        "solver_iterations": result.iterations,
-        "dT_dparams": result.dT_dparams,
-        "length_m": float(line.length),
-        "max_v_mps": float(np.max(data.v)),
-        "feasible": bool(prof.feasible),
+        "lap_time_s": float(rl.profile.lap_time),
+        "ocp_lap_time_s": res.lap_time,
+        "solver_time_s": float(sum(p[3] for p in rl.passes)) if rl.passes else res.solve_time_s,
+        "solver_status": res.status,
+        "solver_iterations": res.iterations,
+        "solves": [{"grid": p[0], "nodes": p[1], "lap_time_s": p[2], "solve_time_s": p[3]}
+                   for p in rl.passes],
+        "rebased": rl.track is not track,
+        "dT_dparams": res.dT_dparams,
+        "length_m": float(rl.line.length),
+        "max_v_mps": float(np.max(rl.data.v)),
+        "v_max_mps": float(ggv.v_max),
+        "check": {k: v for k, v in rl.check.items() if k != "problems"},
+        "problems": rl.check["problems"],
+        "feasible": rl.feasible,
     }
     (out / "raceline.json").write_text(json.dumps(info, indent=2))
-    _plot(out / "raceline.png", track, data, info["lap_time_s"])
+    _plot(out / "raceline.png", track, rl.data, info["lap_time_s"])
     return info
 
 

@@ -97,14 +97,67 @@ def _power(ca, x, p):
     return (ca.fmax(x, 0.0) + e) ** p - e**p
 
 
+FOLD_EPS = 0.05  # the car's inner side keeps 1 - n kappa >= this (5 % of the local radius)
+
+
+def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
+                   fold_eps: float = FOLD_EPS):
+    """``(lo, hi)`` (N,): the admissible lateral offsets of the car's centre at the knots.
+
+    The track's widths less the margin ``car_width / 2 + safety_margin``, clipped where the
+    curvilinear coordinates fold over: on the inside of a turn tighter than the track is wide
+    (a hairpin whose centre-line radius ``1 / |kappa|`` is below the inner width), offsets past
+    the centre of curvature have ``1 - n kappa <= 0`` and the OCP's ``dt/ds`` turns negative.
+    The car's inner side is kept at ``1 - (n +- car_width / 2) kappa >= fold_eps``. Where the
+    clipped bounds leave no room (a turn tighter than half the car), :class:`RacelineError`
+    names the place.
+    """
+    s = np.asarray(track.s, dtype=float)
+    kappa = np.asarray(track.kappa, dtype=float)
+    margin = 0.5 * car_width + safety_margin
+    hi = np.asarray(track.w_left, dtype=float) - margin
+    lo = -(np.asarray(track.w_right, dtype=float) - margin)
+    narrow = np.flatnonzero(hi - lo <= 0.0)
+    if narrow.size:
+        raise RacelineError(
+            f"track too narrow for the car: at s = {s[narrow[0]]:.2f} m the width "
+            f"{float(track.w_left[narrow[0]] + track.w_right[narrow[0]]):.3f} m is below "
+            f"car width + 2 x margin = {2 * margin:.3f} m")
+    half = 0.5 * car_width
+    with np.errstate(divide="ignore"):
+        left_fold = np.where(kappa > 0, (1.0 - fold_eps) / np.where(kappa > 0, kappa, 1.0)
+                             - half, np.inf)
+        right_fold = np.where(kappa < 0, (1.0 - fold_eps) / np.where(kappa < 0, -kappa, 1.0)
+                              - half, np.inf)
+    hi = np.minimum(hi, left_fold)
+    lo = np.maximum(lo, -right_fold)
+    bad = np.flatnonzero(hi - lo <= 0.0)
+    if bad.size:
+        i = bad[0]
+        raise RacelineError(
+            f"turn too tight for the car: at s = {s[i]:.2f} m the centre line's radius "
+            f"{1.0 / max(abs(kappa[i]), 1e-12):.3f} m leaves no room for the car's inner side "
+            f"(1 - n kappa >= {fold_eps}); smooth the centre line (a larger smoothing_rms)")
+    return lo, hi
+
+
 def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
                    v_min: float = 0.2, warm_start: OCPResult | None = None,
-                   jerk_max: float | None = None, max_iter: int = 1000,
+                   jerk_max: float | None = None, kappa_max: float | None = None,
+                   footprint_c: float = 0.0, fold_eps: float = FOLD_EPS, max_iter: int = 1000,
                    print_level: int = 0) -> OCPResult:
     """Solve the minimum-time OCP on ``track`` (a :class:`rrjax.track.Track`) under ``ggv``.
 
     ``jerk_max`` [m/s^3]: optional limit on the rate of change of both accelerations between
     consecutive nodes, ``|a_{i+1} - a_i| <= jerk_max dt_i`` (``dt_i`` the time between them).
+    ``kappa_max`` [1/m]: optional limit on the path's curvature ``|ay| / v^2`` (the car's
+    steering lock, ``tan(delta_max) / wheelbase``, less a reserve for the tracker): without it
+    a point mass turns on the spot at low speed, which a car cannot. The lateral bounds are
+    :func:`lateral_bounds` (track widths less the margin, clipped where the coordinates fold).
+    ``footprint_c`` [m^2]: the car's rectangle in a turn reaches ``footprint_c |kappa_path|``
+    further out than its half-width (a kinematic car's body slip ``beta ~ lr kappa`` turns
+    its length ``l`` across the path: ``footprint_c = l lr / 2``), so the bounds shrink by
+    that much where the line curves (``|kappa_path| = |ay| / v^2``).
 
     Raises :class:`RacelineError` with IPOPT's status when the solve fails, and before solving
     when the track is narrower than the car plus margins.
@@ -116,15 +169,8 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     L = float(track.length)
     ds = L / N
     kappa = np.asarray(track.kappa, dtype=float)
-    margin = 0.5 * car_width + safety_margin
-    wl = np.asarray(track.w_left, dtype=float) - margin
-    wr = np.asarray(track.w_right, dtype=float) - margin
-    narrow = np.flatnonzero(wl + wr <= 0.0)
-    if narrow.size:
-        raise RacelineError(
-            f"track too narrow for the car: at s = {s[narrow[0]]:.2f} m the width "
-            f"{float(track.w_left[narrow[0]] + track.w_right[narrow[0]]):.3f} m is below "
-            f"car width + 2 x margin = {2 * margin:.3f} m")
+    lo, hi = lateral_bounds(track, car_width, safety_margin, fold_eps)
+    wl, wr = hi, -lo
     v_top = float(min(float(ggv.v_max), 130.0))
     if not v_top > v_min:
         raise RacelineError(f"envelope top speed v_max = {v_top} m/s is not above the OCP's "
@@ -160,11 +206,21 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
              + _power(ca, ayp / ayL, p_lat) + _power(ca, -ayn / ayL, p_lat))
     c_env = g_env <= 1
     opti.subject_to(c_env)
-    opti.subject_to(opti.bounded(-wr, n, wl))
+    if footprint_c > 0.0:
+        slip = footprint_c * (ayp - ayn) / (v * v)       # |ay| / v^2 = |path curvature|
+        opti.subject_to(n + slip <= wl)
+        opti.subject_to(n - slip >= -wr)
+    else:
+        opti.subject_to(opti.bounded(-wr, n, wl))
     opti.subject_to(v >= v_min)
     c_top = v - par[2] <= 0
     opti.subject_to(c_top)
     opti.subject_to(opti.bounded(-0.8, chi, 0.8))
+    if kappa_max is not None:
+        if not kappa_max > 0:
+            raise RacelineError(f"kappa_max must be > 0 1/m, got {kappa_max}")
+        opti.subject_to(ayp <= kappa_max * v * v)
+        opti.subject_to(-ayn <= kappa_max * v * v)
     if jerk_max is not None:
         if not jerk_max > 0:
             raise RacelineError(f"jerk_max must be > 0 m/s^3, got {jerk_max}")
@@ -188,7 +244,7 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         opti.set_initial(ayn, np.minimum(guess.ay, 0))
     else:
         v0, ax0 = _centreline_speed(track, ggv, v_min)
-        opti.set_initial(n, 0.0)
+        opti.set_initial(n, np.clip(0.0, -wr, wl))
         opti.set_initial(chi, 0.0)
         opti.set_initial(v, v0)
         opti.set_initial(axp, np.maximum(ax0, 0))

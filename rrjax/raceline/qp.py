@@ -6,8 +6,8 @@ within the track minus the margin ``m = car_width / 2 + safety``:
 ``p_i = c_i + alpha_i n_i``, ``-(w_right_i - m) <= alpha_i <= w_left_i - m``.
 
 * shortest path (ours): minimise ``sum |p_{i+1} - p_i|^2`` (convex; its minimiser is the taut
-  line), a bounded linear least-squares problem (a QP with Hessian ``2 A^T A``) solved
-  exactly by scipy's ``lsq_linear``;
+  line), a bounded linear least-squares problem (a QP with the sparse, cyclic tridiagonal
+  Hessian ``2 A^T A``) solved by IPOPT on its sparse structure;
 * minimum curvature: TUM's own spline QP (``trajectory_planning_helpers.opt_min_curv``,
   iterated), the line the paper's pipeline starts from. (A second-difference curvature QP of
   our own on the 5 cm knots was tried: its linearisation in the knot spacing lets it trade
@@ -21,32 +21,43 @@ from __future__ import annotations
 
 import numpy as np
 
-from rrjax.raceline.ocp import RacelineError
+from rrjax.raceline.ocp import RacelineError, lateral_bounds
 
 
 def _setup(track, car_width, safety_margin):
     c = np.c_[np.asarray(track.x, float), np.asarray(track.y, float)]
     psi = np.asarray(track.psi, float)
     nrm = np.c_[-np.sin(psi), np.cos(psi)]
-    m = 0.5 * car_width + safety_margin
-    lo = -(np.asarray(track.w_right, float) - m)
-    hi = np.asarray(track.w_left, float) - m
-    if np.any(hi < lo):
-        i = int(np.argmax(lo - hi))
-        raise RacelineError(f"track too narrow for the car at s = {float(track.s[i]):.2f} m")
+    # the track less the margin, clipped where the normals fold over (as the OCP's bounds)
+    lo, hi = lateral_bounds(track, car_width, safety_margin)
     return c, nrm, lo, hi
 
 
 def _solve_lsq(A, b, lo, hi, what):
-    """``min |A a - b|^2`` subject to ``lo <= a <= hi`` (a bounded least-squares problem: the
-    QP with Hessian ``2 A^T A``; scipy's bounded-variable least squares)."""
-    from scipy.optimize import lsq_linear
+    """``min |A a - b|^2`` subject to ``lo <= a <= hi``: the QP with the sparse Hessian
+    ``2 A^T A``, solved by IPOPT through CasADi (sparse: O(N) per iteration for the banded
+    Hessians of lines on knots; the dense bounded least squares took 16 s at N = 1000)."""
+    import casadi as ca
+    import scipy.sparse as sp
 
-    r = lsq_linear(A, b, bounds=(lo, hi), method="trf", tol=1e-10, lsmr_tol="auto",
-                   max_iter=2000)
-    if not r.success:
-        raise RacelineError(f"{what} QP failed: {r.message}")
-    return r.x
+    A = sp.csr_matrix(A)
+    n = A.shape[1]
+    H = (2.0 * (A.T @ A)).tocsc()
+    H.sort_indices()
+    g = -2.0 * (A.T @ b)
+    Hc = ca.DM(ca.Sparsity(n, n, H.indptr.tolist(), H.indices.tolist()), H.data.tolist())
+    x = ca.MX.sym("a", n)
+    f = 0.5 * ca.dot(x, ca.mtimes(Hc, x)) + ca.dot(ca.DM(g), x)
+    solver = ca.nlpsol("lsq", "ipopt", {"x": x, "f": f},
+                       {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes",
+                                                       "tol": 1e-10, "max_iter": 500,
+                                                       "hessian_constant": "yes",
+                                                       "jac_c_constant": "yes"}})
+    r = solver(x0=np.clip(0.0, lo, hi), lbx=lo, ubx=hi)
+    status = solver.stats().get("return_status", "?")
+    if not solver.stats().get("success", False):
+        raise RacelineError(f"{what} QP failed: IPOPT {status}")
+    return np.asarray(r["x"]).ravel()
 
 
 def shortest_path(track, car_width: float = 0.31, safety_margin: float = 0.05):
@@ -55,10 +66,15 @@ def shortest_path(track, car_width: float = 0.31, safety_margin: float = 0.05):
     # |p_{i+1} - p_i|^2 = |dc_i + a_{i+1} n_{i+1} - a_i n_i|^2
     dc = np.roll(c, -1, 0) - c
     # the difference vector's x and y components as affine maps of alpha
-    Ax = np.roll(np.diag(nrm[:, 0]), -1, axis=0) - np.diag(nrm[:, 0])   # (i, i+1) = n_{i+1}
-    Ay = np.roll(np.diag(nrm[:, 1]), -1, axis=0) - np.diag(nrm[:, 1])
-    a = _solve_lsq(np.vstack([Ax, Ay]), -np.concatenate([dc[:, 0], dc[:, 1]]), lo, hi,
-                   "shortest-path")
+    # sparse and banded (two entries a row, cyclic): O(N) memory, fast at thousands of knots
+    import scipy.sparse as sp
+
+    N = len(c)
+    rows = np.r_[np.arange(N), np.arange(N)]
+    cols = np.r_[(np.arange(N) + 1) % N, np.arange(N)]          # (i, i+1) = n_{i+1}
+    A = sp.vstack([sp.csr_matrix((np.r_[nrm[(np.arange(N) + 1) % N, d], -nrm[:, d]],
+                                  (rows, cols)), shape=(N, N)) for d in (0, 1)]).tocsr()
+    a = _solve_lsq(A, -np.concatenate([dc[:, 0], dc[:, 1]]), lo, hi, "shortest-path")
     return a, c + a[:, None] * nrm
 
 

@@ -28,16 +28,29 @@ def extended() -> GGV:
     return GGV.ellipse(ax_max=2.5, ax_min=-2.8, ay_max=7.4, v_max=TOP_SPEED)
 
 
-def load_envelope(spec: str) -> GGV:
-    """``cautious``, ``nominal``, ``extended`` or a TUM ``ggv.csv`` file."""
-    if spec == "cautious":
-        return GGV.cautious()
-    if spec == "nominal":
-        return nominal()
-    if spec == "extended":
-        return extended()
-    path = Path(spec)
-    if path.exists():
-        return GGV.from_tum(path)
-    raise ValueError(f"unknown envelope {spec!r}: expected one of {', '.join(NAMES)} or a TUM "
-                     "ggv.csv file")
+def load_envelope(spec, v_max: float | None = None) -> GGV:
+    """``cautious``, ``nominal``, ``extended``, a TUM ``ggv.csv`` file or a GGV, always with a
+    top speed: its own capped at ``v_max`` (default :data:`TOP_SPEED`, the paper car's; TUM
+    files and the cautious ellipse carry none of their own)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    if isinstance(spec, GGV):
+        g = spec
+    elif spec == "cautious":
+        g = GGV.cautious()
+    elif spec == "nominal":
+        g = nominal()
+    elif spec == "extended":
+        g = extended()
+    elif Path(spec).is_file():
+        g = GGV.from_tum(Path(spec))
+    else:
+        raise ValueError(f"unknown envelope {spec!r}: expected one of {', '.join(NAMES)} or a "
+                         "TUM ggv.csv file")
+    top = TOP_SPEED if v_max is None else float(v_max)
+    if not (np.isfinite(top) and top > 0):
+        raise ValueError(f"envelope top speed must be a finite speed > 0 m/s, got {top}")
+    if float(g.v_max) > top:
+        g = g.replace(v_max=jnp.asarray(top, dtype=jnp.asarray(g.v_max).dtype))
+    return g

@@ -68,6 +68,14 @@ class StackConfig:
     n_laps: int = 3
     log_every: int = 0          # >0: record the trajectory every k ticks (for plots)
     freeze_on_crash: bool = True  # False: keep driving after a crash (smooth objectives)
+    # CL: the look-ahead is at least v * steer_preview / cl_preview_share, so the point where
+    # the kinematic steering reads the clothoid (v * steer_preview ahead) lies in its first
+    # cl_preview_share. A 3-arc G2 curve back to the line is an S: its curvature, the only
+    # feedback on a lateral offset, peaks near 0.2 of its length and is zero at mid-length,
+    # where the paper's 1.4 m look-ahead puts the preview point at 4.8 m/s (a steady offset
+    # and a slow drift off the line at speed). 0.4 leaves the paper's schedule unchanged up
+    # to 3.2 m/s (Track A, cautious). None: the bare schedule.
+    cl_preview_share: float | None = 0.4
 
     def __post_init__(self):
         for name, val, allowed in (("controller", self.controller, CONTROLLERS),
@@ -228,12 +236,17 @@ def _times(s, v):
 
 def _horizon(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid):
     l_d = p.lookahead(est.v)
-    target = lookahead_point(ref.line, s_est, l_d)
     if cfg.controller in ("pp", "switch"):
+        target = lookahead_point(ref.line, s_est, l_d)
         hp = pp_horizon(ref.line, est.x, est.y, est.psi, target, s_grid)
     if cfg.controller in ("cl", "switch"):
+        l_cl = l_d
+        if cfg.cl_preview_share is not None:
+            l_cl = jnp.maximum(l_d, jnp.maximum(est.v, 0.0) * p.steer_preview
+                               / cfg.cl_preview_share)
+        target_cl = lookahead_point(ref.line, s_est, l_cl)
         rho_meas = measured_curvature(est.r, est.v)
-        hc = cl_horizon(ref.line, est.x, est.y, est.psi, rho_meas, target, s_grid)
+        hc = cl_horizon(ref.line, est.x, est.y, est.psi, rho_meas, target_cl, s_grid)
     if cfg.controller == "pp":
         return hp
     if cfg.controller == "cl":
@@ -295,7 +308,9 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
     dtype = ref.line.s.dtype
     s0 = jnp.asarray(s0, dtype)
     pt = ref.line.evaluate(s0)
+    # a flying start at a speed the car can have (never above its top speed)
     v = ref.speed(s0) * p.speed_scale if v0 is None else jnp.asarray(v0, dtype)
+    v = jnp.minimum(v, p.vehicle.v_max).astype(dtype)
     x = pt.x - n0 * jnp.sin(pt.psi)
     y = pt.y + n0 * jnp.cos(pt.psi)
     ps = plant.init(p.vehicle, jnp.stack([x, y, pt.psi, v]).astype(dtype), cfg.vehicle)

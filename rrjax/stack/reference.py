@@ -72,15 +72,17 @@ def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = 
     ``safety_margin``: the raceline keeps the car's side this far from the bounds, room for
     the path deviations of the closed loop (the paper reports up to ~9 cm; its own margin is
     not stated). ``n_knots``: resample the line to exactly that many knots (racelines of
-    equal knot counts stack into one batch, e.g. an envelope search).
+    equal knot counts stack into one batch, e.g. an envelope search). The line comes from
+    :func:`rrjax.raceline.pipeline.solve_raceline` (re-based where the centre line folds,
+    the export checked against the OCP; a disagreement warns); ``ocp_kw`` go to it
+    (``kappa_max``, ``jerk_max``, ...).
     """
-    from rrjax.raceline import solve_min_time
-    from rrjax.raceline.export import raceline_from_ocp
+    from rrjax.raceline.pipeline import solve_raceline
 
-    result = solve_min_time(track, ggv, safety_margin=safety_margin, **ocp_kw)
-    line, prof, data = raceline_from_ocp(track, result, ggv, ds=ds, n_knots=n_knots)
-    return Reference(line, jnp.asarray(data.v), jnp.asarray(data.ax),
-                     jnp.asarray(float(prof.lap_time)))
+    rl = solve_raceline(track, ggv, safety_margin=safety_margin, ds=ds, n_knots=n_knots,
+                        **ocp_kw)
+    return Reference(rl.line, jnp.asarray(rl.data.v), jnp.asarray(rl.data.ax),
+                     jnp.asarray(float(rl.profile.lap_time)))
 
 
 def save_reference(ref: Reference, path) -> None:
@@ -110,13 +112,34 @@ def load_reference(path) -> Reference:
 _CACHE: dict = {}
 
 
-def cached_reference(track_name: str, ggv, key: str, n_knots: int | None = None) -> Reference:
-    """:func:`solve_reference` for a built-in track, memoised per ``(track, key, n_knots)``."""
-    from rrjax.track import builtin
+def value_key(*trees) -> str:
+    """A digest of pytrees' structure and leaf values (the memo key of references)."""
+    import hashlib
 
-    k = (track_name.upper(), key, n_knots)
+    h = hashlib.sha1()
+    for tree in trees:
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            a = np.asarray(leaf)
+            h.update(str((a.dtype, a.shape)).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
+
+
+def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> Reference:
+    """:func:`solve_reference` memoised by *value*: the track's arrays (``track`` is a Track
+    or any track spec of :func:`rrjax.track.load.resolve_track`: ``A``, ``B``, a CSV, JSON or
+    map.yaml), the envelope's leaves, ``n_knots`` and the options. ``key`` is accepted for
+    older callers and ignored: two envelopes of equal values share one solve, two of different
+    values never do, whatever they are called."""
+    del key
+    from rrjax.track.load import resolve_track
+
+    track = resolve_track(track)
+    k = (value_key(track, ggv), n_knots, tuple(sorted(kw.items())))
     if k not in _CACHE:
-        _CACHE[k] = solve_reference(builtin(track_name), ggv, n_knots=n_knots)
+        _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
     return _CACHE[k]
 
 

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from scipy.spatial import cKDTree
 
 from rrjax.track.spline import PeriodicSpline, closed_line_mask, fit_periodic
 
@@ -299,20 +300,19 @@ def _d2(c, u):
     return 6.0 * c[..., 0] * u + 2.0 * c[..., 1]
 
 
-def _nearest_knot(spline: PeriodicSpline, points: np.ndarray, sub: int = 4):
-    """Brute-force nearest knot and distance of each point (numpy, offline, chunked)."""
+def _nearest_knot(spline: PeriodicSpline, points: np.ndarray, sub: int = 4, tree=None):
+    """Nearest knot and distance of each point (numpy, offline): a k-d tree over the line
+    sampled ``sub`` times per knot, O((M + N) log N) for M points and N knots."""
+    if tree is None:
+        tree = _dense_tree(spline, sub)
+    dist, j = tree.query(np.asarray(points, dtype=float), k=1)
+    return np.rint(j / sub).astype(np.int64) % spline.n_knots, dist
+
+
+def _dense_tree(spline: PeriodicSpline, sub: int = 4):
     s_dense = np.arange(spline.n_knots * sub) * (spline.ds / sub)
     xd, yd = spline.evaluate(s_dense)
-    nearest = np.empty(len(points), dtype=np.int64)
-    dist = np.empty(len(points))
-    chunk = max(1, 2_000_000 // len(xd))
-    for a in range(0, len(points), chunk):
-        c = points[a : a + chunk]
-        d2 = (c[:, :1] - xd[None, :]) ** 2 + (c[:, 1:] - yd[None, :]) ** 2
-        j = np.argmin(d2, axis=1)
-        nearest[a : a + chunk] = j
-        dist[a : a + chunk] = np.sqrt(d2[np.arange(len(c)), j])
-    return np.rint(nearest / sub).astype(np.int64) % spline.n_knots, dist
+    return cKDTree(np.c_[xd, yd])
 
 
 def _build_grid(spline: PeriodicSpline, x, y, max_half_width: float):
@@ -329,22 +329,35 @@ def _build_grid(spline: PeriodicSpline, x, y, max_half_width: float):
     hi = np.array([x.max() + margin, y.max() + margin])
     cell = float(min(0.2, max(2.0 * spline.ds, 1e-3)))
     shape = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
-    ex = lo[0] + np.arange(shape[0] + 1) * cell
-    ey = lo[1] + np.arange(shape[1] + 1) * cell
-    corners = np.stack(np.meshgrid(ex, ey, indexing="ij"), axis=-1).reshape(-1, 2)
-    ck, cd = _nearest_knot(spline, corners)
-    ck, cd = ck.reshape(shape[0] + 1, shape[1] + 1), cd.reshape(shape[0] + 1, shape[1] + 1)
-    centres = 0.5 * (corners.reshape(shape[0] + 1, shape[1] + 1, 2)[:-1, :-1]
-                     + corners.reshape(shape[0] + 1, shape[1] + 1, 2)[1:, 1:])
-    knot, dist = _nearest_knot(spline, centres.reshape(-1, 2))
-    knot, dist = knot.reshape(shape[0], shape[1]), dist.reshape(shape[0], shape[1])
+    tree = _dense_tree(spline)
     n = spline.n_knots
-    gap = np.zeros(tuple(shape), dtype=np.int64)
-    for a, b in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        corner = ck[a : a + shape[0], b : b + shape[1]]
-        d = np.abs(corner - knot) % n
-        gap = np.maximum(gap, np.minimum(d, n - d))
+    # Every cell first gets the sample of the line in its nearest sample-holding cell (a
+    # distance transform, O(cells)); cells within reach of the line then get the exact
+    # nearest sample (k-d queries on that band only). Cells farther than the widest
+    # half-width need only a nearby knot: a query from there is off the track.
+    from scipy.ndimage import distance_transform_edt
+
+    idx = np.clip(np.floor((tree.data - lo) / cell).astype(np.int64), 0, shape - 1)
+    owner = np.full(tuple(shape), -1, dtype=np.int64)
+    owner[idx[:, 0], idx[:, 1]] = np.arange(len(idx))
+    cells_away, (ii, jj) = distance_transform_edt(owner < 0, return_indices=True)
+    j = owner[ii, jj].reshape(-1)
+    dist = np.full(j.shape, np.inf)
+    reach = max_half_width + 2.0 * cell
+    near = np.flatnonzero(cells_away.reshape(-1) * cell <= reach + 1.5 * cell)
+    centres = lo + cell * (np.c_[near // shape[1], near % shape[1]] + 0.5)
+    dist[near], j[near] = tree.query(centres, k=1)
+    knot = (np.rint(j / 4).astype(np.int64) % n).reshape(tuple(shape))
+    dist = dist.reshape(tuple(shape))
+    # the window: index gap between a relevant cell's knot and its corners' nearest knots
     relevant = dist <= max_half_width
-    worst = int(gap[relevant].max()) if relevant.any() else 0
+    ci, cj = np.nonzero(relevant)
+    gap = np.zeros(len(ci), dtype=np.int64)
+    for a, b in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        corner = lo + cell * np.c_[ci + a, cj + b]
+        ck, _ = _nearest_knot(spline, corner, tree=tree)
+        d = np.abs(ck - knot[ci, cj]) % n
+        gap = np.maximum(gap, np.minimum(d, n - d))
+    worst = int(gap.max()) if len(gap) else 0
     window = int(min(max(worst + 3, 4), n // 2))
     return lo, cell, knot.astype(np.int32), window

@@ -3,7 +3,7 @@ plants, run as few batched closed-loop rollouts, written to SQLite as it goes.
 
 Config (YAML)::
 
-    track: B                    # A or B
+    track: B                    # A, B, or a track file (CSV, global_waypoints.json, map.yaml)
     laps: 2
     grid:
       controller: [pp, cl]
@@ -52,6 +52,7 @@ from rrjax.stack.envelopes import load_envelope
 from rrjax.stack import StackConfig, make_params, ticks_for
 from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
+from rrjax.scenario import track_label
 from rrjax.stack.reference import cached_reference
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
@@ -141,8 +142,13 @@ def load_spec(path) -> SweepSpec:
 
     if "plant" in kw and kw["plant"] not in MODELS:
         raise ValueError(f"{path}: plant must be one of {MODELS}, got {kw['plant']!r}")
-    if "track" in kw and kw["track"].upper() not in ("A", "B"):
-        raise ValueError(f"{path}: track must be A or B, got {kw['track']!r}")
+    if "track" in kw:
+        from rrjax.scenario import check_track_spec
+
+        try:
+            check_track_spec(kw["track"])
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"{path}: track: {e}") from None
     for k in ("laps", "plants", "batch"):
         if k in kw and kw[k] < 1:
             raise ValueError(f"{path}: {k} must be >= 1, got {kw[k]}")
@@ -283,7 +289,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
                     db.execute(
                         "INSERT OR REPLACE INTO laps VALUES (?,?,?,?,?,?,?,?,?," +
                         ",".join("?" * len(LAP_COLUMNS)) + ",?)",
-                        (r["row_key"], lap + 1, spec.track.upper(), r["ggv"], r["controller"],
+                        (r["row_key"], lap + 1, track_label(spec.track), r["ggv"], r["controller"],
                          r["steering"], r["velocity"], r["lookahead_scale"], r["plant"], *vals,
                          int(m["crashed"][j, lap])))
                 db.execute("INSERT OR REPLACE INTO done VALUES (?)", (r["row_key"],))

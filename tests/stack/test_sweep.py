@@ -71,7 +71,7 @@ def test_interrupted_sweep_resumes_to_the_same_database(tmp_path):
     ("grid:\n  controller: [pp, mpc]\n", r"grid.controller: 'mpc'"),
     ("grid:\n  lookahead_scale: [0]\n", "must be > 0"),
     ("laps: zero\n", "laps must be a int"),
-    ("track: C\n", "track must be A or B"),
+    ("track: C\n", "track: unknown track .C.: expected A or B, a TUM centreline CSV"),
     ("grid:\n  horizon: [1]\n", "unknown key"),
     ("speed: 3\n", "unknown key"),
     ("plant: mujoco\n", "plant must be one of"),
