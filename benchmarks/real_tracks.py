@@ -112,12 +112,12 @@ def main(argv=None):
 
     jax.config.update("jax_enable_x64", True)
     from rrjax.dynamics import preset
-    from rrjax.raceline.pipeline import solve_raceline, steering_curvature_limit
+    from rrjax.raceline.pipeline import solve_raceline, vehicle_limits
     from rrjax.raceline.qp import qp_line
     from rrjax.scenario import resolve_envelope, resolve_track
 
     ggv = resolve_envelope(args.ggv)
-    kmax = steering_curvature_limit(preset("paper")[0])
+    limits = vehicle_limits(preset("paper")[0])
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -129,7 +129,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            rl = solve_raceline(track, ggv, kappa_max=kmax)
+            rl = solve_raceline(track, ggv, **limits)
         qp_line(rl.track, ggv, "shortest_path")
         t_rl = time.perf_counter() - t0
         repo_lap = retime(repo_points(repo), ggv)

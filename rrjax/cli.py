@@ -154,7 +154,7 @@ def _cmd_raceline(args) -> int:
 
     from rrjax.dynamics import preset
     from rrjax.raceline.export import write_raceline
-    from rrjax.raceline.pipeline import RacelineWarning, solve_raceline, steering_curvature_limit
+    from rrjax.raceline.pipeline import RacelineWarning, solve_raceline, vehicle_limits
 
     _check_common(args)
     ggv = _load_ggv(args)
@@ -164,7 +164,7 @@ def _cmd_raceline(args) -> int:
           f"{float(track.length):.1f} m, top speed {float(ggv.v_max):.2f} m/s) ...", flush=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RacelineWarning)     # reported below, with the files
-        rl = solve_raceline(track, ggv, kappa_max=steering_curvature_limit(vp),
+        rl = solve_raceline(track, ggv, **vehicle_limits(vp),
                             progress=None if args.quiet else (lambda m: print(m, flush=True)))
     info = write_raceline(args.out, track, rl, ggv, args.ggv)
     print(json.dumps(info, indent=2))

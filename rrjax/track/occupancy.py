@@ -120,7 +120,12 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
                    smoothing_rms: float | None = None, ds: float = 0.05):
     """A :class:`~rrjax.track.Track` from ``map.yaml`` + image: the centre line of the free
     corridor through ``start`` (x, y in the map frame; the nearest centre-line point starts the
-    lap), driven ``direction`` = ``"ccw"`` or ``"cw"``; every ``every``-th skeleton pixel."""
+    lap), driven ``direction`` = ``"ccw"`` or ``"cw"``; every ``every``-th skeleton pixel.
+
+    ``smoothing_rms`` [m]: of the final centre line (default a tenth of a pixel: the re-centred
+    points carry pixel noise that an interpolating spline turns into curvature spikes). A
+    line whose curvature is still noise (:func:`curvature_noise` above :data:`NOISE_LIMIT`)
+    is refused, saying what to change."""
     from scipy.ndimage import distance_transform_edt, label
     from skimage.morphology import medial_axis
 
@@ -141,6 +146,11 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
         sizes = np.bincount(lab.ravel())
         sizes[0] = 0
         region = lab == int(np.argmax(sizes))
+    # specks inside the corridor (sensor noise, a cone) would each put a loop in the medial
+    # axis: holes smaller than HOLE_AREA are filled; the track's inner wall is far larger
+    from skimage.morphology import remove_small_holes
+
+    region = remove_small_holes(region, max(1, int(HOLE_AREA / res ** 2)))
     dist = distance_transform_edt(region) * res
     skel = _prune(medial_axis(region))
     if skel.sum() < 20:
@@ -151,7 +161,9 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
     loop = _walk_loop(skel, (int(rows[k]), int(cols[k])))
     if len(loop) < 0.8 * skel.sum():
         raise FileFormatError(yaml_path, None, "the centre line of the free space is not a "
-                              "single loop (several corridors or an open track)")
+                              "single loop (several corridors, islands or an open track): pass "
+                              "--start X,Y on the track, erase the islands and close the "
+                              "openings in the map image, or use the track's centre-line file")
     pr = np.array(loop)[::max(1, every)]
     x = ox + (pr[:, 1] + 0.5) * res
     y = oy + (H - pr[:, 0] - 0.5) * res
@@ -177,9 +189,38 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
                                 "valid")
     shift = avg(0.5 * (wl - wr))
     half = avg(0.5 * (wl + wr))
-    return Track.from_points(np.c_[px + shift * nx, py + shift * ny], half, half, ds=ds,
-                             smoothing_rms=0.0 if smoothing_rms is None else smoothing_rms,
-                             name=Path(yaml_path).stem)
+    track = Track.from_points(np.c_[px + shift * nx, py + shift * ny], half, half, ds=ds,
+                              smoothing_rms=0.1 * res if smoothing_rms is None
+                              else smoothing_rms, name=Path(yaml_path).stem)
+    _check_curvature_noise(yaml_path, track)
+    return track
+
+
+HOLE_AREA = 0.05   # [m^2] obstacles in the free space smaller than this are filled
+
+# rms of dkappa/ds [1/m^2] above which an extracted centre line is pixel noise, not a track:
+# drawn and surveyed 1:10 tracks stay below ~5 (f1tenth_racetracks, ForzaETH's waypoints)
+NOISE_LIMIT = 25.0
+
+
+def curvature_noise(track) -> float:
+    """RMS of ``d kappa / d s`` over the knots [1/m^2]."""
+    k = np.asarray(track.kappa, float)
+    return float(np.sqrt(np.mean(np.diff(np.r_[k, k[:1]]) ** 2)) / float(track.ds))
+
+
+def _check_curvature_noise(yaml_path, track) -> None:
+    noise = curvature_noise(track)
+    if noise > NOISE_LIMIT:
+        w = np.asarray(track.width, float)
+        raise FileFormatError(
+            yaml_path, None,
+            f"the centre line extracted from the map is noise, not a track: curvature up to "
+            f"{float(np.max(np.abs(np.asarray(track.kappa)))):.1f} 1/m, rms dkappa/ds "
+            f"{noise:.0f} 1/m^2 (a drivable line stays below {NOISE_LIMIT:.0f}); widths "
+            f"{w.min():.2f}-{w.max():.2f} m. The free space around the start is probably not "
+            "one closed corridor: pass --start X,Y on the track, close the map's openings, "
+            "or use the track's centre-line file (CSV or global_waypoints.json)")
 
 
 def _ray(region, to_rc, x, y, nx, ny, res, max_m=10.0):

@@ -6,6 +6,7 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rrjax.dynamics import Command, VehicleConfig, init, observe, preset, rollout, step
 
@@ -94,3 +95,21 @@ def test_plant_report_of_the_paper_preset(tmp_path):
     table = read_ggv_csv(tmp_path / "ggv.csv")
     assert table.v[0] == 0.0 and np.all(table.ay_max > 0)
     assert (tmp_path / "gg.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_speed_loop_integrator_does_not_wind_up_on_an_unreachable_speed():
+    # 10 s commanding 12 m/s to a 5 m/s car, then 2 m/s: without anti-windup the integrator
+    # holds ~35 m/s*s of error (ki 0.5: +17 m/s^2 of command) and the car keeps full power
+    # for seconds; with it, the car brakes at once and is near 2 m/s within 2 s.
+    p, cfg = preset("paper")
+    cfg = VehicleConfig(model="kinematic", steer_delay_ticks=0)
+    st = init(p, jnp.array([0.0, 0.0, 0.0, 1.0]), cfg)
+    n1, n2 = 1500, 300
+    speed = jnp.concatenate([jnp.full(n1, 12.0), jnp.full(n2, 2.0)])
+    final, qs, _, _ = rollout(p, st, Command(jnp.zeros(n1 + n2), speed), cfg)
+    v = np.asarray(qs[:, 3])
+    # held near the top speed (the drive cuts at v_max; its 80 ms lag overshoots a little)
+    assert float(p.v_max) - 0.05 < v[n1 - 1] < 1.05 * float(p.v_max)
+    assert v[n1 + 10] < v[n1 - 1]                                   # brakes straight away
+    assert abs(v[-1] - 2.0) < 0.3
+    assert float(final.speed_integral) < 5.0
