@@ -24,6 +24,43 @@ import sys
 from pathlib import Path
 
 
+def _rounded(obj, digits: int = 4):
+    """``obj`` with floats rounded to ``digits`` significant digits, for printing (the files
+    keep full precision)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{digits}g}")
+    if isinstance(obj, dict):
+        return {k: _rounded(v, digits) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_rounded(v, digits) for v in obj]
+    return obj
+
+
+def _show(obj) -> str:
+    import json
+
+    return json.dumps(_rounded(obj), indent=2)
+
+
+def _check_out(args) -> None:
+    """``--out`` is created by the command itself and nothing above it: a directory whose
+    parent exists (or, for ``track show`` / ``track export``, a file whose folder exists)."""
+    out = getattr(args, "out", None)
+    if out is None:
+        return
+    path = Path(out)
+    wants_file = getattr(args, "track_command", None) in ("show", "export")
+    if wants_file:
+        if path.is_dir():
+            raise ValueError(f"--out {out}: is a directory; expected a file to write")
+    elif path.exists() and not path.is_dir():
+        raise ValueError(f"--out {out}: is a file; expected a directory (new or existing)")
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise ValueError(f"--out {out}: the folder {parent} does not exist (rrjax creates "
+                         "only the output itself)")
+
+
 def _parse_start(text):
     if text is None:
         return None
@@ -103,7 +140,7 @@ def _track_summary(track) -> dict:
 def _cmd_track_info(args) -> int:
     import json
 
-    print(json.dumps(_track_summary(_load_track(args)), indent=2))
+    print(_show(_track_summary(_load_track(args))))
     return 0
 
 
@@ -144,7 +181,7 @@ def _cmd_plant_report(args) -> int:
 
         config = dataclasses.replace(config, model=args.plant)
     report = plant_report(params, config, args.out)
-    print(json.dumps(report, indent=2))
+    print(_show(report))
     return 0
 
 
@@ -167,7 +204,7 @@ def _cmd_raceline(args) -> int:
         rl = solve_raceline(track, ggv, **vehicle_limits(vp),
                             progress=None if args.quiet else (lambda m: print(m, flush=True)))
     info = write_raceline(args.out, track, rl, ggv, args.ggv)
-    print(json.dumps(info, indent=2))
+    print(_show(info))
     print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
           "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
     if not info["feasible"]:
@@ -213,8 +250,8 @@ def _cmd_msnn_train(args) -> int:
     trn, val = _load_logs(args.train), _load_logs(args.val)
     m = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet)
     m.pop("_params")
-    print(json.dumps({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
-                                        "epochs_run")}, indent=2))
+    print(_show({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
+                              "epochs_run")}))
     print(f"wrote {args.out}/metrics.json, params.json, params.npz, fir_taps.png, steering.png")
     return 0
 
@@ -283,7 +320,7 @@ def _cmd_simulate(args) -> int:
                                     "ggv": args.ggv, "preset": args.preset,
                                     "plant": cfg.vehicle.model, "seed": args.seed,
                                     "label": label})
-    print(json.dumps(doc["laps"], indent=2))
+    print(_show(doc["laps"]))
     print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
           + (f"crashed at t = {res.crash_time_s:.2f} s" if res.crashed else "no crash"))
     print(f"wrote {args.out}/metrics.json, trajectory.png")
@@ -327,8 +364,8 @@ def _cmd_tune(args) -> int:
         kw["steps"] = args.steps
     st = TuneSettings.make(args.quick, **kw)
     doc = tune(args.out, st, progress=not args.quiet)
-    print(json.dumps({k: doc[k] for k in ("initial", "final", "held_out", "grid_best",
-                                          "random_best")}, indent=2))
+    print(_show({k: doc[k] for k in ("initial", "final", "held_out", "grid_best",
+                              "random_best")}))
     print(f"wrote {args.out}/tune.json, learning_curve.png")
     return 0
 
@@ -361,7 +398,7 @@ def _add_map_args(p) -> None:
                    help="map.yaml imports: start near this point [m] (default the map origin)")
     p.add_argument("--smoothing", type=float, default=None, metavar="M",
                    help="RMS smoothing of the centre line [m] (default: interpolate; maps: "
-                        "one pixel)")
+                        "a tenth of a pixel)")
 
 
 def _add_scenario_args(p, track_default, ggv_default) -> None:
@@ -380,6 +417,38 @@ def _add_scenario_args(p, track_default, ggv_default) -> None:
                    help="envelope top speed [m/s] (default: 0.96 x the preset car's)")
 
 
+def _sweep_schema() -> str:
+    """The sweep YAML schema, from :mod:`rrjax.train.sweep`'s docstring (read, not imported:
+    ``--help`` stays instant)."""
+    import ast
+    import importlib.util
+
+    spec = importlib.util.find_spec("rrjax.train.sweep")
+    doc = ast.get_docstring(ast.parse(Path(spec.origin).read_text())) or ""
+    block = doc.split("Config (YAML)::", 1)[-1].split("\n\n")[1] if "Config (YAML)::" in doc \
+        else ""
+    return "sweep YAML (every key optional):\n\n" + block if block else ""
+
+
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Every option's default after its help (unless the help says it, or there is none);
+    descriptions and epilogs printed as written."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (action.default not in (None, False, argparse.SUPPRESS) and "default" not in text
+                and action.option_strings):
+            text += " (default: %(default)s)"
+        return text
+
+
+def _sub(subparsers, name, **kw):
+    kw.setdefault("formatter_class", _Help)
+    if "help" in kw and "description" not in kw:
+        kw["description"] = kw["help"]
+    return subparsers.add_parser(name, **kw)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
@@ -388,77 +457,80 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    track = sub.add_parser("track", help="built-in tracks and track files")
+    track = _sub(sub, "track", help="built-in tracks and track files")
     tsub = track.add_subparsers(dest="track_command", metavar="ACTION")
     tsub.required = True
-    show = tsub.add_parser("show", help="plot bounds, centreline and curvature to a PNG")
+    show = _sub(tsub, "show", help="plot bounds, centreline and curvature to a PNG")
     show.add_argument("track", help=TRACK_HELP)
     _add_map_args(show)
     show.add_argument("--out", default="track.png", help="output image (PNG)")
     show.set_defaults(func=_cmd_track_show)
-    export = tsub.add_parser("export", help="write the TUM centreline CSV")
+    export = _sub(tsub, "export", help="write the TUM centreline CSV")
     export.add_argument("track", help=TRACK_HELP)
     _add_map_args(export)
     export.add_argument("--out", required=True, help="output CSV")
     export.set_defaults(func=_cmd_track_export)
-    info = tsub.add_parser("info", help="print length, widths and curvature range as JSON")
+    info = _sub(tsub, "info", help="print length, widths and curvature range as JSON")
     info.add_argument("track", help=TRACK_HELP)
     _add_map_args(info)
     info.set_defaults(func=_cmd_track_info)
-    rl = sub.add_parser("raceline", help="offline minimum-time raceline (point mass, g-g-v)")
+    rl = _sub(sub, "raceline", help="offline minimum-time raceline (point mass, g-g-v)")
     _add_scenario_args(rl, track_default=None, ggv_default="cautious")
     rl.add_argument("--quiet", action="store_true", help="no progress output")
     rl.add_argument("--out", required=True, help="output directory")
     rl.set_defaults(func=_cmd_raceline)
 
-    msnn = sub.add_parser("msnn", help="MS-NN steering: train, AIC grid")
+    msnn = _sub(sub, "msnn", help="MS-NN steering: train, AIC grid")
     msub = msnn.add_subparsers(dest="msnn_command", metavar="ACTION")
     msub.required = True
-    mt = msub.add_parser("train", help="fit one MS-NN; writes metrics.json and the parameters")
+    mt = _sub(msub, "train", help="fit one MS-NN; writes metrics.json and the parameters")
     _add_fit_options(mt)
     mt.add_argument("--n", type=int, default=1, help="speed gates (paper best: 1)")
     mt.add_argument("--w", type=int, default=9, help="window holds w + 1 samples (paper: 9)")
     mt.set_defaults(func=_cmd_msnn_train)
-    mg = msub.add_parser("grid", help="n in {1,2,3} x w in {9,14}, ranked by validation AIC")
+    mg = _sub(msub, "grid", help="n in {1,2,3} x w in {9,14}, ranked by validation AIC")
     _add_fit_options(mg)
     mg.set_defaults(func=_cmd_msnn_grid)
 
-    sim = sub.add_parser("simulate", help="one closed-loop run of the stack on the virtual car")
+    sim = _sub(sub, "simulate", help="one closed-loop run of the stack on the virtual car")
     _add_scenario_args(sim, track_default="A", ggv_default="cautious")
-    sim.add_argument("--controller", default="pp", choices=["pp", "cl"])
-    sim.add_argument("--steering", default="kinematic", choices=["kinematic", "msnn"])
-    sim.add_argument("--velocity", default="raceline", choices=["raceline", "fbga"])
-    sim.add_argument("--laps", type=int, default=3)
+    sim.add_argument("--controller", default="pp", choices=["pp", "cl"],
+                     help="path tracking: Pure Pursuit or the G2 clothoid")
+    sim.add_argument("--steering", default="kinematic", choices=["kinematic", "msnn"],
+                     help="steering from the curvature: atan(rho L) or the MS-NN")
+    sim.add_argument("--velocity", default="raceline", choices=["raceline", "fbga"],
+                     help="speed: the offline profile or FBGA re-planned every tick")
+    sim.add_argument("--laps", type=int, default=3, help="laps to drive (>= 1)")
     sim.add_argument("--msnn", default=None,
                      help="MS-NN params.json (rrjax msnn train); default: train one")
     sim.add_argument("--plant", default=None, choices=PLANTS,
                      help="vehicle model (default: the preset's; mjx = the MuJoCo multibody "
                           "car, needs the mjx extra)")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
-    sim.add_argument("--quiet", action="store_true")
+    sim.add_argument("--quiet", action="store_true", help="no progress output")
     sim.add_argument("--out", required=True, help="output directory")
     sim.set_defaults(func=_cmd_simulate)
 
-    rp = sub.add_parser("reproduce", help="the paper's experimental section on the virtual "
+    rp = _sub(sub, "reproduce", help="the paper's experimental section on the virtual "
                         "car: envelopes, MS-NN, Tables II-IV, compute times -> report.md")
     rp.add_argument("--out", default="reproduce", help="output directory (default: reproduce)")
     rp.add_argument("--quick", action="store_true",
                     help="shorter training and coarser searches (< 10 min on 2 cores)")
-    rp.add_argument("--quiet", action="store_true")
+    rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=_cmd_reproduce)
 
-    tn = sub.add_parser("tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
+    tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
                         "through the closed loop over randomised plants")
     tn.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
     tn.add_argument("--params", default="ggv,lookahead",
                     help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
     tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
-    tn.add_argument("--quiet", action="store_true")
+    tn.add_argument("--quiet", action="store_true", help="no progress output")
     tn.add_argument("--out", required=True, help="output directory")
     tn.set_defaults(func=_cmd_tune)
 
-    ex = sub.add_parser("export", help="write a deploy bundle for export/rrdeploy")
+    ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
     ex.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
     ex.add_argument("--stack", default="pp-msnn-raceline",
                     help="{pp,cl}-{kinematic,msnn}-{raceline,fbga} (default pp-msnn-raceline)")
@@ -466,23 +538,24 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a rrjax reproduce, rrjax tune or rrjax msnn train output")
     ex.add_argument("--ggv", default="nominal",
                     help=ENVELOPE_HELP + ", without --from (default: %(default)s)")
-    ex.add_argument("--quiet", action="store_true")
+    ex.add_argument("--quiet", action="store_true", help="no progress output")
     ex.add_argument("--out", required=True, help="bundle directory")
     ex.set_defaults(func=_cmd_export)
 
-    sw = sub.add_parser("sweep", help="a batched grid of stack choices x envelopes x "
+    sw = _sub(sub, "sweep", epilog=_sweep_schema(),
+              help="a batched grid of stack choices x envelopes x "
                         "look-aheads x plants (SQLite, resumable)")
     sw.add_argument("config", help="sweep YAML (see rrjax.train.sweep)")
     sw.add_argument("--out", required=True, help="output directory")
     sw.add_argument("--distributed", action="store_true",
                     help="multi-host: jax.distributed.initialize() from the environment")
-    sw.add_argument("--quiet", action="store_true")
+    sw.add_argument("--quiet", action="store_true", help="no progress output")
     sw.set_defaults(func=_cmd_sweep)
 
-    plant = sub.add_parser("plant", help="the virtual car")
+    plant = _sub(sub, "plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")
     psub.required = True
-    rep = psub.add_parser("report", help="identify max ay/ax, braking, steering-step t63, g-g-v")
+    rep = _sub(psub, "report", help="identify max ay/ax, braking, steering-step t63, g-g-v")
     rep.add_argument("--preset", default="paper", help="paper (default), forzaeth, f1tenth_gym")
     rep.add_argument("--plant", default=None, choices=PLANTS,
                      help="vehicle model (default: the preset's)")
@@ -494,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _check_out(args)
         return args.func(args)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"rrjax: error: {e}", file=sys.stderr)

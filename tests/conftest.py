@@ -1,4 +1,4 @@
-"""Parity tests run in float64 (ARCHITECTURE.md, "Precision"); float32 paths cast explicitly."""
+"""Parity tests run in float64 (docs/ARCHITECTURE.md, "Conventions"); float32 paths cast explicitly."""
 
 import jax
 

@@ -151,3 +151,53 @@ def test_simulate_writes_per_lap_metrics_and_plot(tmp_path, capsys):
     assert (out / "trajectory.png").read_bytes()[:4] == b"\x89PNG"
     assert cli.main(["simulate", "--ggv", "steep", "--out", str(tmp_path / "x")]) == 2
     assert "unknown envelope" in capsys.readouterr().err
+
+
+def test_out_help_interrupt_and_printing_speak_one_vocabulary(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    assert cli.main(["simulate", "--out", str(f)]) == 2
+    assert "is a file; expected a directory" in capsys.readouterr().err
+    assert cli.main(["raceline", "--track", "A", "--out", str(tmp_path / "no" / "deep")]) == 2
+    assert "does not exist (rrjax creates only the output itself)" in capsys.readouterr().err
+    assert not (tmp_path / "no").exists()
+    assert cli.main(["track", "show", "A", "--out", str(tmp_path)]) == 2
+    assert "is a directory; expected a file" in capsys.readouterr().err
+    # defaults in every --help, and the sweep YAML schema in its own
+    for cmd in (["simulate"], ["raceline"], ["sweep"]):
+        try:
+            cli.main(cmd + ["--help"])
+        except SystemExit:
+            pass
+        text = capsys.readouterr().out
+        assert "(default: " in text, cmd
+    assert "lookahead_scale" in text and "plants:" in text
+    # Ctrl-C: one line, exit status 130
+    monkeypatch.setattr(cli, "_cmd_track_info", lambda args: (_ for _ in ()).throw(
+        KeyboardInterrupt()))
+    assert cli.main(["track", "info", "A"]) == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "interrupted" in err
+    # printed numbers are rounded (the files keep full precision)
+    assert cli._rounded({"a": [7.3500000000000005, 1]}) == {"a": [7.35, 1]}
+
+
+def test_a_corrupted_bundle_is_a_bundle_error(tmp_path):
+    import sys
+    from pathlib import Path
+
+    import pytest
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "export"))
+    import rrdeploy
+    from rrdeploy.bundle import BundleError
+
+    out = tmp_path / "bundle"
+    assert cli.main(["export", "--track", "A", "--stack", "pp-kinematic-raceline", "--ggv",
+                     "cautious", "--out", str(out), "--quiet"]) == 0
+    raw = bytearray((out / "arrays.npz").read_bytes())
+    for i in range(0, len(raw), 97):                   # flip bytes all over the archive
+        raw[i] ^= 0xFF
+    (out / "arrays.npz").write_bytes(bytes(raw))
+    with pytest.raises(BundleError, match="arrays.npz"):
+        rrdeploy.load(out)

@@ -40,8 +40,12 @@ def load_bundle(path) -> tuple[dict, dict]:
     if manifest.get("schema_version") != SCHEMA_VERSION:
         raise BundleError(f"{mf}: schema_version {manifest.get('schema_version')!r}, this "
                           f"rrdeploy reads {SCHEMA_VERSION}")
-    with np.load(az, allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
+    try:
+        with np.load(az, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:          # a flipped byte: BadZipFile, a CRC or header error, ...
+        raise BundleError(f"{az}: unreadable ({type(e).__name__}: {e}): corrupted or "
+                          "tampered") from None
     listed = manifest.get("arrays", {})
     missing = sorted(set(listed) - set(arrays))
     extra = sorted(set(arrays) - set(listed))

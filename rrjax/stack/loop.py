@@ -1,6 +1,6 @@
 """The closed loop: one pure 150 Hz stack tick, ``lax.scan`` rollouts, lap metrics.
 
-One tick (ARCHITECTURE.md, "The closed loop"):
+One tick (docs/ARCHITECTURE.md, "The closed loop"):
 
 1. estimate ``(x, y, psi, v, r, ax, ay)`` from the plant's (delayed, noisy) sensors;
 2. Frenet projection of the estimate on the raceline (Newton from the last foot point);

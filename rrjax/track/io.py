@@ -132,7 +132,7 @@ def read_centerline_csv(path) -> CenterlineData:
         bad = np.flatnonzero(w <= 0)
         if bad.size:
             raise FileFormatError(
-                path, lines[bad[0]], f"{label} must be > 0 m, got {w[bad[0]]!r}"
+                path, lines[bad[0]], f"{label} must be > 0 m, got {float(w[bad[0]]):g}"
             )
     if len(data) < 4:
         raise FileFormatError(path, None, f"a closed track needs >= 4 points, got {len(data)}")
@@ -194,12 +194,12 @@ def read_raceline_csv(path) -> RacelineData:
     bad = np.flatnonzero(np.diff(s) <= 0)
     if bad.size:
         raise FileFormatError(
-            path, lines[bad[0] + 1], f"s_m must increase strictly, got {s[bad[0] + 1]!r} "
-            f"after {s[bad[0]]!r}",
+            path, lines[bad[0] + 1], f"s_m must increase strictly, got {float(s[bad[0] + 1]):g} "
+            f"after {float(s[bad[0]]):g}",
         )
     bad = np.flatnonzero(data[:, 5] < 0)
     if bad.size:
-        raise FileFormatError(path, lines[bad[0]], f"vx_mps must be >= 0, got {data[bad[0], 5]!r}")
+        raise FileFormatError(path, lines[bad[0]], f"vx_mps must be >= 0, got {float(data[bad[0], 5]):g}")
     closed = len(data) > 2 and np.hypot(data[-1, 1] - data[0, 1], data[-1, 2] - data[0, 2]) < 1e-6
     if closed:
         length = float(s[-1] - s[0])
@@ -241,13 +241,13 @@ def _read_speed_table(path, columns: dict[int, str], what: str):
     if bad.size:
         raise FileFormatError(
             path, lines[bad[0] + 1],
-            f"v_mps must increase strictly, got {data[bad[0] + 1, 0]!r} after {data[bad[0], 0]!r}",
+            f"v_mps must increase strictly, got {float(data[bad[0] + 1, 0]):g} after {float(data[bad[0], 0]):g}",
         )
     neg = np.argwhere(data < 0)
     if neg.size:
         r, c = neg[0]
         name = list(columns.values())[0].split(",")[c]
-        raise FileFormatError(path, lines[r], f"{name} must be >= 0, got {data[r, c]!r}")
+        raise FileFormatError(path, lines[r], f"{name} must be >= 0, got {float(data[r, c]):g}")
     return data
 
 
@@ -376,7 +376,7 @@ def read_forzaeth_json(path, which: str = "centerline_waypoints") -> dict:
         bad = np.flatnonzero(~(out[key] > 0))
         if bad.size:
             raise FileFormatError(path, None, f"{which}.wpnts[{bad[0]}].{key} must be > 0, got "
-                                              f"{out[key][bad[0]]!r}")
+                                              f"{float(out[key][bad[0]]):g}")
     return out
 
 

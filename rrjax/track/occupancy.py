@@ -148,9 +148,7 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
         region = lab == int(np.argmax(sizes))
     # specks inside the corridor (sensor noise, a cone) would each put a loop in the medial
     # axis: holes smaller than HOLE_AREA are filled; the track's inner wall is far larger
-    from skimage.morphology import remove_small_holes
-
-    region = remove_small_holes(region, max(1, int(HOLE_AREA / res ** 2)))
+    region = _fill_small_holes(region, max(1, int(HOLE_AREA / res ** 2)))
     dist = distance_transform_edt(region) * res
     skel = _prune(medial_axis(region))
     if skel.sum() < 20:
@@ -221,6 +219,21 @@ def _check_curvature_noise(yaml_path, track) -> None:
             f"{w.min():.2f}-{w.max():.2f} m. The free space around the start is probably not "
             "one closed corridor: pass --start X,Y on the track, close the map's openings, "
             "or use the track's centre-line file (CSV or global_waypoints.json)")
+
+
+def _fill_small_holes(region, max_pixels: int):
+    """``region`` with its enclosed holes of fewer than ``max_pixels`` pixels filled."""
+    from scipy.ndimage import label
+
+    holes, n = label(~region)
+    if n == 0:
+        return region
+    sizes = np.bincount(holes.ravel())
+    border = np.unique(np.r_[holes[0], holes[-1], holes[:, 0], holes[:, -1]])
+    small = sizes < max_pixels
+    small[0] = False
+    small[border] = False
+    return region | small[holes]
 
 
 def _ray(region, to_rc, x, y, nx, ny, res, max_m=10.0):

@@ -7,7 +7,7 @@ cell stores the knot nearest to its centre, a query looks at a fixed window of k
 and polishes the foot point with Newton steps on the spline, so it is O(1) per query, jit- and
 vmap-able, and correct across the start/finish seam (arc length is periodic).
 
-Conventions (ARCHITECTURE.md): heading ``psi`` 0 = +x, counter-clockwise positive, wrapped to
+Conventions (docs/ARCHITECTURE.md): heading ``psi`` 0 = +x, counter-clockwise positive, wrapped to
 (-pi, pi]; curvature > 0 turns left; lateral offset ``n`` > 0 to the left of the line.
 """
 
