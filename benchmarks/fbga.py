@@ -41,7 +41,7 @@ import jax.numpy as jnp  # noqa: E402
 jax.config.update("jax_enable_x64", True)
 
 from rrjax.fbga_jax import GGV, fbga, fbga_cyclic  # noqa: E402
-from rrjax.fbga_jax.planner import _solve  # noqa: E402
+from rrjax.fbga_jax.planner import solve_profile  # noqa: E402
 
 REPS = 20 if ARGS.quick else 60
 
@@ -165,7 +165,7 @@ def batched(ggv):
             if solver == "cpp" and (dtype == jnp.float32 or (ARGS.skip_single and
                                                              jax.default_backend() != "cpu")):
                 continue  # cpp is float64-only; its inner while loops are launch-bound on a GPU
-            fn = jax.jit(jax.vmap(lambda kk, v0: _solve(jnp.asarray(s, dtype), kk, v0,
+            fn = jax.jit(jax.vmap(lambda kk, v0: solve_profile(jnp.asarray(s, dtype), kk, v0,
                                                          jnp.asarray(130.0, dtype), g, solver, 0).v))
             kj, vj = jnp.asarray(ks, dtype), jnp.asarray(v0s, dtype)
             if jax.device_count() > 1:

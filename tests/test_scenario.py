@@ -86,6 +86,7 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     # steering preview (0.72 m ahead) sits at the clothoid's mid-length, where an S-curve back
     # to the line has no curvature, and the offset stays; with the look-ahead extended so the
     # preview is in its first 40 % (StackConfig.cl_preview_share), it is gone within 3 s.
+    from rrjax.control import LookaheadSchedule
     from rrjax.dynamics import preset
     from rrjax.fbga_jax import GGV
     from rrjax.stack import StackConfig, make_params, rollout
@@ -103,7 +104,9 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     for share in (0.4, None):
         cfg = StackConfig(controller="cl", steering="kinematic", velocity="raceline",
                           vehicle=vc, n_laps=1, log_every=1, cl_preview_share=share)
-        p = cast_floats(make_params(vp, GGV.cautious(), config=cfg), jnp.float32)
+        # the paper's 1.4 m held to 6 m/s: the look-ahead of the question
+        la = LookaheadSchedule.make(1.4, 1.4, 1.0, 6.0)
+        p = cast_floats(make_params(vp, GGV.cautious(), la, config=cfg), jnp.float32)
         _, log = rollout(ref, p, cfg, jax.random.PRNGKey(0), 450, s0=2.0, n0=0.2)
         dev[share] = np.abs(np.asarray(log.n))
     assert dev[0.4][-60:].max() < 0.02
@@ -112,3 +115,13 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     fast = reference_from_profile(line, np.full(line.n_knots, 9.0), np.zeros(line.n_knots))
     st = init_state(fast, p, cfg, jax.random.PRNGKey(0))
     assert float(st.plant.q[3]) <= float(vp.v_max) + 1e-6
+
+
+def test_lookahead_keeps_a_constant_time_above_its_top_speed():
+    from rrjax.control import LookaheadSchedule
+
+    la = LookaheadSchedule.pp_paper()                  # 0.8 m at 1 m/s .. 1.4 m at 4 m/s
+    v = jnp.array([0.5, 1.0, 2.5, 4.0, 4.8, 6.0])
+    np.testing.assert_allclose(np.asarray(la(v)), [0.8, 0.8, 1.1, 1.4, 1.68, 2.1], rtol=1e-6)
+    g = jax.grad(lambda lm: LookaheadSchedule.make(0.8, 1.4).replace(l_max=lm)(4.8))(1.4)
+    assert float(g) == pytest.approx(4.8 / 4.0)

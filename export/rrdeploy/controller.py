@@ -252,6 +252,8 @@ class Controller:
             s, n = line.project_near(x, y, self.s_est + v_est * self.dt)
         a = min(max((v_est - self.v_low) / (self.v_high - self.v_low), 0.0), 1.0)
         l_d = self.l_min + a * (self.l_max - self.l_min)
+        if v_est > self.v_high:                 # constant look-ahead time above v_high
+            l_d = self.l_max * v_est / self.v_high
         if self.stack["controller"] == "cl" and self.cl_share:
             # the steering preview point in the clothoid's first cl_preview_share (rrjax's
             # StackConfig.cl_preview_share)

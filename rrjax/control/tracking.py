@@ -28,8 +28,12 @@ from rrjax.control.clothoid import g2
 
 @struct.dataclass
 class LookaheadSchedule:
-    """Speed-dependent look-ahead ``l_d(v)``: ``l_min`` below ``v_low``, ``l_max`` above
-    ``v_high``, linear in between (all traced leaves, so they can be tuned)."""
+    """Speed-dependent look-ahead ``l_d(v)``: ``l_min`` below ``v_low``, linear to ``l_max``
+    at ``v_high``, and above ``v_high`` a constant look-ahead *time* ``l_max / v_high``
+    (``l_d = l_max v / v_high``: the paper gives the ranges tuned up to Track A's speeds; a
+    look-ahead frozen at ``l_max`` shrinks in time as the car gets faster, and with the
+    actuator's ~0.2 s delay PP oscillates through quick chicanes at 4.8 m/s). All traced
+    leaves, so they can be tuned."""
 
     l_min: jax.Array
     l_max: jax.Array
@@ -57,7 +61,8 @@ class LookaheadSchedule:
 
     def __call__(self, v):
         a = jnp.clip((v - self.v_low) / (self.v_high - self.v_low), 0.0, 1.0)
-        return self.l_min + a * (self.l_max - self.l_min)
+        ramp = self.l_min + a * (self.l_max - self.l_min)
+        return jnp.where(v > self.v_high, self.l_max * v / self.v_high, ramp)
 
 
 class TrackingTarget(NamedTuple):

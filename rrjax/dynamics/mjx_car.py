@@ -52,7 +52,7 @@ N_MJ = 20  # z, roll, pitch, vz, wx, wy, susp q (4), susp qd (4), steer q (2), s
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
-def _require_mjx():
+def require_mjx():
     import contextlib
     import io
 
@@ -154,7 +154,7 @@ def _model(spec: MJXCar, dt: float):
 
 
 def _build(spec: MJXCar, dt: float):
-    mujoco, mjx = _require_mjx()
+    mujoco, mjx = require_mjx()
     from rrjax.dynamics.presets import paper
 
     xml = car_mjcf(paper(), spec, dt)
@@ -316,7 +316,7 @@ def _tyre_wrench(p: VehicleParams, spec: MJXCar, geo, d, qadr, vadr, accel):
 def step_mjx(p: VehicleParams, q, mj, delta_cmd, accel, spec: MJXCar, dt: float):
     """One control tick of the multibody car: ``(q, mj, delta)`` after ``spec.substeps``
     MuJoCo steps holding the steering command and the drive acceleration."""
-    _, mjx = _require_mjx()
+    _, mjx = require_mjx()
     mx, qadr, vadr, chassis, geo = _car_model(p, spec, dt, q.dtype)
     d = _cast(mjx.make_data(mx), q.dtype)
     d = _to_mujoco(q, mj, qadr, vadr, d)

@@ -62,7 +62,9 @@ class PlantState:
     mj: jax.Array  # multibody car (model "mjx"): out-of-plane state (mjx_car.N_MJ,); else (0,)
 
 
-def _truth(state: PlantState):
+def truth(state: PlantState):
+    """The true measured quantities ``(7,)``: ``x, y, psi`` [m, m, rad], speed ``|v|`` [m/s],
+    yaw rate [rad/s] and the IMU's ``ax, ay`` [m/s^2] (what the sensors see before noise)."""
     x, y, psi, vx, vy, r = (state.q[i] for i in range(6))
     return jnp.stack([x, y, psi, jnp.hypot(vx, vy), r, state.imu[0], state.imu[1]])
 
@@ -85,8 +87,8 @@ def init(params: VehicleParams, pose, config: VehicleConfig = VehicleConfig()) -
                     accel=zero, speed_integral=zero, imu=jnp.zeros((2,), q.dtype),
                     sensor_buffer=jnp.zeros((config.sensor_delay_ticks, 7), q.dtype), t=zero,
                     mj=mj)
-    truth = _truth(st)
-    return st.replace(sensor_buffer=jnp.broadcast_to(truth, st.sensor_buffer.shape))
+    measured = truth(st)
+    return st.replace(sensor_buffer=jnp.broadcast_to(measured, st.sensor_buffer.shape))
 
 
 def with_steering(state: PlantState, delta, config: VehicleConfig = VehicleConfig()
@@ -172,7 +174,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
         dq = chassis_derivative(params, config.model, q, delta, accel)
         imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
     # The buffer holds the measurements of the last D ticks before this one, oldest first.
-    _, sensor_buffer = _push(state.sensor_buffer, _truth(state))
+    _, sensor_buffer = _push(state.sensor_buffer, truth(state))
     return state.replace(q=q, delta=delta, steer_buffer=steer_buffer, accel=accel,
                          speed_integral=integral, imu=imu, sensor_buffer=sensor_buffer,
                          t=state.t + dt, mj=mj)
@@ -181,7 +183,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
 def observe(params: VehicleParams, state: PlantState, key, config: VehicleConfig = VehicleConfig()
             ) -> Estimate:
     """The delayed, noisy estimate (mocap pose and speed, IMU yaw rate and accelerations)."""
-    m = state.sensor_buffer[0] if config.sensor_delay_ticks > 0 else _truth(state)
+    m = state.sensor_buffer[0] if config.sensor_delay_ticks > 0 else truth(state)
     noise = jax.random.normal(key, (7,), m.dtype)
     std = jnp.stack([params.pos_noise, params.pos_noise, params.yaw_noise, params.speed_noise,
                      params.gyro_noise, params.accel_noise, params.accel_noise])

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rrjax.control.tracking import cl_horizon, lookahead_point, pp_horizon
-from rrjax.fbga_jax.planner import _solve
+from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.stack.loop import init_state, tick
 
@@ -49,7 +49,7 @@ def module_times(ref, p, cfg, n: int = 300) -> dict:
         return cl_horizon(line, x, y, psi, pt.kappa, tgt, s_grid).kappa
 
     steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-    fb = jax.jit(lambda k, v: _solve(s_grid, k, v, p.ggv.v_max, p.ggv, "exact", steps).v)
+    fb = jax.jit(lambda k, v: solve_profile(s_grid, k, v, p.ggv.v_max, p.ggv, "exact", steps).v)
     w = cfg.msnn.w + 1
     win = [jnp.full((w,), a, line.s.dtype) for a in (0.5, 3.0, 4.5, 0.2)]
     nn = jax.jit(lambda r, vv, ay, ax: predict(p.msnn, cfg.msnn, r, vv, ay, ax))

@@ -387,9 +387,9 @@ def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
     if done is not None:
         return done
     try:
-        from rrjax.dynamics.mjx_car import _require_mjx
+        from rrjax.dynamics.mjx_car import require_mjx
 
-        _require_mjx()
+        require_mjx()
     except ImportError as e:
         ctx.say(f"sim-to-real table skipped: {e}")
         return {"skipped": str(e)}

@@ -458,7 +458,11 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
     return v0_out, a_out, types_out
 
 
-def _solve(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps=4) -> Profile:
+def solve_profile(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps=4) -> Profile:
+    """FBGA's traced core: the profile over nodes ``s (N,)`` with curvature ``kappa (N,)`` from
+    ``v_start`` with the end speed capped at ``v_end`` [m/s]. No input checks and static
+    ``solver`` / ``newton_steps``: the function to call inside ``jit``, ``vmap``, ``scan``
+    (the closed loop); :func:`fbga` is the checked entry point."""
     if solver not in ("cpp", "exact"):
         raise ValueError(f"solver must be 'cpp' or 'exact', got {solver!r}")
     L = jnp.diff(s)
@@ -503,11 +507,13 @@ def _check_inputs(s, kappa, v0, ggv):
 
 @functools.partial(jax.jit, static_argnames=("solver", "newton_steps"))
 def _fbga_jit(s, kappa, v0, v_end, ggv, solver, newton_steps):
-    return _solve(s, kappa, v0, v_end, ggv, solver, newton_steps)
+    return solve_profile(s, kappa, v0, v_end, ggv, solver, newton_steps)
 
 
-def _auto_newton_steps(ggv: GGV, newton_steps):
-    """0 where the closed form is exact (constant-limit ellipse or box), else 8."""
+def auto_newton_steps(ggv: GGV, newton_steps=None) -> int:
+    """``newton_steps`` if given, else the count the envelope's static shape needs: 0 where
+    the closed form is exact (a constant-limit ellipse or box, at any scale), else 8. Decide
+    it on a concrete envelope, outside traced code."""
     if newton_steps is not None:
         return int(newton_steps)
     try:
@@ -560,12 +566,12 @@ def fbga(s, kappa, v0, ggv: GGV, v_end=None, *, solver: str | None = None,
     v_end = ggv.v_max if v_end is None else v_end
     solver = _pick_solver(solver, dtype)
     return _fbga_jit(s, jnp.asarray(kappa, dtype), jnp.asarray(v0, dtype),
-                     jnp.asarray(v_end, dtype), ggv, solver, _auto_newton_steps(ggv, newton_steps))
+                     jnp.asarray(v_end, dtype), ggv, solver, auto_newton_steps(ggv, newton_steps))
 
 
 def _cyclic(s, kappa, ggv, mode, passes, solver, newton_steps):
     top = jnp.minimum(ggv.v_max, V_TOP)
-    solve = lambda v_c: _solve(s, kappa, v_c, v_c, ggv, solver, newton_steps)
+    solve = lambda v_c: solve_profile(s, kappa, v_c, v_c, ggv, solver, newton_steps)
     prof = solve(top)
     prof = solve(jnp.minimum(prof.v[0], prof.v[-1]))
     if mode == "paper":
@@ -603,4 +609,4 @@ def fbga_cyclic(s, kappa, ggv: GGV, mode: str = "paper", passes: int = 4, *,
     kappa = jnp.asarray(kappa, dtype=s.dtype)
     solver = _pick_solver(solver, s.dtype)
     return _cyclic_jit(s, kappa, ggv, mode, max(int(passes), 1), solver,
-                       _auto_newton_steps(ggv, newton_steps))
+                       auto_newton_steps(ggv, newton_steps))

@@ -42,7 +42,7 @@ from rrjax.control.tracking import (
 from rrjax.dynamics import plant
 from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
 from rrjax.fbga_jax import GGV
-from rrjax.fbga_jax.planner import _auto_newton_steps, _solve
+from rrjax.fbga_jax.planner import auto_newton_steps, solve_profile
 from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params, predict
 from rrjax.stack.reference import Reference
 
@@ -115,7 +115,7 @@ def newton_steps_for(ggv: GGV) -> int:
     """FBGA refinement steps the envelope needs: 0 where the closed form is exact (a
     speed-independent ellipse or box, at any scale), else 8. Decide it on the concrete
     envelope, outside the traced loop."""
-    return _auto_newton_steps(ggv, None)
+    return auto_newton_steps(ggv, None)
 
 
 def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule | None = None,
@@ -262,7 +262,7 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor) -> 
         plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
     if cfg.velocity in ("fbga", "switch"):
         steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-        prof = _solve(s_grid, hor.kappa, jnp.maximum(est.v, 0.0), p.ggv.v_max, p.ggv,
+        prof = solve_profile(s_grid, hor.kappa, jnp.maximum(est.v, 0.0), p.ggv.v_max, p.ggv,
                       "exact", steps)
         ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
         v_f = jnp.where(jnp.isfinite(prof.v), prof.v, 0.0)
@@ -321,7 +321,7 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
     ps = ps.replace(q=ps.q.at[5].set(v * pt.kappa),
                     steer_buffer=jnp.full_like(ps.steer_buffer, delta0),
                     imu=jnp.stack([jnp.zeros((), dtype), v * v * pt.kappa]))
-    ps = ps.replace(sensor_buffer=jnp.broadcast_to(plant._truth(ps), ps.sensor_buffer.shape))
+    ps = ps.replace(sensor_buffer=jnp.broadcast_to(plant.truth(ps), ps.sensor_buffer.shape))
     n = cfg.horizon_nodes
     zero = jnp.zeros((), dtype)
     plan0 = Plan(jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype),
