@@ -116,12 +116,3 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     st = init_state(fast, p, cfg, jax.random.PRNGKey(0))
     assert float(st.plant.q[3]) <= float(vp.v_max) + 1e-6
 
-
-def test_lookahead_keeps_a_constant_time_above_its_top_speed():
-    from rrjax.control import LookaheadSchedule
-
-    la = LookaheadSchedule.pp_paper()                  # 0.8 m at 1 m/s .. 1.4 m at 4 m/s
-    v = jnp.array([0.5, 1.0, 2.5, 4.0, 4.8, 6.0])
-    np.testing.assert_allclose(np.asarray(la(v)), [0.8, 0.8, 1.1, 1.4, 1.68, 2.1], rtol=1e-6)
-    g = jax.grad(lambda lm: LookaheadSchedule.make(0.8, 1.4).replace(l_max=lm)(4.8))(1.4)
-    assert float(g) == pytest.approx(4.8 / 4.0)

@@ -4,6 +4,7 @@ inputs (coincident points, straight line, circle), float32, look-ahead schedule 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from rrjax.control import (
     LookaheadSchedule, cl_horizon, g2, kinematic_steering, lookahead_point, measured_curvature,
@@ -72,10 +73,12 @@ def test_g2_in_float32_matches_float64():
     np.testing.assert_allclose(np.asarray(c32.lengths), np.asarray(c64.lengths), rtol=1e-5)
 
 
-def test_lookahead_schedule_is_clipped_linear_and_differentiable():
+def test_lookahead_schedule_is_linear_then_constant_time_and_differentiable():
+    # 0.8 m up to 1 m/s, linear to 1.4 m at 4 m/s, then 1.4 / 4 = 0.35 s of look-ahead time
     ld = LookaheadSchedule.pp_paper()
-    np.testing.assert_allclose([float(ld(v)) for v in (0.0, 1.0, 2.5, 4.0, 9.0)],
-                               [0.8, 0.8, 1.1, 1.4, 1.4])
+    np.testing.assert_allclose([float(ld(v)) for v in (0.0, 1.0, 2.5, 4.0, 4.8, 9.0)],
+                               [0.8, 0.8, 1.1, 1.4, 1.68, 3.15], rtol=1e-6)
+    assert float(jax.grad(lambda s: s(4.8))(ld).l_max) == pytest.approx(4.8 / 4.0)
     g = jax.grad(lambda sch: sch(2.5))(ld)
     np.testing.assert_allclose([float(g.l_min), float(g.l_max)], [0.5, 0.5])
 
