@@ -13,7 +13,7 @@ from rrjax.track.io import (RacelineData, write_f1tenth_gym_raceline, write_forz
 
 
 def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None,
-                      smoothing_rms: float = 0.0):
+                      smoothing_rms: float = 0.0, index: bool = True):
     """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
     from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
     from rrjax.fbga_jax import fbga_cyclic
@@ -26,7 +26,7 @@ def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None 
     wl = np.asarray(track.w_left, dtype=float) - result.n
     wr = np.asarray(track.w_right, dtype=float) + result.n
     line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
-                             n_knots=n_knots, smoothing_rms=smoothing_rms,
+                             n_knots=n_knots, smoothing_rms=smoothing_rms, index=index,
                              name=f"{track.name} raceline")
     s = np.append(np.asarray(line.s, dtype=float), float(line.length))
     k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))

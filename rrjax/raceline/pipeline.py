@@ -179,7 +179,7 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     def export(tr, r):
         # every pass exports on the first pass's knot count: one FBGA compile per pipeline
         line, prof, data = raceline_from_ocp(tr, r, ggv, ds=ds, n_knots=knots[0],
-                                             smoothing_rms=export_smoothing)
+                                             smoothing_rms=export_smoothing, index=False)
         knots[0] = line.n_knots
         chk = check_export(tr, r, line, prof, lap_rtol=lap_rtol)
         return Raceline(tr, r, line, prof, data, chk, passes)
@@ -191,10 +191,10 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         coarse = Track.from_points(np.c_[np.asarray(track.x), np.asarray(track.y)],
                                    np.asarray(track.w_left), np.asarray(track.w_right),
                                    n_knots=max(track.n_knots // scout_every, 64),
-                                   name=track.name)
+                                   name=track.name, index=False)
         rc = solve(coarse, label="scout")
         scout = export(coarse, rc)
-        current = rebase(track, scout.line)
+        current = rebase(track, scout.line, index=False)
         warm = _warm(scout, current)
         say(f"  re-based on the scout line ({current.n_knots} knots)")
     for k in range(max_rebase + 1):
@@ -207,10 +207,11 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
                             ocp_kw.get("footprint_c", 0.0))
         if (not clip.any() and not cand.check["problems"]) or k == max_rebase:
             break
-        current = rebase(track, cand.line)
+        current = rebase(track, cand.line, index=False)
         warm = _warm(cand, current)
         say(f"  re-based on the solved line ({int(clip.sum())} nodes at a fold clip)")
     best.passes = passes
+    best.line = best.line.indexed()          # only the chosen line gets its projection index
     if warn and best.check["problems"]:
         warnings.warn(RacelineWarning(f"{track.name}: exported line disagrees with the OCP: "
                                       + "; ".join(best.check["problems"])), stacklevel=2)

@@ -79,11 +79,12 @@ def tube_widths(track, x, y, psi, *, window_m: float | None = None, step: float 
 
 
 def rebase(track, line, *, smoothing_rms: float = 0.01, ds: float | None = None,
-           name: str | None = None):
+           name: str | None = None, index: bool = True):
     """``track``'s region as a :class:`~rrjax.track.Track` on a new reference: ``line`` (a
     Track inside it, e.g. a raceline) smoothed by ``smoothing_rms`` [m] (any smooth reference
     will do, the bounds are measured anew; a smooth one keeps the curvilinear discretisation
-    accurate), with the tube's widths at its knots (spacing ``ds``, default the line's)."""
+    accurate), with the tube's widths at its knots (spacing ``ds``, default the line's;
+    ``index``: build its projection index, as in :meth:`Track.from_points`)."""
     from rrjax.track.reference_line import Track
     from rrjax.track.spline import fit_periodic
 
@@ -95,4 +96,4 @@ def rebase(track, line, *, smoothing_rms: float = 0.01, ds: float | None = None,
     dx, dy = spline.evaluate(s, 1)
     wl, wr = tube_widths(track, x, y, np.arctan2(dy, dx))
     return Track.from_spline(spline, s, np.maximum(wl, 1e-3), np.maximum(wr, 1e-3),
-                             name=name or track.name)
+                             name=name or track.name, index=index)

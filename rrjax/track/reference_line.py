@@ -89,6 +89,7 @@ class Track:
         ds: float = 0.05,
         n_knots: int | None = None,
         name: str = "",
+        index: bool = True,
     ) -> "Track":
         """Fit a track to ordered closed centreline points.
 
@@ -99,6 +100,8 @@ class Track:
           ds: knot spacing of the fitted line [m].
           n_knots: the number of knots instead (overrides ``ds``: lines of equal knot counts
             stack into one batch).
+          index: build the projection's spatial index (False: a line used only for its
+            geometry, e.g. inside an optimisation; :meth:`indexed` adds it later).
         """
         points = np.asarray(points, dtype=float)
         m = len(points)
@@ -111,14 +114,16 @@ class Track:
         keep = closed_line_mask(points) if points.ndim == 2 and points.shape[-1] == 2 else None
         spline = fit_periodic(points, smoothing_rms=smoothing_rms, ds=ds, n_knots=n_knots)
         return cls.from_spline(
-            spline, spline.s_input, w_left[keep], w_right[keep], name=name
+            spline, spline.s_input, w_left[keep], w_right[keep], name=name, index=index
         )
 
     @classmethod
     def from_spline(
-        cls, spline: PeriodicSpline, s_widths, w_left, w_right, *, name: str = ""
+        cls, spline: PeriodicSpline, s_widths, w_left, w_right, *, name: str = "",
+        index: bool = True,
     ) -> "Track":
-        """Build the pytree from a fitted spline and widths given at arc lengths ``s_widths``."""
+        """Build the pytree from a fitted spline and widths given at arc lengths ``s_widths``
+        (``index``: as in :meth:`from_points`)."""
         n = spline.n_knots
         s = np.arange(n) * spline.ds
         x, y = spline.evaluate(s)
@@ -130,7 +135,11 @@ class Track:
         sw = np.asarray(s_widths, dtype=float)[order]
         wl = np.interp(s, sw, np.asarray(w_left, dtype=float)[order], period=spline.length)
         wr = np.interp(s, sw, np.asarray(w_right, dtype=float)[order], period=spline.length)
-        origin, cell, knot, window = _build_grid(spline, x, y, float(np.max(np.maximum(wl, wr))))
+        if index:
+            origin, cell, knot, window = _build_grid(spline, x, y,
+                                                     float(np.max(np.maximum(wl, wr))))
+        else:                                  # no index: project() refuses (see indexed)
+            origin, cell, knot, window = np.zeros(2), 0.0, np.full((1, 1), -1), 4
         return cls(
             s=jnp.asarray(s),
             x=jnp.asarray(x),
@@ -148,6 +157,20 @@ class Track:
             window=window,
             name=name,
         )
+
+    @property
+    def has_index(self) -> bool:
+        return not (self.grid_knot.shape == (1, 1) and int(self.grid_knot[0, 0]) < 0)
+
+    def indexed(self) -> "Track":
+        """This track with its projection index (built if it was made with ``index=False``)."""
+        if self.has_index:
+            return self
+        spline = PeriodicSpline(float(self.length), np.asarray(self.coef_x, float),
+                                np.asarray(self.coef_y, float), np.asarray(self.s, float))
+        return Track.from_spline(spline, np.asarray(self.s, float),
+                                 np.asarray(self.w_left, float), np.asarray(self.w_right, float),
+                                 name=self.name)
 
     def astype(self, dtype) -> "Track":
         """The same track with floating leaves cast to ``dtype`` (e.g. float32 for GPU batches)."""
@@ -235,6 +258,9 @@ class Track:
         curvature. Differentiable: ``dn/dp = N(s)`` and ``ds/dp = T(s) / (1 - kappa n)``
         exactly (the last Newton step carries the gradient, the earlier ones are stopped).
         """
+        if not isinstance(self.grid_knot, jax.core.Tracer) and not self.has_index:
+            raise ValueError(f"track {self.name!r} was built without its projection index "
+                             "(index=False): use track.indexed()")
         psi = jnp.zeros(()) if psi is None else jnp.asarray(psi)
         return _project(self, jnp.asarray(x), jnp.asarray(y), psi)
 
