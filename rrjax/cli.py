@@ -406,13 +406,11 @@ def _add_scenario_args(p, track_default, ggv_default) -> None:
     if track_default is None:
         p.add_argument("--track", required=True, help=TRACK_HELP)
     else:
-        p.add_argument("--track", default=track_default,
-                       help=TRACK_HELP + " (default: %(default)s)")
+        p.add_argument("--track", default=track_default, help=TRACK_HELP)
     _add_map_args(p)
-    p.add_argument("--ggv", default=ggv_default,
-                   help=ENVELOPE_HELP + " (default: %(default)s)")
+    p.add_argument("--ggv", default=ggv_default, help=ENVELOPE_HELP)
     p.add_argument("--preset", default="paper",
-                   help="vehicle preset: paper, forzaeth, f1tenth_gym (default: %(default)s)")
+                   help="vehicle preset: paper, forzaeth, f1tenth_gym")
     p.add_argument("--v-max", dest="v_max", type=float, default=None,
                    help="envelope top speed [m/s] (default: 0.96 x the preset car's)")
 
@@ -521,7 +519,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
                         "through the closed loop over randomised plants")
-    tn.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
+    tn.add_argument("--track", default="B", help=TRACK_HELP)
     tn.add_argument("--params", default="ggv,lookahead",
                     help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
@@ -531,13 +529,13 @@ def build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(func=_cmd_tune)
 
     ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
-    ex.add_argument("--track", default="B", help=TRACK_HELP + " (default: %(default)s)")
+    ex.add_argument("--track", default="B", help=TRACK_HELP)
     ex.add_argument("--stack", default="pp-msnn-raceline",
                     help="{pp,cl}-{kinematic,msnn}-{raceline,fbga} (default pp-msnn-raceline)")
     ex.add_argument("--from", dest="from_dir", default=None,
                     help="a rrjax reproduce, rrjax tune or rrjax msnn train output")
     ex.add_argument("--ggv", default="nominal",
-                    help=ENVELOPE_HELP + ", without --from (default: %(default)s)")
+                    help=ENVELOPE_HELP + ", without --from")
     ex.add_argument("--quiet", action="store_true", help="no progress output")
     ex.add_argument("--out", required=True, help="bundle directory")
     ex.set_defaults(func=_cmd_export)

@@ -17,12 +17,11 @@ Offline work (track fitting, the OCP) runs in float64: entry points enable ``jax
 
 from __future__ import annotations
 
-from pathlib import Path
-
+from rrjax.stack.envelopes import NAMES as ENVELOPE_NAMES  # noqa: F401
+from rrjax.stack.envelopes import check_envelope_spec  # noqa: F401
 from rrjax.track.load import (check_track_spec, is_builtin, resolve_track,  # noqa: F401
                               track_label)
 
-ENVELOPE_NAMES = ("cautious", "nominal", "extended")
 # the envelope's top speed as a share of the car's: the speed loop's headroom (the paper
 # car: 4.8 of 5.0 m/s)
 TOP_SPEED_SHARE = 0.96
@@ -44,21 +43,11 @@ def envelope_top_speed(preset: str = "paper") -> float:
     return TOP_SPEED_SHARE * float(vp.v_max)
 
 
-def check_envelope_spec(spec: str) -> None:
-    """Raise ``ValueError`` naming what was expected unless ``spec`` names an envelope."""
-    if spec in ENVELOPE_NAMES or Path(spec).is_file():
-        return
-    raise ValueError(f"unknown envelope {spec!r}: expected one of "
-                     f"{', '.join(ENVELOPE_NAMES)} or a TUM ggv.csv file")
-
-
 def resolve_envelope(spec, *, v_max: float | None = None, preset: str = "paper"):
     """A :class:`~rrjax.fbga_jax.GGV` with a top speed: its own capped at ``v_max``, which
     defaults to :func:`envelope_top_speed` of ``preset`` (a GGV passes through, capped)."""
     from rrjax.stack.envelopes import load_envelope
 
-    if isinstance(spec, str):
-        check_envelope_spec(spec)
     return load_envelope(spec, envelope_top_speed(preset) if v_max is None else v_max)
 
 

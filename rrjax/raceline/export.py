@@ -43,14 +43,14 @@ def _line_data(line, prof) -> RacelineData:
                         ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
 
 
-def write_raceline(out, track, result, ggv=None, envelope_name: str = ""):
+def write_raceline(out, track, result, ggv, envelope_name: str = ""):
     """Write ``raceline.csv`` (TUM), ``raceline_f1tenth_gym.csv``, ``global_waypoints.json``
     (ForzaETH: the raceline, the shortest path as its second line, the centre line) and
     ``raceline.json``; returns the JSON dict.
 
-    ``result`` is a :class:`rrjax.raceline.pipeline.Raceline` (checked; ``ggv`` is then only
-    used for the shortest path's speeds) or a bare :class:`OCPResult` on ``track`` (exported
-    and checked here). ``feasible`` in the JSON is true only when FBGA's profile is feasible
+    ``result`` is a :class:`rrjax.raceline.pipeline.Raceline` (checked) or a bare
+    :class:`OCPResult` on ``track`` (exported and checked here); ``ggv`` is the envelope it
+    was solved under (the shortest path's speeds and the reported top speed). ``feasible`` in the JSON is true only when FBGA's profile is feasible
     and the export agrees with the OCP (``problems`` says where not).
     """
     from rrjax.raceline.pipeline import Raceline, check_export

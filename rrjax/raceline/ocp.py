@@ -102,7 +102,16 @@ FOLD_EPS = 0.05  # the car's inner side keeps 1 - n kappa >= this (5 % of the lo
 
 def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
                    fold_eps: float = FOLD_EPS):
-    """``(lo, hi)`` (N,): the admissible lateral offsets of the car's centre at the knots.
+    """``(lo, hi)`` (N,): the admissible lateral offsets of the car's centre at the knots
+    (:func:`fold_clipped_bounds` without the masks)."""
+    lo, hi, _, _ = fold_clipped_bounds(track, car_width, safety_margin, fold_eps)
+    return lo, hi
+
+
+def fold_clipped_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
+                        fold_eps: float = FOLD_EPS):
+    """``(lo, hi, lo_clipped, hi_clipped)`` (N,): the admissible lateral offsets of the car's
+    centre at the knots and where the fold clip tightened each of them.
 
     The track's widths less the margin ``car_width / 2 + safety_margin``, clipped where the
     curvilinear coordinates fold over: on the inside of a turn tighter than the track is wide
@@ -129,6 +138,7 @@ def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
                              - half, np.inf)
         right_fold = np.where(kappa < 0, (1.0 - fold_eps) / np.where(kappa < 0, -kappa, 1.0)
                               - half, np.inf)
+    hi_clipped, lo_clipped = left_fold < hi, -right_fold > lo
     hi = np.minimum(hi, left_fold)
     lo = np.maximum(lo, -right_fold)
     bad = np.flatnonzero(hi - lo <= 0.0)
@@ -138,7 +148,7 @@ def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
             f"turn too tight for the car: at s = {s[i]:.2f} m the centre line's radius "
             f"{1.0 / max(abs(kappa[i]), 1e-12):.3f} m leaves no room for the car's inner side "
             f"(1 - n kappa >= {fold_eps}); smooth the centre line (a larger smoothing_rms)")
-    return lo, hi
+    return lo, hi, lo_clipped, hi_clipped
 
 
 def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,

@@ -2,7 +2,7 @@
 exported and re-timed, and the export checked against the OCP.
 
 Tight hairpins: where the centre line turns tighter than the track is wide, its curvilinear
-coordinates fold over and :func:`~rrjax.raceline.ocp.lateral_bounds` clips the inner bound
+coordinates fold over and :func:`~rrjax.raceline.ocp.fold_clipped_bounds` clips the inner bound
 (the car keeps ``1 - n kappa >= fold_eps``). That is safe but throws away the inside of the
 hairpin. When a clip is active at the optimum, the track is *re-based* on the solved line
 (:func:`rrjax.track.rebase.rebase`: the track's tube measured along the line's normals, so the
@@ -24,7 +24,7 @@ import warnings
 
 import numpy as np
 
-from rrjax.raceline.ocp import FOLD_EPS, OCPResult, lateral_bounds, solve_min_time
+from rrjax.raceline.ocp import FOLD_EPS, OCPResult, fold_clipped_bounds, solve_min_time
 
 
 class RacelineWarning(UserWarning):
@@ -80,20 +80,16 @@ def _clip_active(track, result, car_width, safety_margin, fold_eps, footprint_c=
                  tol=0.01):
     """Nodes where the fold clip binds: the bound was tightened and the line is at it (less
     the footprint's slip term)."""
-    lo, hi = lateral_bounds(track, car_width, safety_margin, fold_eps)
+    lo, hi, lo_clipped, hi_clipped = fold_clipped_bounds(track, car_width, safety_margin,
+                                                         fold_eps)
     tol = tol + footprint_c * np.abs(result.ay) / np.maximum(result.v, 1e-6) ** 2
-    m = 0.5 * car_width + safety_margin
-    hi0 = np.asarray(track.w_left, float) - m
-    lo0 = -(np.asarray(track.w_right, float) - m)
-    return (((hi < hi0 - 1e-9) & (result.n > hi - tol))
-            | ((lo > lo0 + 1e-9) & (result.n < lo + tol)))
+    return (hi_clipped & (result.n > hi - tol)) | (lo_clipped & (result.n < lo + tol))
 
 
 def _has_fold_clip(track, car_width, safety_margin, fold_eps):
-    lo, hi = lateral_bounds(track, car_width, safety_margin, fold_eps)
-    m = 0.5 * car_width + safety_margin
-    return bool(np.any(hi < np.asarray(track.w_left, float) - m - 1e-9)
-                or np.any(lo > -(np.asarray(track.w_right, float) - m) + 1e-9))
+    _, _, lo_clipped, hi_clipped = fold_clipped_bounds(track, car_width, safety_margin,
+                                                       fold_eps)
+    return bool(lo_clipped.any() or hi_clipped.any())
 
 
 def check_export(track, result: OCPResult, line, profile, *, lap_rtol: float = 0.005,

@@ -28,6 +28,16 @@ def extended() -> GGV:
     return GGV.ellipse(ax_max=2.5, ax_min=-2.8, ay_max=7.4, v_max=TOP_SPEED)
 
 
+def check_envelope_spec(spec: str) -> None:
+    """Raise ``ValueError`` naming what was expected unless ``spec`` names an envelope (one
+    of :data:`NAMES` or an existing TUM ``ggv.csv``); cheap, so entry points call it before
+    any work."""
+    if spec in NAMES or Path(spec).is_file():
+        return
+    raise ValueError(f"unknown envelope {spec!r}: expected one of {', '.join(NAMES)} or a "
+                     "TUM ggv.csv file")
+
+
 def load_envelope(spec, v_max: float | None = None) -> GGV:
     """``cautious``, ``nominal``, ``extended``, a TUM ``ggv.csv`` file or a GGV, always with a
     top speed: its own capped at ``v_max`` (default :data:`TOP_SPEED`, the paper car's; TUM
@@ -37,17 +47,10 @@ def load_envelope(spec, v_max: float | None = None) -> GGV:
 
     if isinstance(spec, GGV):
         g = spec
-    elif spec == "cautious":
-        g = GGV.cautious()
-    elif spec == "nominal":
-        g = nominal()
-    elif spec == "extended":
-        g = extended()
-    elif Path(spec).is_file():
-        g = GGV.from_tum(Path(spec))
     else:
-        raise ValueError(f"unknown envelope {spec!r}: expected one of {', '.join(NAMES)} or a "
-                         "TUM ggv.csv file")
+        check_envelope_spec(spec)
+        named = {"cautious": GGV.cautious, "nominal": nominal, "extended": extended}
+        g = named[spec]() if spec in named else GGV.from_tum(Path(spec))
     top = TOP_SPEED if v_max is None else float(v_max)
     if not (np.isfinite(top) and top > 0):
         raise ValueError(f"envelope top speed must be a finite speed > 0 m/s, got {top}")

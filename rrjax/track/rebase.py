@@ -56,8 +56,9 @@ def tube_widths(track, x, y, psi, *, window_m: float | None = None, step: float 
         gap = np.abs((s_c[j] - home + 0.5 * L) % L - 0.5 * L)
         return (d <= w) & (gap <= window)
 
-    if not np.all(inside(x, y, s_home)):
-        i = int(np.flatnonzero(~inside(x, y, s_home))[0])
+    on_track = inside(x, y, s_home)
+    if not np.all(on_track):
+        i = int(np.flatnonzero(~on_track)[0])
         raise ValueError(f"rebase: point {i} ({x[i]:.3f}, {y[i]:.3f}) of the new line lies "
                          "outside the track")
     t = np.arange(1, int(np.ceil((2.0 * w_max + 0.5) / step)) + 1) * step

@@ -326,17 +326,25 @@ def _d2(c, u):
     return 6.0 * c[..., 0] * u + 2.0 * c[..., 1]
 
 
-def _nearest_knot(spline: PeriodicSpline, points: np.ndarray, sub: int = 4, tree=None):
+_SUB = 4  # samples of the line per knot in the offline nearest-knot searches
+
+
+def _knot_of(sample, n_knots: int):
+    """The knot nearest to dense sample ``sample`` (``_SUB`` samples per knot)."""
+    return np.rint(sample / _SUB).astype(np.int64) % n_knots
+
+
+def _nearest_knot(spline: PeriodicSpline, points: np.ndarray, tree=None):
     """Nearest knot and distance of each point (numpy, offline): a k-d tree over the line
-    sampled ``sub`` times per knot, O((M + N) log N) for M points and N knots."""
+    sampled ``_SUB`` times per knot, O((M + N) log N) for M points and N knots."""
     if tree is None:
-        tree = _dense_tree(spline, sub)
+        tree = _dense_tree(spline)
     dist, j = tree.query(np.asarray(points, dtype=float), k=1)
-    return np.rint(j / sub).astype(np.int64) % spline.n_knots, dist
+    return _knot_of(j, spline.n_knots), dist
 
 
-def _dense_tree(spline: PeriodicSpline, sub: int = 4):
-    s_dense = np.arange(spline.n_knots * sub) * (spline.ds / sub)
+def _dense_tree(spline: PeriodicSpline):
+    s_dense = np.arange(spline.n_knots * _SUB) * (spline.ds / _SUB)
     xd, yd = spline.evaluate(s_dense)
     return cKDTree(np.c_[xd, yd])
 
@@ -373,7 +381,7 @@ def _build_grid(spline: PeriodicSpline, x, y, max_half_width: float):
     near = np.flatnonzero(cells_away.reshape(-1) * cell <= reach + 1.5 * cell)
     centres = lo + cell * (np.c_[near // shape[1], near % shape[1]] + 0.5)
     dist[near], j[near] = tree.query(centres, k=1)
-    knot = (np.rint(j / 4).astype(np.int64) % n).reshape(tuple(shape))
+    knot = _knot_of(j, n).reshape(tuple(shape))
     dist = dist.reshape(tuple(shape))
     # the window: index gap between a relevant cell's knot and its corners' nearest knots
     relevant = dist <= max_half_width
