@@ -34,24 +34,32 @@ import jax.numpy as jnp  # noqa: E402
 from _timing import timeit  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)       # the raceline is solved in float64 ...
-from rrjax.dynamics import preset  # noqa: E402
 from rrjax.dynamics.randomize import sample_plants  # noqa: E402
-from rrjax.stack import StackConfig, make_params, rollout, ticks_for  # noqa: E402
-from rrjax.stack.envelopes import load_envelope  # noqa: E402
-from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start  # noqa: E402
-from rrjax.stack.reference import cached_reference, load_reference, save_reference  # noqa: E402
+from rrjax.msnn import MSNN  # noqa: E402
+from rrjax.scenario import Stack, build, reference, resolve_envelope  # noqa: E402
+from rrjax.stack import cast_floats, rollout  # noqa: E402
+from rrjax.stack.reference import load_reference, save_reference  # noqa: E402
 
-env = load_envelope("nominal")
+env = resolve_envelope("nominal")
 STORED = ROOT / "benchmarks" / "data" / "ref_B_nominal.npz"
 try:
-    ref64 = cached_reference("B", env, "nominal")
+    ref64 = reference("B", env)
     STORED.parent.mkdir(exist_ok=True)
     save_reference(ref64, STORED)
 except ImportError:              # no CasADi (the GPU machine): the reference stored here
     ref64 = load_reference(STORED)
-ref = ref64.astype(jnp.float32)     # ... the closed loop runs in float32
-s0 = straight_start(ref64)
-vp, vc = preset("paper")
+STACK = Stack(ARGS.controller, ARGS.steering, ARGS.velocity)
+MS = MSNN.init() if ARGS.steering == "msnn" else None     # weights do not change the cost
+
+
+def scenario(**config):
+    """The benchmark's stack on the stored Track B reference (float32 loop)."""
+    return build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=ARGS.nodes,
+                 **config)
+
+
+sc3 = scenario()
+ref, s0, vp = sc3.ref, sc3.s0, sc3.vehicle
 dev = jax.devices()[0]
 print(f"jax {jax.__version__} on {dev.platform} ({dev.device_kind}); Track B, nominal "
       f"raceline, {ARGS.controller.upper()} + {ARGS.steering} + {ARGS.velocity}, "
@@ -59,12 +67,11 @@ print(f"jax {jax.__version__} on {dev.platform} ({dev.device_kind}); Track B, no
 
 rows = []
 for k in [int(x) for x in ARGS.replan.split(",")]:
-    cfg = StackConfig(controller=ARGS.controller, steering=ARGS.steering, velocity=ARGS.velocity,
-                      fbga_newton_steps=newton_steps_for(env),
-                      vehicle=vc, replan_every=k, horizon_nodes=ARGS.nodes, n_laps=3)
+    sc = scenario(replan_every=k)
+    cfg = sc.config
     for b in [int(x) for x in ARGS.batches.split(",")]:
         cars = sample_plants(vp, jax.random.PRNGKey(0), b)
-        base = cast_floats(make_params(vp, env, config=cfg), jnp.float32)
+        base = sc.params
         P = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (b,) + jnp.shape(a)), base)
         P = P.replace(vehicle=cast_floats(cars, jnp.float32))
         keys = jax.random.split(jax.random.PRNGKey(1), b)
@@ -82,10 +89,9 @@ for k, b, r, t, c in rows:
     print(f"| {k} | {b} | {r:.3g} | {t:.4f} | {c:.1f} |")
 
 # one car, 3 laps, after compile
-cfg = StackConfig(controller=ARGS.controller, steering=ARGS.steering, velocity=ARGS.velocity,
-                  fbga_newton_steps=newton_steps_for(env), vehicle=vc, horizon_nodes=ARGS.nodes, n_laps=3)
-n = ticks_for(ref64, cfg, margin=1.0)
-p1 = cast_floats(make_params(vp, env, config=cfg), jnp.float32)
+cfg = sc3.config
+n = sc3.n_ticks(margin=1.0)
+p1 = sc3.params
 f1 = jax.jit(lambda p, kk: rollout(ref, p, cfg, kk, n, s0)[0].progress)
 t = timeit(lambda: jax.block_until_ready(f1(p1, jax.random.PRNGKey(0))), ARGS.reps)
 print(f"\nsingle car, 3 laps ({n} ticks, {n / 150:.1f} s simulated): {t:.3f} s after compile "

@@ -28,9 +28,9 @@ import jax  # noqa: E402
 from rrjax.msnn import MSNNConfig, make_windows  # noqa: E402
 from rrjax.train.msnn_fit import FitConfig, fit  # noqa: E402
 from rrjax.train.msnn_grid import PAPER_GRID  # noqa: E402
-from tests.msnn.test_msnn import _drive  # noqa: E402   (synthetic log with a known law)
+from rrjax.msnn.synthetic import synthetic_log  # noqa: E402   (a known steering law)
 
-log = _drive(np.random.default_rng(1), T=24.0, noise=0.004)
+log = synthetic_log(np.random.default_rng(1), T=24.0, noise=0.004)
 trn, val = log.slice_time(0, 18), log.slice_time(18, 24)
 w = 9
 cfg = MSNNConfig("extended", 1, w)
@@ -51,7 +51,7 @@ try:
     import torch
 
     torch.set_num_threads(1)
-    from tests.msnn import nnodely_ref
+    from rrjax.msnn import nnodely as nnodely_ref
 
     m = nnodely_ref.build("extended", 1, w, 0.33, np.zeros(6), np.full((1, w + 1), 0.1), [2.5])
     sig = lambda lg: {"rho": lg.resample(0.05).r / np.maximum(lg.resample(0.05).v, 0.5),

@@ -79,14 +79,15 @@ def repo_points(path):
 
 
 def closed_loop(track, ggv_name, laps=2):
-    from rrjax.experiments.simulate import run, stack_setup
+    from rrjax.experiments.simulate import run_scenario
+    from rrjax.scenario import Stack, build
 
     rows = {}
     for ctrl in ("pp", "cl"):
         for vel in ("raceline", "fbga"):
             t0 = time.perf_counter()
-            ref, p, cfg = stack_setup(track, ctrl, "kinematic", vel, ggv_name, laps)
-            res = run(ref, p, cfg)
+            res = run_scenario(build(track, Stack(ctrl, "kinematic", vel), ggv_name, laps=laps,
+                                     log_every=1))
             last = res.laps[-1]
             rows[f"{ctrl}-{vel}"] = {
                 "crashed": res.crashed, "crash_time_s": res.crash_time_s,

@@ -71,6 +71,15 @@ def _parse_start(text):
     return x, y
 
 
+def _track_options(args) -> dict:
+    """The map options of ``args`` as :func:`rrjax.scenario.resolve_track` keywords (set
+    ones only)."""
+    opts = {"direction": getattr(args, "direction", None),
+            "start": _parse_start(getattr(args, "start", None)),
+            "smoothing_rms": getattr(args, "smoothing", None)}
+    return {k: v for k, v in opts.items() if v is not None}
+
+
 def _check_track_args(args) -> None:
     """Validate --track (and the map options) before any work."""
     from rrjax.scenario import check_track_spec
@@ -85,20 +94,16 @@ def _check_track_args(args) -> None:
 def _load_track(args):
     """The track of ``args.track``: a built-in name, a TUM centreline CSV, a ForzaETH
     global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64)."""
-    from rrjax.scenario import offline_precision, resolve_track
+    from rrjax.scenario import resolve_track
 
-    offline_precision()
     _check_track_args(args)
-    return resolve_track(args.track, direction=getattr(args, "direction", None),
-                         start=_parse_start(getattr(args, "start", None)),
-                         smoothing_rms=getattr(args, "smoothing", None))
+    return resolve_track(args.track, **_track_options(args))
 
 
 def _load_ggv(args):
     """The envelope of ``args.ggv`` with a top speed (``--v-max``, else the preset car's)."""
-    from rrjax.scenario import offline_precision, resolve_envelope
+    from rrjax.scenario import resolve_envelope
 
-    offline_precision()
     return resolve_envelope(args.ggv, v_max=getattr(args, "v_max", None),
                             preset=getattr(args, "preset", "paper"))
 
@@ -138,8 +143,6 @@ def _track_summary(track) -> dict:
 
 
 def _cmd_track_info(args) -> int:
-    import json
-
     print(_show(_track_summary(_load_track(args))))
     return 0
 
@@ -170,8 +173,6 @@ def _cmd_track_show(args) -> int:
 
 
 def _cmd_plant_report(args) -> int:
-    import json
-
     from rrjax.dynamics import preset
     from rrjax.dynamics.report import plant_report
 
@@ -186,7 +187,6 @@ def _cmd_plant_report(args) -> int:
 
 
 def _cmd_raceline(args) -> int:
-    import json
     import warnings
 
     from rrjax.dynamics import preset
@@ -241,15 +241,12 @@ def _recipe(args):
 
 
 def _cmd_msnn_train(args) -> int:
-    import json
-
     from rrjax.msnn import MSNNConfig
     from rrjax.train.msnn_grid import train_one
 
     cfg = MSNNConfig(args.model, args.n, args.w, args.ts, args.wheelbase)
     trn, val = _load_logs(args.train), _load_logs(args.val)
-    m = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet)
-    m.pop("_params")
+    m, _ = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet)
     print(_show({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
                               "epochs_run")}))
     print(f"wrote {args.out}/metrics.json, params.json, params.npz, fir_taps.png, steering.png")
@@ -286,34 +283,25 @@ def _add_fit_options(p):
 
 
 def _cmd_simulate(args) -> int:
-    import json
-
-    from rrjax.experiments.simulate import run, stack_setup, write_run
-    from rrjax.scenario import track_label
+    from rrjax.experiments.simulate import run_scenario, write_run
+    from rrjax.scenario import Stack, build, resolve_msnn, track_label
 
     _check_common(args)
     if args.laps < 1:
         raise ValueError(f"--laps must be >= 1, got {args.laps}")
     track = _load_track(args)
+    stack = Stack(args.controller, args.steering, args.velocity)
     msnn = None
     if args.steering == "msnn":
-        from rrjax.train.msnn_fit import load_params
-
-        if args.msnn is None:
-            from rrjax.train.msnn_data import default_msnn
-
-            print("no --msnn given: training the default MS-NN on closed-loop logs of PP on "
-                  "Track B (nominal raceline) ...", flush=True)
-            msnn = default_msnn(Path(args.out) / "msnn", progress=not args.quiet)
-        else:
-            msnn = load_params(args.msnn)
+        msnn = resolve_msnn(args.msnn, train_to=Path(args.out) / "msnn",
+                            progress=not args.quiet)
     print(f"raceline ({args.ggv}) on {track_label(args.track)} ...", flush=True)
-    ref, p, cfg = stack_setup(track, args.controller, args.steering, args.velocity,
-                              args.ggv, args.laps, args.preset, msnn, plant=args.plant,
-                              v_max=args.v_max)
+    sc = build(track, stack, args.ggv, args.preset, msnn, plant=args.plant, laps=args.laps,
+               v_max=args.v_max, log_every=1)
+    cfg = sc.config
     print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
           f"{args.steering}, velocity {args.velocity}) ...", flush=True)
-    res = run(ref, p, cfg, seed=args.seed)
+    res = run_scenario(sc, seed=args.seed)
     label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
     doc = write_run(args.out, res, {"track": track_label(args.track), "controller": args.controller,
                                     "steering": args.steering, "velocity": args.velocity,
@@ -328,9 +316,6 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    import jax
-
-    jax.config.update("jax_enable_x64", True)       # offline racelines in float64
     from rrjax.train.sweep import load_spec, run_sweep
 
     spec = load_spec(args.config)
@@ -350,8 +335,6 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_tune(args) -> int:
-    import json
-
     from rrjax.train.tune import TuneSettings, tune
 
     from rrjax.scenario import is_builtin
@@ -359,7 +342,8 @@ def _cmd_tune(args) -> int:
     _check_common(args)
     names = tuple(p.strip() for p in args.params.split(",") if p.strip())
     kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
-          "params": names}
+          "params": names, "ggv": args.ggv, "preset": args.preset, "v_max": args.v_max,
+          "track_options": tuple(sorted(_track_options(args).items()))}
     if args.steps is not None:
         kw["steps"] = args.steps
     st = TuneSettings.make(args.quick, **kw)
@@ -379,7 +363,8 @@ def _cmd_export(args) -> int:
         args.track = args.track.upper()
 
     m = export(args.out, args.track, args.stack, args.from_dir, args.ggv,
-               progress=not args.quiet)
+               progress=not args.quiet, preset=args.preset, v_max=args.v_max,
+               track_options=_track_options(args))
     print(f"wrote {args.out}/manifest.json, arrays.npz ({len(m['arrays'])} arrays, stack "
           f"{m['stack']['controller']} + {m['stack']['steering']} + {m['stack']['velocity']})")
     return 0
@@ -519,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
                         "through the closed loop over randomised plants")
-    tn.add_argument("--track", default="B", help=TRACK_HELP)
+    _add_scenario_args(tn, track_default="B", ggv_default="nominal")
     tn.add_argument("--params", default="ggv,lookahead",
                     help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
@@ -529,13 +514,12 @@ def build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(func=_cmd_tune)
 
     ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
-    ex.add_argument("--track", default="B", help=TRACK_HELP)
+    _add_scenario_args(ex, track_default="B", ggv_default="nominal")
     ex.add_argument("--stack", default="pp-msnn-raceline",
-                    help="{pp,cl}-{kinematic,msnn}-{raceline,fbga} (default pp-msnn-raceline)")
+                    help="{pp,cl}-{kinematic,msnn}-{raceline,fbga}")
     ex.add_argument("--from", dest="from_dir", default=None,
-                    help="a rrjax reproduce, rrjax tune or rrjax msnn train output")
-    ex.add_argument("--ggv", default="nominal",
-                    help=ENVELOPE_HELP + ", without --from")
+                    help="a rrjax reproduce, rrjax tune or rrjax msnn train output (its "
+                         "envelope replaces --ggv)")
     ex.add_argument("--quiet", action="store_true", help="no progress output")
     ex.add_argument("--out", required=True, help="bundle directory")
     ex.set_defaults(func=_cmd_export)
@@ -566,6 +550,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         _check_out(args)
+        from rrjax.scenario import offline_precision
+
+        offline_precision()         # offline work (tracks, racelines) in float64
         return args.func(args)
     except (ValueError, FileNotFoundError, RuntimeError) as e:
         print(f"rrjax: error: {e}", file=sys.stderr)

@@ -54,9 +54,18 @@ def test_raceline_command_writes_csv_json_and_plot(tmp_path, capsys):
 
 def test_unknown_envelope_and_track_are_reported_before_any_work(tmp_path, capsys):
     # every command checks --ggv and --track first, with the same words
-    for cmd in (["raceline", "--track", "A"], ["simulate"], ["export"]):
+    for cmd in (["raceline", "--track", "A"], ["simulate"], ["export"], ["tune"]):
         assert cli.main(cmd + ["--ggv", "nope", "--out", str(tmp_path / "x")]) == 2, cmd
         assert "unknown envelope 'nope'" in capsys.readouterr().err
+        assert cli.main(cmd + ["--preset", "kart", "--out", str(tmp_path / "x")]) == 2, cmd
+        assert "kart" in capsys.readouterr().err
+    # the same scenario words parse to the same fields in every command that runs a stack
+    parser = cli.build_parser()
+    for cmd in (["raceline", "--track", "B"], ["simulate"], ["export"], ["tune"]):
+        a = parser.parse_args(cmd + ["--ggv", "extended", "--preset", "forzaeth", "--v-max", "3",
+                                     "--direction", "cw", "--start", "1,2", "--out", "o"])
+        assert (a.ggv, a.preset, a.v_max, a.direction, a.start) == \
+            ("extended", "forzaeth", 3.0, "cw", "1,2"), cmd
     for cmd in (["raceline"], ["simulate"], ["export"], ["tune"]):
         assert cli.main(cmd + ["--track", "Q", "--out", str(tmp_path / "x")]) == 2, cmd
         assert "unknown track 'Q'" in capsys.readouterr().err
@@ -73,9 +82,9 @@ def test_unknown_envelope_and_track_are_reported_before_any_work(tmp_path, capsy
 
 def test_msnn_train_writes_metrics_and_grid_ranks(tmp_path, capsys):
     from rrjax.msnn import write_log_csv
-    from tests.msnn.test_msnn import _drive
+    from rrjax.msnn.synthetic import synthetic_log
 
-    log = _drive(np.random.default_rng(3), T=16.0, noise=0.004)
+    log = synthetic_log(np.random.default_rng(3), T=16.0, noise=0.004)
     write_log_csv(log.slice_time(0, 12), tmp_path / "t.csv")
     write_log_csv(log.slice_time(12, 16), tmp_path / "v.csv")
     out = tmp_path / "fit"
@@ -119,7 +128,7 @@ def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
     assert cli.main(["export", "--track", "A", "--stack", "pp-kinematic-raceline", "--ggv",
                      "cautious", "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / "manifest.json").read_text())
-    assert m["stack"]["controller"] == "pp" and m["schema_version"] == 1
+    assert m["stack"]["controller"] == "pp" and m["schema_version"] == 2
     ctrl = rrdeploy.load(out)
     x, y, psi, k = ctrl.line.evaluate(2.0)
     cmd = ctrl.step((float(x), float(y), float(psi), 2.5, 0.0, 0.0, 0.0))

@@ -90,7 +90,7 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     from rrjax.dynamics import preset
     from rrjax.fbga_jax import GGV
     from rrjax.stack import StackConfig, make_params, rollout
-    from rrjax.stack.loop import cast_floats, init_state
+    from rrjax.stack import cast_floats, init_state
     from rrjax.stack.reference import reference_from_profile
 
     jax.config.update("jax_enable_x64", True)
@@ -116,3 +116,82 @@ def test_cl_corrects_an_offset_on_a_fast_straight_and_the_start_is_capped():
     st = init_state(fast, p, cfg, jax.random.PRNGKey(0))
     assert float(st.plant.q[3]) <= float(vp.v_max) + 1e-6
 
+
+
+def test_build_one_setup_switch_stacks_and_clear_errors(tmp_path):
+    """build: one switch config for several stacks whose params select each branch, the
+    paper look-ahead per controller, the nominal wheelbase under a randomised plant, and
+    errors that say what is missing before any solve."""
+    from rrjax.dynamics.randomize import sample_plants
+    from rrjax.scenario import Stack, build
+
+    jax.config.update("jax_enable_x64", True)
+    stacks = ["pp-kinematic-raceline", "cl-kinematic-fbga"]
+    sc = build("A", stacks, "cautious", laps=1)
+    assert (sc.config.controller, sc.config.steering, sc.config.velocity) == \
+        ("switch", "kinematic", "switch")
+    assert sc.ref.line.s.dtype == jnp.float32 and sc.ref64.line.s.dtype == jnp.float64
+    p_pp, p_cl = sc.params_for("pp-kinematic-raceline"), sc.params_for(Stack("cl", "kinematic",
+                                                                             "fbga"))
+    assert (int(p_pp.controller_id), int(p_pp.velocity_id)) == (0, 0)
+    assert (int(p_cl.controller_id), int(p_cl.velocity_id)) == (1, 1)
+    assert float(p_pp.lookahead.l_min) == pytest.approx(0.8)     # the paper's PP schedule
+    assert float(p_cl.lookahead.l_min) == pytest.approx(1.0)     # and CL's
+    wide = sc.params_for(lookahead_scale=1.5)
+    assert float(wide.lookahead.l_max) == pytest.approx(1.5 * float(p_pp.lookahead.l_max))
+    car = jax.tree_util.tree_map(lambda a: a[1], sample_plants(sc.vehicle, jax.random.PRNGKey(3),
+                                                               2))
+    p_car = sc.params_for(vehicle=car)
+    assert float(p_car.wheelbase) == pytest.approx(float(sc.vehicle.wheelbase))
+    assert float(p_car.vehicle.mu) == pytest.approx(float(car.mu))
+    # the same words give the same reference (solved once): a second build reuses it
+    assert build("A", "pp-kinematic-raceline", "cautious").ref64 is sc.ref64
+    with pytest.raises(ValueError, match="unknown stack 'mpc-kinematic-fbga'"):
+        build("A", "mpc-kinematic-fbga")
+    with pytest.raises(ValueError, match="MS-NN steering needs an MS-NN"):
+        build("A", "pp-msnn-raceline")
+    with pytest.raises(FileNotFoundError, match="no MS-NN parameter file"):
+        build("A", "pp-msnn-raceline", msnn=tmp_path / "nothing")
+
+
+def test_msnn_is_one_object_saved_and_loaded_by_msnn_io(tmp_path):
+    from rrjax.msnn import MSNN, MSNNConfig, predict
+    from rrjax.msnn.io import load, save
+
+    m = MSNN.init(MSNNConfig("extended", 2, 4))
+    m = m.with_weights(hd=np.arange(6) * 1e-3, taps=np.full((2, 5), 0.3))
+    save(m, tmp_path / "m")
+    back = load(tmp_path / "m")
+    assert back.config == m.config
+    np.testing.assert_allclose(back.params.taps, m.params.taps)
+    x = jnp.linspace(0.1, 0.5, 5)
+    assert float(back(x, 2.0 + x, x, 0 * x)) == pytest.approx(
+        float(predict(m.params, m.config, x, 2.0 + x, x, 0 * x)), rel=1e-6)
+    with pytest.raises(ValueError, match="taps has shape"):
+        m.with_weights(taps=np.ones((1, 5)))
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "params.json").write_text('{"kind": "extended"}')
+    with pytest.raises(ValueError, match="bad/params.json: not an MS-NN parameter file"):
+        load(tmp_path / "bad")
+
+
+def test_tunables_are_named_and_ravel_round_trips():
+    from jax.flatten_util import ravel_pytree
+
+    from rrjax.scenario import build
+    from rrjax.train.tune import Tunables
+
+    jax.config.update("jax_enable_x64", True)
+    p = build("A", "pp-kinematic-fbga", "cautious").params
+    t = Tunables.of(p, ("ggv", "lookahead"))
+    vec, unravel = ravel_pytree(t)
+    assert vec.shape == (4,) and t.names() == ["ggv.ax_scale", "ggv.ay_scale",
+                                               "lookahead.l_max", "lookahead.l_min"]
+    # a step in log space by name moves exactly that quantity
+    moved = t.replace(lookahead={**t.lookahead, "l_max": t.lookahead["l_max"] + np.log(2.0)})
+    q = unravel(ravel_pytree(moved)[0]).apply(p)
+    assert float(q.lookahead.l_max) == pytest.approx(2 * float(p.lookahead.l_max), rel=1e-6)
+    assert float(q.lookahead.l_min) == pytest.approx(float(p.lookahead.l_min), rel=1e-6)
+    assert float(q.ggv.ax_scale) == pytest.approx(float(p.ggv.ax_scale), rel=1e-6)
+    # the optimiser's unit steps: 1 for the logs
+    assert np.all(np.asarray(ravel_pytree(t.step_scale())[0]) == 1.0)

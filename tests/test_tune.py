@@ -39,10 +39,10 @@ def test_tune_writes_results_and_resumes(tmp_path):
     export(tmp_path / "bundle", "B", "pp-kinematic-fbga", out, progress=False)
     a, m = _bundle(tmp_path / "bundle")
     f = doc3["final"]
-    np.testing.assert_allclose(a["lookahead"][:2], [f["lookahead"]["l_min"],
-                                                    f["lookahead"]["l_max"]], rtol=1e-6)
-    np.testing.assert_allclose(a["ggv_scalars"][3:5], [f["ggv"]["ax_scale"],
-                                                       f["ggv"]["ay_scale"]], rtol=1e-6)
+    np.testing.assert_allclose([a["lookahead_l_min"], a["lookahead_l_max"]],
+                               [f["lookahead"]["l_min"], f["lookahead"]["l_max"]], rtol=1e-6)
+    np.testing.assert_allclose([a["ggv_ax_scale"], a["ggv_ay_scale"]],
+                               [f["ggv"]["ax_scale"], f["ggv"]["ay_scale"]], rtol=1e-6)
     assert m["tuned_stack"] == "pp-kinematic-fbga" and m["source"] == str(out)
     # a damaged tune.json is refused with the field named
     bad = json.loads((out / "tune.json").read_text())

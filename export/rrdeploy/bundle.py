@@ -1,4 +1,5 @@
-"""Deploy bundles: ``manifest.json`` + ``arrays.npz``, verified before use."""
+"""Deploy bundles: ``manifest.json`` + ``arrays.npz``, verified before use against the schema
+(:mod:`rrdeploy.schema`)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
-SCHEMA_VERSION = 1
-REQUIRED = ("line_coef_x", "line_coef_y", "line_kappa", "line_w_left", "line_w_right",
-            "line_length", "profile_v", "profile_ax", "lookahead", "vehicle")
+from rrdeploy import schema
+
+SCHEMA_VERSION = schema.SCHEMA_VERSION
+READS = (1, SCHEMA_VERSION)
 
 
 class BundleError(ValueError):
@@ -37,9 +39,12 @@ def load_bundle(path) -> tuple[dict, dict]:
         manifest = json.loads(mf.read_text())
     except json.JSONDecodeError as e:
         raise BundleError(f"{mf}: not valid JSON ({e})") from None
-    if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise BundleError(f"{mf}: schema_version {manifest.get('schema_version')!r}, this "
-                          f"rrdeploy reads {SCHEMA_VERSION}")
+    version = manifest.get("schema_version") if isinstance(manifest, dict) else None
+    if version not in READS:
+        raise BundleError(f"{mf}: schema_version {version!r}, this rrdeploy reads "
+                          f"{' and '.join(map(str, READS))}")
+    if not isinstance(manifest.get("stack"), dict):
+        raise BundleError(f"{mf}: no 'stack' description (controller, steering, velocity)")
     try:
         with np.load(az, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -60,7 +65,9 @@ def load_bundle(path) -> tuple[dict, dict]:
         if array_sha256(a) != spec["sha256"]:
             raise BundleError(f"{az}: array {k!r} does not match its sha256 in the manifest "
                               "(tampered or corrupted)")
-    for k in REQUIRED:
-        if k not in arrays:
-            raise BundleError(f"{az}: required array {k!r} missing")
+    try:
+        arrays = schema.upgrade(arrays, version)
+        schema.check(arrays, manifest["stack"], str(az))
+    except ValueError as e:
+        raise BundleError(str(e)) from None
     return manifest, arrays

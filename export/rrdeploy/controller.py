@@ -198,11 +198,12 @@ class Controller:
                                   f"(supported: {allowed})")
         self.stack = st
         self.line = Line(arrays)
-        la = arrays["lookahead"].astype(float)
-        self.l_min, self.l_max, self.v_low, self.v_high = la
-        veh = arrays["vehicle"].astype(float)
-        (self.wheelbase, self.delta_max, self.v_top, self.steer_preview,
-         self.speed_preview, self.speed_scale) = veh
+        f = lambda name: float(arrays[name])
+        self.l_min, self.l_max = f("lookahead_l_min"), f("lookahead_l_max")
+        self.v_low, self.v_high = f("lookahead_v_low"), f("lookahead_v_high")
+        self.wheelbase, self.delta_max, self.v_top = f("wheelbase"), f("delta_max"), f("v_top")
+        self.steer_preview, self.speed_preview = f("steer_preview"), f("speed_preview")
+        self.speed_scale = f("speed_scale")
         self.h_m, self.h_n = float(st["horizon_m"]), int(st["horizon_nodes"])
         share = st.get("cl_preview_share")          # absent in older bundles: no extension
         if share is not None and not (isinstance(share, (int, float)) and 0 < share <= 1):
@@ -215,7 +216,9 @@ class Controller:
             try:
                 self.env = Envelope(arrays["ggv_v_grid"], arrays["ggv_ax_max"],
                                     arrays["ggv_ax_min"], arrays["ggv_ay_max"],
-                                    arrays["ggv_scalars"])
+                                    [arrays[f"ggv_{k}"] for k in ("p_acc", "p_brk", "grip",
+                                                                  "ax_scale", "ay_scale",
+                                                                  "v_max")])
             except (KeyError, ValueError) as e:
                 raise BundleError(f"bundle envelope: {e}") from None
         if st["steering"] == "msnn":

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from rrjax.control.fresnel import fresnel_cs
+from rrjax.numerics import implicit_newton, newton
 
 G1_NEWTON_STEPS = 6
 G2_NEWTON_STEPS = 5  # the C++ needs <= 4 from the same guess (2000-case check)
@@ -74,25 +75,6 @@ class G1Curve(NamedTuple):
         return self.theta0 + s * (self.kappa0 + 0.5 * self.dkappa * s)
 
 
-def _newton_scalar(f, x0, steps):
-    def body(x, _):
-        fx, dfx = jax.jvp(f, (x,), (jnp.ones_like(x),))
-        ok = jnp.abs(dfx) > 0
-        return x - jnp.where(ok, fx / jnp.where(ok, dfx, 1.0), 0.0), None
-
-    x, _ = jax.lax.scan(body, x0, None, length=steps)
-    return x
-
-
-def _implicit_scalar(f, x_star):
-    x_star = jax.lax.stop_gradient(x_star)
-    fx, dfx = jax.jvp(f, (x_star,), (jnp.ones_like(x_star),))
-    dfx = jax.lax.stop_gradient(dfx)
-    ok = jnp.abs(dfx) > 0
-    step = jnp.where(ok, fx / jnp.where(ok, dfx, 1.0), 0.0)
-    return x_star - (step - jax.lax.stop_gradient(step))
-
-
 def g1(x0, y0, th0, x1, y1, th1) -> G1Curve:
     """The G1 clothoid from ``(x0, y0, th0)`` to ``(x1, y1, th1)`` (scalars; vmap for batches)."""
     dx, dy = x1 - x0, y1 - y0
@@ -106,8 +88,8 @@ def g1(x0, y0, th0, x1, y1, th1) -> G1Curve:
     f = lambda a: fresnel_cs(2 * a, delta - a, phi0)[1]
     f_coarse = lambda a: fresnel_cs(2 * a, delta - a, phi0, n=COARSE_NODES)[1]
     a0 = jax.lax.stop_gradient(_guess_a(phi0, phi1))
-    a_star = _newton_scalar(f, _newton_scalar(f_coarse, a0, G1_NEWTON_STEPS - 1), 1)
-    a = _implicit_scalar(f, a_star)
+    a_star = newton(f, newton(f_coarse, a0, G1_NEWTON_STEPS - 1), 1)
+    a = implicit_newton(f, a_star)
     x_int = fresnel_cs(2 * a, delta - a, phi0)[0]
     x_ok = x_int > 0
     length = r / jnp.where(x_ok, x_int, 1.0)

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from rrjax.control.clothoid import g2
+from rrjax.numerics import safe_div
 
 
 @struct.dataclass
@@ -105,8 +106,7 @@ def pure_pursuit(x, y, psi, target: TrackingTarget):
     lam = jnp.arctan2(dy, dx) - psi
     lam = jnp.arctan2(jnp.sin(lam), jnp.cos(lam))
     rho = jnp.where(ok, 2.0 * jnp.sin(lam) / d, 0.0)
-    sinc = jnp.where(jnp.abs(lam) > 1e-6, jnp.sin(lam) / jnp.where(jnp.abs(lam) > 1e-6, lam, 1.0),
-                     1.0 - lam * lam / 6.0)
+    sinc = safe_div(jnp.sin(lam), lam, jnp.abs(lam) > 1e-6, 1.0 - lam * lam / 6.0)
     arc = jnp.where(ok, d / jnp.where(jnp.abs(sinc) > 1e-9, sinc, 1e-9), 0.0)
     return rho, arc
 

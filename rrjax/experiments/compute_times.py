@@ -13,7 +13,7 @@ import numpy as np
 from rrjax.control.tracking import cl_horizon, lookahead_point, pp_horizon
 from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
-from rrjax.stack.loop import init_state, tick
+from rrjax.stack import init_state, tick
 
 
 def _samples(fn, args, n):

@@ -1,4 +1,4 @@
-"""One closed-loop run on a built-in track, as ``rrjax simulate`` does it, and its outputs."""
+"""One closed-loop run of a built scenario, as ``rrjax simulate`` does it, and its outputs."""
 
 from __future__ import annotations
 
@@ -7,21 +7,14 @@ import json
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from rrjax.control import LookaheadSchedule
-from rrjax.dynamics import preset as vehicle_preset
-from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
-from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
-
-LAP_KEYS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
-            "max_ay", "mean_v_err", "rms_v_err", "max_v_err", "crashed")
+from rrjax.stack import LAP_METRICS, StackConfig, lap_metrics, rollout, straight_start, ticks_for
 
 
 @dataclasses.dataclass
 class SimResult:
-    laps: list            # one dict per lap (LAP_KEYS; lap_time_s None when not completed)
+    laps: list            # one dict per lap (LAP_METRICS + crashed; lap_time_s None if not done)
     log: dict             # numpy arrays of the TickLog (every tick)
     ref: object           # the Reference followed
     config: StackConfig
@@ -35,40 +28,18 @@ def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
     rows = []
     for i in range(n_laps):
         row = {"lap": i + 1}
-        for k in LAP_KEYS:
-            val = m[k][i]
-            if k == "crashed":
-                row[k] = bool(val)
-            elif k == "lap_time_s":
-                row[k] = None if not bool(m["completed"][i]) else float(val)
-            else:
-                row[k] = float(val)
+        for k in LAP_METRICS:
+            row[k] = float(m[k][i])
+        if not bool(m["completed"][i]):
+            row["lap_time_s"] = None
+        row["crashed"] = bool(m["crashed"][i])
         rows.append(row)
     return rows
 
 
-def stack_setup(track, controller: str, steering: str, velocity: str, ggv,
-                laps: int, preset: str = "paper", msnn=None, dtype=jnp.float32, log_every=1,
-                plant: str | None = None, v_max: float | None = None, **cfg_kw):
-    """``(ref, params, config)`` of a run. ``track``: a Track or any track spec (``A``, ``B``,
-    a CSV, JSON or map.yaml); ``ggv``: an envelope name, file or GGV, capped at the car's top
-    speed (``v_max``, default the preset's); the reference is solved once per value
-    (:func:`rrjax.scenario.reference`, the path curvature limited by the car's steering);
-    ``plant`` overrides the preset's vehicle model (e.g. ``"mjx"``)."""
-    from rrjax.scenario import reference, resolve_envelope
-
-    env = resolve_envelope(ggv, v_max=v_max, preset=preset)
-    vp, vc = vehicle_preset(preset)
-    ref = reference(track, env, vehicle=vp).astype(dtype)
-    if plant is not None:
-        vc = dataclasses.replace(vc, model=plant)
-    msnn_cfg = msnn[1] if msnn is not None else StackConfig().msnn
-    cfg_kw.setdefault("fbga_newton_steps", newton_steps_for(env))
-    cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
-                      n_laps=laps, log_every=log_every, msnn=msnn_cfg, **cfg_kw)
-    la = LookaheadSchedule.cl_paper() if controller == "cl" else LookaheadSchedule.pp_paper()
-    p = make_params(vp, env, la, msnn[0] if msnn is not None else None, cfg)
-    return ref, cast_floats(p, dtype), cfg
+def run_scenario(sc, seed: int = 0, n_ticks: int | None = None, s0=None) -> SimResult:
+    """:func:`run` on a :class:`~rrjax.scenario.Scenario` (its reference, params, config)."""
+    return run(sc.ref, sc.params, sc.config, seed, n_ticks, s0)
 
 
 def run(ref, p, cfg, seed: int = 0, n_ticks: int | None = None, s0=None) -> SimResult:

@@ -6,10 +6,10 @@ from rrjax.msnn.logs import (
 )
 from rrjax.msnn.metrics import aic, fvu, report, rmse
 from rrjax.msnn.model import (
-    MSNNConfig, MSNNParams, describe, features, gate_centres, gates, init_params, predict,
+    MSNN, MSNNConfig, MSNNParams, describe, features, gate_centres, gates, init_params, predict,
 )
 
-__all__ = ["MSNNConfig", "MSNNParams", "init_params", "gate_centres", "gates", "predict",
+__all__ = ["MSNN", "MSNNConfig", "MSNNParams", "init_params", "gate_centres", "gates", "predict",
            "features", "describe", "DriveLog", "Windows", "COLUMNS", "read_log_csv",
            "write_log_csv", "read_rosbag", "make_windows", "windows_from_signals", "measured_rho", "rmse", "fvu", "aic",
            "report"]

@@ -177,3 +177,41 @@ def describe(params: MSNNParams, config: MSNNConfig) -> dict:
         "centres": np.asarray(params.centres, dtype=float).tolist(),
         "fir_peak_index": peak, "fir_peak_s": peak * config.ts,
     }
+
+
+@struct.dataclass
+class MSNN:
+    """One MS-NN: its weights (traced) with its structure (static). Call it on windows.
+
+    ``MSNN.init(config)`` is the neutral start; :func:`rrjax.msnn.io.load` /
+    :func:`rrjax.msnn.io.save` read and write it (``params.json`` + ``params.npz``).
+    """
+
+    params: MSNNParams
+    config: MSNNConfig = struct.field(pytree_node=False, default=MSNNConfig())
+
+    @classmethod
+    def init(cls, config: MSNNConfig = MSNNConfig(), **kw) -> "MSNN":
+        return cls(init_params(config, **kw), config)
+
+    def __call__(self, rho, v, ay, ax):
+        return predict(self.params, self.config, rho, v, ay, ax)
+
+    def with_weights(self, hd=None, taps=None, source: str = "MS-NN") -> "MSNN":
+        """The same MS-NN with new handling-diagram coefficients and/or FIR taps, checked
+        against this one's shapes (``source`` names where they came from, for the error)."""
+        p = self.params
+        new = {}
+        for name, val in (("hd", hd), ("taps", taps)):
+            if val is None:
+                continue
+            a = jnp.asarray(val, getattr(p, name).dtype)
+            if a.shape != getattr(p, name).shape:
+                raise ValueError(f"{source}: {name} has shape {a.shape}, the "
+                                 f"{self.config.kind} n={self.config.n} w={self.config.w} "
+                                 f"MS-NN needs {getattr(p, name).shape}")
+            new[name] = a
+        return self.replace(params=p.replace(**new))
+
+    def describe(self) -> dict:
+        return describe(self.params, self.config)

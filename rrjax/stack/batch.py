@@ -6,7 +6,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from rrjax.stack.loop import StackConfig, lap_metrics, rollout
+from rrjax.stack.config import StackConfig
+from rrjax.stack.loop import rollout
+from rrjax.stack.metrics import lap_metrics
 
 _RUNNERS: dict = {}
 

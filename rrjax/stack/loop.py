@@ -21,123 +21,29 @@ The car's *true* pose is projected too (for the metrics): path deviation ``n``, 
 (unwrapped arc length), lap crossings, and the crash test: the footprint (length x width at
 the heading error) outside the track bounds freezes the car and records the crash.
 
-Structural choices (controller, steering, velocity source, horizon sizes) live in the static
-:class:`StackConfig`; a choice set to ``"switch"`` is instead selected per batch element by the
-integer leaves of :class:`StackParams` (both branches are computed and one is kept), so a
-single compiled rollout can hold a whole ablation grid. Everything numeric is a traced leaf.
+The structure and numbers of a stack are in :mod:`rrjax.stack.config`, the lap accounting in
+:mod:`rrjax.stack.metrics`. Each stage of the tick runs in a ``jax.named_scope`` (``estimate``,
+``project``, ``track``, ``velocity``, ``steer``, ``speed_command``, ``plant``, ``account``), so
+profiles and HLO dumps name it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rrjax.control.tracking import (
-    LookaheadSchedule, cl_horizon, lookahead_point, measured_curvature, pp_horizon,
-)
+from rrjax.control.tracking import cl_horizon, lookahead_point, measured_curvature, pp_horizon
 from rrjax.dynamics import plant
-from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
-from rrjax.fbga_jax import GGV
-from rrjax.fbga_jax.planner import auto_newton_steps, solve_profile
-from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params, predict
+from rrjax.dynamics.vehicle import VehicleParams
+from rrjax.fbga_jax.planner import solve_profile
+from rrjax.msnn.model import predict
+from rrjax.numerics import safe_div
+from rrjax.stack.config import StackConfig, StackParams
+from rrjax.stack.metrics import LapStats
 from rrjax.stack.reference import Reference
-
-CONTROLLERS = ("pp", "cl", "switch")
-STEERINGS = ("kinematic", "msnn", "switch")
-VELOCITIES = ("raceline", "fbga", "switch")
-
-
-@dataclasses.dataclass(frozen=True)
-class StackConfig:
-    """Static structure of the stack (hashable; one compile per distinct value)."""
-
-    controller: str = "pp"
-    steering: str = "kinematic"
-    velocity: str = "raceline"
-    horizon_m: float = 8.0
-    horizon_nodes: int = 41
-    replan_every: int = 1
-    fbga_newton_steps: int | None = None   # None: 8; 0 is exact for constant ellipses/boxes
-                                           # (see :func:`newton_steps_for`)
-    msnn: MSNNConfig = MSNNConfig()
-    vehicle: VehicleConfig = VehicleConfig()
-    n_laps: int = 3
-    log_every: int = 0          # >0: record the trajectory every k ticks (for plots)
-    freeze_on_crash: bool = True  # False: keep driving after a crash (smooth objectives)
-    # CL: the look-ahead is at least v * steer_preview / cl_preview_share, so the point where
-    # the kinematic steering reads the clothoid (v * steer_preview ahead) lies in its first
-    # cl_preview_share. A 3-arc G2 curve back to the line is an S: its curvature, the only
-    # feedback on a lateral offset, peaks near 0.2 of its length and is zero at mid-length,
-    # where the paper's 1.4 m look-ahead puts the preview point at 4.8 m/s (a steady offset
-    # and a slow drift off the line at speed). 0.4 leaves the paper's schedule unchanged up
-    # to 3.2 m/s (Track A, cautious). None: the bare schedule.
-    cl_preview_share: float | None = 0.4
-
-    def __post_init__(self):
-        for name, val, allowed in (("controller", self.controller, CONTROLLERS),
-                                   ("steering", self.steering, STEERINGS),
-                                   ("velocity", self.velocity, VELOCITIES)):
-            if val not in allowed:
-                raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
-        if self.horizon_nodes < 3 or not self.horizon_m > 0:
-            raise ValueError("stack horizon needs >= 3 nodes and a positive length, got "
-                             f"{self.horizon_nodes}, {self.horizon_m}")
-        if self.replan_every < 1 or self.n_laps < 1:
-            raise ValueError("replan_every and n_laps must be >= 1")
-
-    @property
-    def dt(self) -> float:
-        return self.vehicle.dt
-
-
-@struct.dataclass
-class StackParams:
-    """Traced parameters of the stack (``vmap`` over any of them)."""
-
-    lookahead: LookaheadSchedule
-    ggv: GGV                    # FBGA's envelope
-    msnn: MSNNParams
-    vehicle: VehicleParams      # the plant (domain randomisation acts here)
-    wheelbase: jax.Array        # the controller's nominal L [m] (kinematic steering)
-    speed_preview: jax.Array    # [s]
-    steer_preview: jax.Array    # [s] kinematic steering reads rho(s) at s = v * steer_preview
-    speed_scale: jax.Array      # scales the offline speed profile (raceline velocity)
-    controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
-    steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
-    velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
-
-
-def newton_steps_for(ggv: GGV) -> int:
-    """FBGA refinement steps the envelope needs: 0 where the closed form is exact (a
-    speed-independent ellipse or box, at any scale), else 8. Decide it on the concrete
-    envelope, outside the traced loop."""
-    return auto_newton_steps(ggv, None)
-
-
-def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule | None = None,
-                msnn: MSNNParams | None = None, config: StackConfig = StackConfig(),
-                wheelbase: float | None = None, speed_preview: float = 0.2,
-                steer_preview: float = 0.15,
-                speed_scale: float = 1.0, controller_id: int = 0, steering_id: int = 0,
-                velocity_id: int = 0) -> StackParams:
-    """Stack parameters with the paper's defaults (PP 0.8-1.4 m, CL 1.0-1.4 m look-ahead)."""
-    if lookahead is None:
-        lookahead = (LookaheadSchedule.cl_paper() if config.controller == "cl"
-                     else LookaheadSchedule.pp_paper())
-    if msnn is None:
-        msnn = init_params(config.msnn)
-    f = lambda a: jnp.asarray(float(a))
-    i = lambda a: jnp.asarray(int(a), jnp.int32)
-    return StackParams(lookahead=lookahead, ggv=ggv, msnn=msnn, vehicle=vehicle,
-                       wheelbase=f(vehicle.wheelbase if wheelbase is None else wheelbase),
-                       speed_preview=f(speed_preview), steer_preview=f(steer_preview),
-                       speed_scale=f(speed_scale),
-                       controller_id=i(controller_id), steering_id=i(steering_id),
-                       velocity_id=i(velocity_id))
 
 
 class Plan(NamedTuple):
@@ -149,22 +55,6 @@ class Plan(NamedTuple):
     v: jax.Array
     ax: jax.Array
     t: jax.Array
-
-
-class LapStats(NamedTuple):
-    """Per-lap accumulators, ``(n_laps + 1,)`` (the last bin collects ticks past the laps)."""
-
-    ticks: jax.Array
-    sum_dev: jax.Array
-    max_dev: jax.Array
-    sum_rate2: jax.Array
-    max_v: jax.Array
-    max_ax: jax.Array
-    max_ay: jax.Array
-    sum_verr: jax.Array
-    sum_verr2: jax.Array
-    max_verr: jax.Array
-    t_cross: jax.Array          # (n_laps + 1,) time the car crossed lap k's end (0 = start)
 
 
 @struct.dataclass
@@ -187,14 +77,6 @@ class LoopState:
 
 BARRIER_EPS = 0.02
 BARRIER_BUFFER = 0.05   # [m] the barrier starts this far inside the bounds
-
-
-def cast_floats(tree, dtype):
-    """Cast every floating leaf of a pytree to ``dtype`` (integers and bools kept)."""
-    def cast(a):
-        a = jnp.asarray(a)
-        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
-    return jax.tree_util.tree_map(cast, tree)
 
 
 def _select(flag, a, b):
@@ -220,8 +102,7 @@ def _s_at_time(tq, t, s):
     at the ends; gather-free, like :func:`_on_grid`)."""
     dt = t[1:] - t[:-1]
     ok = dt > 0
-    frac = jnp.where(ok, (tq[..., None] - t[:-1]) / jnp.where(ok, dt, 1.0),
-                     (tq[..., None] >= t[1:]).astype(t.dtype))
+    frac = safe_div(tq[..., None] - t[:-1], dt, ok, (tq[..., None] >= t[1:]).astype(t.dtype))
     return s[0] + jnp.sum(jnp.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
 
 
@@ -230,7 +111,7 @@ def _times(s, v):
     ds = jnp.diff(s)
     vs = v[:-1] + v[1:]
     ok = vs > 1e-3
-    dt = jnp.where(ok, 2.0 * ds / jnp.where(ok, vs, 1.0), 2.0 * ds / 1e-3)
+    dt = safe_div(2.0 * ds, vs, ok, 2.0 * ds / 1e-3)
     return jnp.concatenate([jnp.zeros_like(s[:1]), jnp.cumsum(dt)])
 
 
@@ -367,21 +248,39 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     """
     dtype = ref.line.s.dtype
     dt = cfg.dt
-    key, k_obs = jax.random.split(st.key)
-    est = plant.observe(p.vehicle, st.plant, k_obs, cfg.vehicle)
-    v_est = jnp.maximum(est.v, 0.0)
-    fe = ref.line.project_near(est.x, est.y, st.s_est + v_est * dt, est.psi)
-    s_grid = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
-    hor = _horizon(ref, p, cfg, est, fe.s, s_grid)
+    with jax.named_scope("estimate"):
+        key, k_obs = jax.random.split(st.key)
+        est = plant.observe(p.vehicle, st.plant, k_obs, cfg.vehicle)
+        v_est = jnp.maximum(est.v, 0.0)
+    with jax.named_scope("project"):
+        fe = ref.line.project_near(est.x, est.y, st.s_est + v_est * dt, est.psi)
+    with jax.named_scope("track"):
+        s_grid = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
+        hor = _horizon(ref, p, cfg, est, fe.s, s_grid)
 
     # velocity plan (re-planned every k ticks; held and advanced in between)
-    if replan or cfg.velocity == "raceline":
-        plan = _plan(ref, p, cfg, est, fe.s, hor)
-        age, t0 = jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
-    else:
-        plan, age = st.plan, st.plan_age + 1
-        t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
+    with jax.named_scope("velocity"):
+        if replan or cfg.velocity == "raceline":
+            plan = _plan(ref, p, cfg, est, fe.s, hor)
+            age, t0 = jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
+        else:
+            plan, age = st.plan, st.plan_age + 1
+            t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
+    with jax.named_scope("steer"):
+        steer = _steer(p, cfg, plan, hor, t0, v_est)
+    with jax.named_scope("speed_command"):
+        v_cmd = _on_grid(_s_at_time(t0 + p.speed_preview, plan.t, plan.s),
+                         cfg.horizon_m / (cfg.horizon_nodes - 1), plan.v)
+    with jax.named_scope("plant"):
+        new_plant = plant.step(p.vehicle, st.plant, plant.Command(steer, v_cmd), None,
+                               cfg.vehicle)
+    with jax.named_scope("account"):
+        new, log = _account(ref, p, cfg, st, new_plant, fe, key, plan, age, steer, v_cmd, est)
+    return new, log
 
+
+def _steer(p: StackParams, cfg: StackConfig, plan: Plan, hor, t0, v_est):
+    """The steering command: kinematic ``atan(rho L)`` at the preview, or the MS-NN."""
     rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
     if cfg.steering in ("kinematic", "switch"):
         # delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
@@ -393,16 +292,17 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
         rho_m = rho_w.at[0].set(hor.rho0)
         d_nn = predict(p.msnn, cfg.msnn, rho_m, v_w, rho_m * v_w * v_w, ax_w)
     if cfg.steering == "kinematic":
-        steer = d_kin
-    elif cfg.steering == "msnn":
-        steer = d_nn
-    else:
-        steer = jnp.where(p.steering_id == 1, d_nn, d_kin)
-    t_cmd = t0 + p.speed_preview
-    v_cmd = _on_grid(_s_at_time(t_cmd, plan.t, plan.s),
-                     cfg.horizon_m / (cfg.horizon_nodes - 1), plan.v)
+        return d_kin
+    if cfg.steering == "msnn":
+        return d_nn
+    return jnp.where(p.steering_id == 1, d_nn, d_kin)
 
-    new_plant = plant.step(p.vehicle, st.plant, plant.Command(steer, v_cmd), None, cfg.vehicle)
+
+def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, new_plant, fe,
+             key, plan: Plan, age, steer, v_cmd, est):
+    """The true pose on the line, the crash test, lap accounting, the next state and log."""
+    dtype = ref.line.s.dtype
+    dt = cfg.dt
     q = new_plant.q
     v_true = jnp.hypot(q[3], q[4])
     ft = ref.line.project_near(q[0], q[1], st.s_true + v_true * dt, q[2])
@@ -493,46 +393,3 @@ def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int,
     return final, logs
 
 
-def straight_start(ref: Reference) -> float:
-    """Arc length of the raceline's straightest point (least |curvature|, smoothed over 1 m):
-    the default start/finish line, so the flying start has no cornering transient."""
-    import numpy as np
-
-    k = np.abs(np.asarray(ref.line.kappa, dtype=float))
-    n = max(1, int(round(1.0 / float(ref.line.ds))))
-    smooth = np.convolve(np.r_[k[-n:], k, k[:n]], np.ones(2 * n + 1) / (2 * n + 1), "valid")
-    return float(np.asarray(ref.line.s)[int(np.argmin(smooth))])
-
-
-def ticks_for(ref: Reference, cfg: StackConfig, margin: float = 1.35) -> int:
-    """Ticks for ``cfg.n_laps`` laps at the profile's lap time, with a margin."""
-    return int(float(ref.lap_time) * cfg.n_laps * margin / cfg.dt) + 1
-
-
-METRIC_KEYS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
-               "max_ay", "mean_v_err", "rms_v_err", "max_v_err", "crashed", "completed")
-
-
-def lap_metrics(final: LoopState, cfg: StackConfig) -> dict:
-    """Per-lap metrics as arrays ``(..., n_laps)`` (batch dimensions kept)."""
-    L = final.laps
-    nl = cfg.n_laps
-    ticks = L.ticks[..., :nl]
-    n = jnp.maximum(ticks, 1.0)
-    t_cross = L.t_cross
-    t_prev = jnp.concatenate([jnp.zeros_like(t_cross[..., :1]), t_cross[..., 1:nl]], axis=-1)
-    t_end = t_cross[..., 1:nl + 1]
-    completed = t_end > 0
-    lap_time = jnp.where(completed, t_end - t_prev, jnp.nan)
-    crashed = final.crashed[..., None] & ~completed
-    return {
-        "lap_time_s": lap_time,
-        "mean_dev_cm": 100.0 * L.sum_dev[..., :nl] / n,
-        "max_dev_cm": 100.0 * L.max_dev[..., :nl],
-        "rms_steer_rate": jnp.sqrt(L.sum_rate2[..., :nl] / n),
-        "max_v": L.max_v[..., :nl], "max_ax": L.max_ax[..., :nl], "max_ay": L.max_ay[..., :nl],
-        "mean_v_err": L.sum_verr[..., :nl] / n,
-        "rms_v_err": jnp.sqrt(L.sum_verr2[..., :nl] / n),
-        "max_v_err": L.max_verr[..., :nl],
-        "crashed": crashed, "completed": completed,
-    }

@@ -21,6 +21,7 @@ import numpy as np
 from flax import struct
 from scipy.spatial import cKDTree
 
+from rrjax.numerics import safe_div
 from rrjax.track.spline import PeriodicSpline, closed_line_mask, fit_periodic
 
 # Projection polish: Newton steps from the best knot (fixed count, no data-dependent loop).
@@ -293,9 +294,7 @@ class Track:
         f = ex * dx + ey * dy
         fp = -(dx * dx + dy * dy) + ex * _d2(cx, u) + ey * _d2(cy, u)
         # 1 - kappa*n near 0 means the query sits at the centre of curvature: keep the knot.
-        fp_safe = jnp.where(fp < -1e-3, fp, -1.0)
-        step = jnp.clip(-f / fp_safe, -self.ds, self.ds)
-        return s + jnp.where(fp < -1e-3, step, 0.0)
+        return s + jnp.clip(safe_div(-f, fp, fp < -1e-3), -self.ds, self.ds)
 
     def _coarse_foot(self, x, y):
         """Arc length of the nearest knot within the window around the cell's knot."""

@@ -10,16 +10,12 @@ import json
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.msnn.logs import DriveLog, write_log_csv
 from rrjax.msnn.model import MSNNConfig
-from rrjax.stack import StackConfig, make_params, rollout
-from rrjax.stack.envelopes import load_envelope
-from rrjax.stack.loop import cast_floats, straight_start
-from rrjax.stack.reference import cached_reference
+from rrjax.stack import rollout
 
 
 def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
@@ -28,16 +24,16 @@ def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
     """A closed-loop log of PP + kinematic steering on the ``ggv`` raceline of ``track``
     (``duration`` seconds after a ``warmup`` that is dropped). ``envelope``: a
     :class:`~rrjax.fbga_jax.GGV` to use instead of the named one (``ggv`` then names it)."""
-    env = load_envelope(ggv) if envelope is None else envelope
-    ref64 = cached_reference(track, env, ggv)
-    ref = ref64.astype(jnp.float32)
-    vp, vc = vehicle_preset(preset)
-    cfg = StackConfig(controller="pp", steering="kinematic", velocity="raceline", vehicle=vc,
-                      n_laps=int(duration / float(ref64.lap_time)) + 2, log_every=1)
-    p = cast_floats(make_params(vp, env, config=cfg), jnp.float32)
+    from rrjax.scenario import build, reference, resolve_envelope
+
+    env = resolve_envelope(ggv if envelope is None else envelope, preset=preset)
+    laps = int(duration / float(reference(track, env).lap_time)) + 2
+    sc = build(track, "pp-kinematic-raceline", env, preset, laps=laps, log_every=1,
+               vehicle_limits=False)
+    cfg = sc.config
     n = int((duration + warmup) / cfg.dt)
-    final, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(seed),
-                                                         n, straight_start(ref64))
+    final, log = jax.jit(rollout, static_argnums=(2, 4))(sc.ref, sc.params, cfg,
+                                                         jax.random.PRNGKey(seed), n, sc.s0)
     if bool(final.crashed):
         raise RuntimeError(f"data collection crashed at t = {float(final.crash_time):.2f} s "
                            f"(PP on the {ggv} raceline of Track {track})")
@@ -59,12 +55,13 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
                  w: int = 9, recipe=None, log: DriveLog | None = None):
     """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
     the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
-    given) and reuses a fit found there. Returns ``(params, config)``."""
-    from rrjax.train.msnn_fit import FitConfig, load_params
+    given) and reuses a fit found there. Returns the :class:`~rrjax.msnn.MSNN`."""
+    from rrjax.msnn.io import load
+    from rrjax.train.msnn_fit import FitConfig
     from rrjax.train.msnn_grid import train_one
 
     if out_dir is not None and (Path(out_dir) / "params.json").exists():
-        return load_params(Path(out_dir))
+        return load(Path(out_dir))
     vp, _ = vehicle_preset("paper")
     log = collect_logs() if log is None else log
     trn, val = paper_split(log)
@@ -73,8 +70,7 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
         write_log_csv(trn, Path(out_dir) / "train_log.csv")
         write_log_csv(val, Path(out_dir) / "val_log.csv")
     cfg = MSNNConfig(kind, n, w, wheelbase=float(vp.wheelbase))
-    m = train_one(cfg, [trn], [val], recipe or FitConfig(), out_dir, progress=progress)
-    params = m.pop("_params")
+    m, msnn = train_one(cfg, [trn], [val], recipe or FitConfig(), out_dir, progress=progress)
     if out_dir is not None and progress:
         print(json.dumps({k: m[k] for k in ("train", "val")}, indent=1), flush=True)
-    return params, cfg
+    return msnn

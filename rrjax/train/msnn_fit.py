@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import os
 import sys
 import time
@@ -349,34 +348,3 @@ def evaluate(params: MSNNParams, config: MSNNConfig, win: Windows) -> np.ndarray
 
 
 _predict_jit = jax.jit(predict, static_argnums=1)
-
-
-def save_params(params: MSNNParams, config: MSNNConfig, out_dir) -> None:
-    """``params.npz`` (hd, taps, centres) and ``params.json`` (named, with the structure)."""
-    from rrjax.msnn.model import describe
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / "params.npz", hd=np.asarray(params.hd), taps=np.asarray(params.taps),
-             centres=np.asarray(params.centres))
-    (out / "params.json").write_text(json.dumps(describe(params, config), indent=2))
-
-
-def load_params(path) -> tuple[MSNNParams, MSNNConfig]:
-    """Read ``params.json`` written by :func:`save_params` (or its directory)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "params.json"
-    try:
-        d = json.loads(path.read_text())
-        config = MSNNConfig(kind=d["kind"], n=int(d["n"]), w=int(d["w"]), ts=float(d["ts"]),
-                            wheelbase=float(d["wheelbase"]))
-        hd = np.array(list(d["hd"].values()), dtype=np.float32)
-        p = MSNNParams(jnp.asarray(hd), jnp.asarray(np.array(d["taps"], np.float32)),
-                       jnp.asarray(np.array(d["centres"], np.float32)))
-    except (KeyError, ValueError, TypeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: not an MS-NN parameter file ({e})") from None
-    if p.taps.shape != (config.n, config.w + 1) or p.hd.shape != (config.n_hd,):
-        raise ValueError(f"{path}: taps {p.taps.shape} / hd {p.hd.shape} do not match "
-                         f"{config.kind} n={config.n} w={config.w}")
-    return p, config

@@ -9,15 +9,18 @@ import numpy as np
 
 from rrjax.msnn.logs import make_windows
 from rrjax.msnn.metrics import report
-from rrjax.msnn.model import MSNNConfig
-from rrjax.train.msnn_fit import FitConfig, evaluate, fit, save_params
+from rrjax.msnn.io import save
+from rrjax.msnn.model import MSNN, MSNNConfig
+from rrjax.train.msnn_fit import FitConfig, evaluate, fit
 
 PAPER_GRID = tuple((n, w) for n in (3, 2, 1) for w in (14, 9))
 
 
 def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitConfig(),
-              out_dir=None, checkpoint=True, progress=True, plots=True, reserve: int = 0) -> dict:
-    """Fit one MS-NN on logs and score it. Returns the metrics dict (as ``metrics.json``).
+              out_dir=None, checkpoint=True, progress=True, plots=True,
+              reserve: int = 0) -> tuple[dict, MSNN]:
+    """Fit one MS-NN on logs and score it. Returns ``(metrics, msnn)``: the metrics dict (as
+    ``metrics.json``) and the fitted :class:`~rrjax.msnn.MSNN`.
 
     ``reserve``: see :func:`~rrjax.msnn.make_windows` (same targets for every window length).
     """
@@ -42,7 +45,7 @@ def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitC
     }
     if out_dir is not None:
         out = Path(out_dir)
-        save_params(res.params, config, out)
+        save(MSNN(res.params, config), out)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
         np.savez(out / "history.npz", train=res.train_loss, val=res.val_loss)
         if plots:
@@ -52,8 +55,7 @@ def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitC
             plot_steering({"training": (tw.target, {config.kind: pt}),
                            "validation": (vw.target, {config.kind: pv})},
                           config.ts, out / "steering.png")
-    metrics["_params"] = res.params
-    return metrics
+    return metrics, MSNN(res.params, config)
 
 
 def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
@@ -76,9 +78,8 @@ def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
         else:
             if progress:
                 print(f"[{i + 1}/{len(grid)}] {kind} n={n} w={w}", flush=True)
-            m = train_one(cfg, train_logs, val_logs, recipe, sub, progress=progress,
-                          plots=False, reserve=max(w_ for _, w_ in grid))
-            m.pop("_params")
+            m, _ = train_one(cfg, train_logs, val_logs, recipe, sub, progress=progress,
+                             plots=False, reserve=max(w_ for _, w_ in grid))
         rows.append({"n": n, "w": w, "n_params": m["n_params"], "val_aic": m["val"]["aic"],
                      "val_rmse": m["val"]["rmse"], "train_rmse": m["train"]["rmse"],
                      "epochs_run": m["epochs_run"]})

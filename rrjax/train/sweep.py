@@ -45,21 +45,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rrjax.control import LookaheadSchedule
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import sample_plants
-from rrjax.stack.envelopes import load_envelope
-from rrjax.stack import StackConfig, make_params, ticks_for
+from rrjax.scenario import build, resolve_msnn, track_label
+from rrjax.stack import CHOICES, LAP_METRICS, Stack
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
-from rrjax.scenario import track_label
-from rrjax.stack.reference import cached_reference
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
-LAP_COLUMNS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
-               "max_ay", "mean_v_err", "rms_v_err", "max_v_err")
-_IDS = {"controller": {"pp": 0, "cl": 1}, "steering": {"kinematic": 0, "msnn": 1},
-        "velocity": {"raceline": 0, "fbga": 1}}
+LAP_COLUMNS = LAP_METRICS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,8 +103,7 @@ def load_spec(path) -> SweepSpec:
     if bad:
         raise ValueError(f"{path}: grid: unknown key(s) {bad}; expected some of {GRID_KEYS}")
     kw = {}
-    allowed = {"controller": ("pp", "cl"), "steering": ("kinematic", "msnn"),
-               "velocity": ("raceline", "fbga")}
+    allowed = CHOICES
     for k in GRID_KEYS:
         if k not in grid:
             continue
@@ -217,21 +209,14 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
     db = _open_db(db_path, spec)
     done = {r[0] for r in db.execute("SELECT row_key FROM done")}
     rows = rows_of(spec)
-    vp, vc = vehicle_preset(spec.preset)
-    if spec.plant is not None:
-        vc = dataclasses.replace(vc, model=spec.plant)
+    vp, _ = vehicle_preset(spec.preset)
     cars = sample_plants(vp, jax.random.PRNGKey(spec.seed + 1), spec.plants,
                          dict(spec.spreads) if spec.spreads else None)
     msnn = None
     if "msnn" in spec.steering:
-        from rrjax.train.msnn_fit import load_params
-
-        if spec.msnn is not None:
-            msnn = load_params(spec.msnn)
-        else:
-            from rrjax.train.msnn_data import default_msnn
-
-            msnn = default_msnn(out / "msnn", progress=progress)
+        msnn = resolve_msnn(spec.msnn, train_to=out / "msnn", progress=progress)
+    stacks = [Stack(c, s, v) for c in spec.controller for s in spec.steering
+              for v in spec.velocity]
     n_dev = len(jax.devices()) if pcount == 1 else jax.local_device_count()
     batch = int(math.ceil(spec.batch / n_dev) * n_dev)
     chunks = []
@@ -249,28 +234,14 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
     for n_run, (ci, g, ch) in enumerate(todo):
         if _stop_after_chunks is not None and n_run >= _stop_after_chunks:
             raise KeyboardInterrupt("sweep interrupted (test hook)")
-        env = load_envelope(g)
-        ref64 = cached_reference(spec.track, env, g)
-        ref = ref64.astype(dtype)
-        one_of = lambda key: spec_key(spec, key)
-        cfg = StackConfig(controller=one_of("controller"), steering=one_of("steering"),
-                          fbga_newton_steps=newton_steps_for(env),
-                          velocity=one_of("velocity"), vehicle=vc, n_laps=spec.laps,
-                          msnn=msnn[1] if msnn is not None else StackConfig().msnn)
-        n_ticks = ticks_for(ref64, cfg)
+        sc = build(spec.track, stacks, g, spec.preset, msnn, spec.plant, dtype,
+                   laps=spec.laps, vehicle_limits=False)
+        ref, cfg, n_ticks = sc.ref, sc.config, sc.n_ticks()
         params = []
         for r in ch:
-            base = (LookaheadSchedule.cl_paper() if r["controller"] == "cl"
-                    else LookaheadSchedule.pp_paper())
-            la = base.replace(l_min=base.l_min * r["lookahead_scale"],
-                              l_max=base.l_max * r["lookahead_scale"])
             car = jax.tree_util.tree_map(lambda a: a[r["plant"]], cars)
-            params.append(cast_floats(make_params(
-                car, env, la, msnn[0] if msnn is not None else None, cfg,
-                wheelbase=float(vp.wheelbase),
-                controller_id=_IDS["controller"][r["controller"]],
-                steering_id=_IDS["steering"][r["steering"]],
-                velocity_id=_IDS["velocity"][r["velocity"]]), dtype))
+            params.append(sc.params_for(Stack(r["controller"], r["steering"], r["velocity"]),
+                                        vehicle=car, lookahead_scale=r["lookahead_scale"]))
         pad = batch - len(params)
         params += [params[-1]] * pad
         keys = [jax.random.fold_in(jax.random.PRNGKey(spec.seed), r["plant"]) for r in ch]
@@ -278,7 +249,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         P = _shard(stack_params(params), n_dev)
         K = _shard(jnp.stack(keys), n_dev)
         t0 = time.perf_counter()
-        m, _ = batched_runner(cfg, n_ticks)(ref, P, K, straight_start(ref64))
+        m, _ = batched_runner(cfg, n_ticks)(ref, P, K, sc.s0)
         m = {k: np.asarray(v) for k, v in m.items()}
         dt = time.perf_counter() - t0
         with db:
@@ -302,11 +273,6 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
                   f"{time.perf_counter() - t_start:.0f} s", file=sys.stderr, flush=True)
     db.close()
     return summary(out)
-
-
-def spec_key(spec: SweepSpec, key: str) -> str:
-    vals = getattr(spec, key)
-    return vals[0] if len(vals) == 1 else "switch"
 
 
 def summary(out_dir) -> list[dict]:

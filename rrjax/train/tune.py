@@ -33,7 +33,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import sys
 import time
@@ -44,14 +43,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rrjax.control import LookaheadSchedule
-from rrjax.dynamics import preset as vehicle_preset
+from flax import struct
+from jax.flatten_util import ravel_pytree
+
 from rrjax.dynamics.randomize import sample_plants
-from rrjax.stack import StackConfig, make_params, rollout, ticks_for
+from rrjax.scenario import Stack, build
+from rrjax.stack import cast_floats, rollout
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.envelopes import load_envelope
-from rrjax.stack.loop import cast_floats, newton_steps_for, straight_start
-from rrjax.stack.reference import cached_reference
 
 FWD_MAX = 16
 KNOWN = ("ggv", "lookahead", "msnn")
@@ -73,6 +71,9 @@ class TuneSettings:
     grid_lookahead: tuple = (0.8, 1.0, 1.2)
     eval_laps: int = 2
     seed: int = 0
+    preset: str = "paper"         # the car the stack is tuned on (and its plants around it)
+    v_max: float | None = None    # envelope top speed (default 0.96 x the preset car's)
+    track_options: tuple = ()     # map options of the track ((name, value) pairs)
 
     @classmethod
     def make(cls, quick: bool, **kw) -> "TuneSettings":
@@ -91,39 +92,62 @@ class TuneSettings:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def _theta_from(p, names):
-    """Flat parameter vector (log space where positive) and its description."""
-    parts, desc = [], []
-    if "ggv" in names:
-        parts += [jnp.log(p.ggv.ax_scale), jnp.log(p.ggv.ay_scale)]
-        desc += ["ggv.ax_scale", "ggv.ay_scale"]
-    if "lookahead" in names:
-        parts += [jnp.log(p.lookahead.l_min), jnp.log(p.lookahead.l_max)]
-        desc += ["lookahead.l_min", "lookahead.l_max"]
-    vec = jnp.stack([jnp.asarray(a, jnp.float32) for a in parts]) if parts else \
-        jnp.zeros((0,), jnp.float32)
-    if "msnn" in names:
-        vec = jnp.concatenate([vec, p.msnn.hd.astype(jnp.float32).ravel(),
-                               p.msnn.taps.astype(jnp.float32).ravel()])
-        desc += [f"msnn.hd[{i}]" for i in range(p.msnn.hd.size)]
-        desc += [f"msnn.taps[{i}]" for i in range(p.msnn.taps.size)]
-    return vec, desc
+@struct.dataclass
+class Tunables:
+    """The tuned quantities by name, in the optimiser's coordinates: positive ones as logs.
 
+    ``ggv``: ``{"ax_scale", "ay_scale"}`` (logs); ``lookahead``: ``{"l_min", "l_max"}`` (logs,
+    ``l_min`` clipped to ``l_max`` when applied); ``msnn``: ``{"hd", "taps"}`` (the weights
+    themselves). A field not tuned is ``None``. ``jax.flatten_util.ravel_pytree`` turns it into
+    the flat vector the optimiser and forward-mode gradients work on, and back.
+    """
 
-def _apply(p, theta, names):
-    i = 0
-    if "ggv" in names:
-        p = p.replace(ggv=p.ggv.replace(ax_scale=jnp.exp(theta[i]), ay_scale=jnp.exp(theta[i + 1])))
-        i += 2
-    if "lookahead" in names:
-        lo, hi = jnp.exp(theta[i]), jnp.exp(theta[i + 1])
-        p = p.replace(lookahead=p.lookahead.replace(l_min=jnp.minimum(lo, hi), l_max=hi))
-        i += 2
-    if "msnn" in names:
-        nh, nt = p.msnn.hd.size, p.msnn.taps.size
-        p = p.replace(msnn=p.msnn.replace(hd=theta[i:i + nh],
-                                          taps=theta[i + nh:i + nh + nt].reshape(p.msnn.taps.shape)))
-    return p
+    ggv: dict | None = None
+    lookahead: dict | None = None
+    msnn: dict | None = None
+
+    @classmethod
+    def of(cls, p, names) -> "Tunables":
+        """The current values of ``names`` (a subset of :data:`KNOWN`) in ``p``."""
+        f32 = lambda a: jnp.asarray(a, jnp.float32)
+        return cls(
+            ggv={"ax_scale": jnp.log(f32(p.ggv.ax_scale)),
+                 "ay_scale": jnp.log(f32(p.ggv.ay_scale))} if "ggv" in names else None,
+            lookahead={"l_min": jnp.log(f32(p.lookahead.l_min)),
+                       "l_max": jnp.log(f32(p.lookahead.l_max))} if "lookahead" in names
+            else None,
+            msnn={"hd": f32(p.msnn.hd), "taps": f32(p.msnn.taps)} if "msnn" in names else None)
+
+    def apply(self, p):
+        """``p`` with these values."""
+        if self.ggv is not None:
+            p = p.replace(ggv=p.ggv.replace(ax_scale=jnp.exp(self.ggv["ax_scale"]),
+                                            ay_scale=jnp.exp(self.ggv["ay_scale"])))
+        if self.lookahead is not None:
+            lo, hi = jnp.exp(self.lookahead["l_min"]), jnp.exp(self.lookahead["l_max"])
+            p = p.replace(lookahead=p.lookahead.replace(l_min=jnp.minimum(lo, hi), l_max=hi))
+        if self.msnn is not None:
+            p = p.replace(msnn=p.msnn.replace(hd=self.msnn["hd"], taps=self.msnn["taps"]))
+        return p
+
+    def step_scale(self) -> "Tunables":
+        """The optimiser's unit step of each value: 1 in log space; MS-NN weights move at
+        5 % of their own size (fine-tuning)."""
+        return Tunables(
+            ggv=jax.tree_util.tree_map(jnp.ones_like, self.ggv),
+            lookahead=jax.tree_util.tree_map(jnp.ones_like, self.lookahead),
+            msnn=jax.tree_util.tree_map(lambda w: 0.05 * (jnp.abs(w) + 0.01), self.msnn))
+
+    def names(self) -> list:
+        """One name per scalar, in ``ravel_pytree`` order (``ggv.ax_scale``, ``msnn.hd[0]``)."""
+        out = []
+        for field in ("ggv", "lookahead", "msnn"):
+            d = getattr(self, field)
+            for k in sorted(d or {}):
+                size = int(np.size(d[k]))
+                out += [f"{field}.{k}"] if field != "msnn" else \
+                    [f"{field}.{k}[{i}]" for i in range(size)]
+        return out
 
 
 def _describe(p, names) -> dict:
@@ -142,23 +166,21 @@ class Problem:
     """The reference, the stack, the base parameters and the plant batches of a tuning run."""
 
     def __init__(self, st: TuneSettings, msnn=None):
-        jax.config.update("jax_enable_x64", True)    # the raceline in float64, the loop float32
         self.st = st
-        env = load_envelope(st.ggv)
-        self.ref64 = cached_reference(st.track, env, st.ggv)
-        self.ref = self.ref64.astype(jnp.float32)
-        self.s0 = straight_start(self.ref64)
-        vp, vc = vehicle_preset("paper")
-        self.vp = vp
         steering = "msnn" if msnn is not None else "kinematic"
-        common = dict(controller="pp", steering=steering, velocity="fbga", vehicle=vc,
-                      fbga_newton_steps=newton_steps_for(env),
-                      msnn=msnn[1] if msnn is not None else StackConfig().msnn)
-        self.cfg_train = StackConfig(n_laps=1, freeze_on_crash=False, **common)
-        self.cfg_eval = StackConfig(n_laps=st.eval_laps, **common)
-        self.base = cast_floats(make_params(vp, env, LookaheadSchedule.pp_paper(),
-                                            msnn[0] if msnn is not None else None,
-                                            self.cfg_train), jnp.float32)
+        from rrjax.scenario import resolve_track
+
+        track = resolve_track(st.track, **dict(st.track_options))
+        sc = build(track, Stack("pp", steering, "fbga"), st.ggv, st.preset, msnn,
+                   laps=st.eval_laps, v_max=st.v_max, vehicle_limits=False)
+        self.scenario = sc
+        self.ref64, self.ref, self.s0 = sc.ref64, sc.ref, sc.s0
+        vp = self.vp = sc.vehicle
+        self.cfg_eval = sc.config
+        self.cfg_train = dataclasses.replace(sc.config, n_laps=1, freeze_on_crash=False)
+        self.base = sc.params
+        self.t0 = Tunables.of(self.base, st.params)
+        self.theta0, self.unravel = ravel_pytree(self.t0)
         self.n_ticks = int(round(st.horizon_s / self.cfg_train.dt))
         self.train_cars = cast_floats(sample_plants(vp, jax.random.PRNGKey(st.seed + 11),
                                                     st.batch), jnp.float32)
@@ -168,7 +190,7 @@ class Problem:
 
     # the smooth objective ------------------------------------------------------------
     def objective(self, theta, key):
-        st, names = self.st, self.st.params
+        st = self.st
         keys = jax.random.split(key, st.batch)
         L = self.ref.line.length
 
@@ -176,7 +198,7 @@ class Problem:
             k1, k2, k3 = jax.random.split(k, 3)
             s0 = self.s0 + jax.random.uniform(k2, (), jnp.float32, -1.0, 1.0)
             n0 = jax.random.uniform(k3, (), jnp.float32, -0.05, 0.05)
-            p = _apply(self.base.replace(vehicle=car), theta, names)
+            p = self.unravel(theta).apply(self.base.replace(vehicle=car))
             final, _ = rollout(self.ref, p, self.cfg_train, k1, self.n_ticks, s0, None, n0,
                                checkpoint=theta.shape[0] > FWD_MAX)
             return (final.progress / L, final.dev2 / self.n_ticks,
@@ -201,14 +223,13 @@ class Problem:
     # evaluation on plants ------------------------------------------------------------
     def evaluate(self, thetas, cars, seed: int = 12345):
         """Full laps for every ``theta`` (list) on every car: ``[{lap_time_s, crash_rate}]``."""
-        names = self.st.params
-        n_ticks = ticks_for(self.ref64, self.cfg_eval)
+        n_ticks = self.scenario.n_ticks()
         ncar = jax.tree_util.tree_leaves(cars)[0].shape[0]
         params, keys = [], []
         for th in thetas:
             for c in range(ncar):
                 car = jax.tree_util.tree_map(lambda a: a[c], cars)
-                params.append(_apply(self.base.replace(vehicle=car), jnp.asarray(th), names))
+                params.append(self.unravel(jnp.asarray(th)).apply(self.base.replace(vehicle=car)))
                 keys.append(jax.random.PRNGKey(seed + c))
         m, _ = batched_runner(self.cfg_eval, n_ticks)(self.ref, stack_params(params),
                                                       jnp.stack(keys), self.s0)
@@ -223,6 +244,22 @@ class Problem:
                         "completed_laps": int(done.sum()),
                         "max_dev_cm": float(np.max(m["max_dev_cm"][sl]))})
         return out
+
+
+def _point(prob: Problem, ax_scale, ay_scale, lookahead) -> np.ndarray:
+    """The flat parameter vector of a search point: envelope scales and look-ahead distances
+    (``(l_min, l_max)`` [m]) where tuned, the rest at the start values."""
+    t = prob.t0
+    if t.ggv is not None and ax_scale is not None:
+        t = t.replace(ggv={"ax_scale": _log32(ax_scale), "ay_scale": _log32(ay_scale)})
+    if t.lookahead is not None and lookahead is not None:
+        t = t.replace(lookahead={"l_min": _log32(lookahead[0]), "l_max": _log32(lookahead[1])})
+    return np.asarray(ravel_pytree(t)[0])
+
+
+def _log32(x):
+    """log in float64, stored in float32 (the optimiser's dtype)."""
+    return jnp.asarray(np.float32(np.log(float(x))))
 
 
 def _better(a, b) -> bool:
@@ -247,23 +284,21 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     t_all = time.perf_counter()
     msnn = None
     if "msnn" in settings.params:
-        from rrjax.train.msnn_data import default_msnn
+        from rrjax.scenario import resolve_msnn
         from rrjax.train.msnn_fit import FitConfig
 
         say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
-        msnn = default_msnn(out / "msnn", progress=False, recipe=FitConfig.paper())
+        msnn = resolve_msnn(None, train_to=out / "msnn", progress=False,
+                            recipe=FitConfig.paper())
     prob = Problem(settings, msnn)
     names = settings.params
-    theta0, desc = _theta_from(prob.base, names)
+    theta0, desc = prob.theta0, prob.t0.names()
     mode = "forward" if theta0.shape[0] <= FWD_MAX else "reverse"
     say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "
         f"{prob.n_ticks} ticks x {settings.batch} randomised plants ...")
     # optimised in normalised coordinates u, theta = theta0 + sigma u: log-scales move at the
     # learning rate, MS-NN weights at a fraction of their own size (fine-tuning)
-    n_log = len(desc) - (0 if "msnn" not in names else
-                         int(prob.base.msnn.hd.size + prob.base.msnn.taps.size))
-    sigma = jnp.concatenate([jnp.ones((n_log,), jnp.float32),
-                             0.05 * (jnp.abs(theta0[n_log:]) + 0.01)])
+    sigma, _ = ravel_pytree(prob.t0.step_scale())
     opt = optax.adam(settings.lr)
     u = jnp.zeros_like(theta0)
     state = opt.init(u)
@@ -300,23 +335,16 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     tune_wall = time.perf_counter() - t_tune
     theta = theta0 + sigma * u
     rollouts = settings.steps * settings.batch
-    p_final = _apply(prob.base, theta, names)
+    p_final = prob.unravel(theta).apply(prob.base)
 
     # baselines: the grid of the same family, random search with as many rollouts
     say("grid search over envelope scale x look-ahead scale on the training plants ...")
     t = time.perf_counter()
+    l_nom = np.array([float(prob.base.lookahead.l_min), float(prob.base.lookahead.l_max)])
     grid = []
     for gs in settings.grid_ggv:
         for ls in settings.grid_lookahead:
-            th = []
-            if "ggv" in names:
-                th += [math.log(gs), math.log(gs)]
-            if "lookahead" in names:
-                th += [math.log(ls * float(prob.base.lookahead.l_min)),
-                       math.log(ls * float(prob.base.lookahead.l_max))]
-            if "msnn" in names:
-                th += np.asarray(theta0[len(th):]).tolist()
-            grid.append((gs, ls, np.array(th, np.float32)))
+            grid.append((gs, ls, _point(prob, gs, gs, ls * l_nom)))
     grid_res = prob.evaluate([g[2] for g in grid], prob.train_cars, seed=777)
     best_i = None
     for i, r in enumerate(grid_res):
@@ -329,17 +357,11 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     n_rand = max(1, rollouts // settings.batch)
     rand = []
     for _ in range(n_rand):
-        th = np.asarray(theta0).copy()
-        k = 0
-        if "ggv" in names:
-            sc = rng.uniform(min(settings.grid_ggv), max(settings.grid_ggv))
-            th[0:2] = math.log(sc)
-            k = 2
-        if "lookahead" in names:
-            sc = rng.uniform(min(settings.grid_lookahead), max(settings.grid_lookahead), 2)
-            th[k:k + 2] = np.log(sc * np.array([float(prob.base.lookahead.l_min),
-                                                float(prob.base.lookahead.l_max)]))
-        rand.append(th.astype(np.float32))
+        gs = rng.uniform(min(settings.grid_ggv), max(settings.grid_ggv)) \
+            if "ggv" in names else None
+        ls = rng.uniform(min(settings.grid_lookahead), max(settings.grid_lookahead), 2) \
+            if "lookahead" in names else None
+        rand.append(_point(prob, gs, gs, None if ls is None else ls * l_nom))
     rand_res = prob.evaluate(rand, prob.train_cars, seed=777)
     rbest = 0
     for i, r in enumerate(rand_res):

@@ -100,13 +100,12 @@ def test_longitudinal_load_transfer_under_acceleration():
 
 
 def test_stack_laps_the_mjx_car_through_the_unchanged_loop():
-    from rrjax.experiments.simulate import run, stack_setup
+    from rrjax.experiments.simulate import run_scenario
+    from rrjax.scenario import build
 
     res = {}
     for model in ("mf", "mjx"):
-        ref, p, cfg = stack_setup("B", "pp", "kinematic", "raceline", "cautious", 1, log_every=0,
-                                  plant=model)
-        r = run(ref, p, cfg)
+        r = run_scenario(build("B", "pp-kinematic-raceline", "cautious", plant=model, laps=1))
         assert not r.crashed
         res[model] = r.laps[0]
     assert res["mjx"]["lap_time_s"] == pytest.approx(res["mf"]["lap_time_s"], rel=0.02)

@@ -17,14 +17,15 @@ EXPORT = Path(__file__).resolve().parents[2] / "export"
 sys.path.insert(0, str(EXPORT))
 
 import rrdeploy  # noqa: E402
-from rrdeploy.bundle import BundleError, array_sha256 as reader_sha  # noqa: E402
+from rrdeploy import schema  # noqa: E402
+from rrdeploy.bundle import BundleError, array_sha256, load_bundle  # noqa: E402
 
 from rrjax.dynamics import plant, preset  # noqa: E402
-from rrjax.experiments.bundle import array_sha256 as writer_sha, write_bundle  # noqa: E402
+from rrjax.experiments.bundle import write_bundle  # noqa: E402
 from rrjax.fbga_jax import GGV  # noqa: E402
 from rrjax.msnn import MSNNConfig, MSNNParams  # noqa: E402
 from rrjax.stack import StackConfig, make_params, rollout  # noqa: E402
-from rrjax.stack.loop import cast_floats, straight_start  # noqa: E402
+from rrjax.stack import cast_floats, straight_start  # noqa: E402
 from rrjax.stack.reference import cached_reference  # noqa: E402
 
 
@@ -73,7 +74,7 @@ def test_closed_loop_with_rrdeploy_reproduces_the_lap(tmp_path):
     write_bundle(tmp_path / "b", ref, p, cfg)
     ctrl = rrdeploy.load(tmp_path / "b")
     vp, vc = p.vehicle, cfg.vehicle
-    from rrjax.stack.loop import init_state, lap_metrics
+    from rrjax.stack import init_state, lap_metrics
 
     s0 = straight_start(ref)
     st = init_state(ref, p, cfg, jax.random.PRNGKey(0), s0)
@@ -102,9 +103,49 @@ def test_closed_loop_with_rrdeploy_reproduces_the_lap(tmp_path):
     assert t_lap is not None and abs(t_lap - rr) < 0.05 * rr
 
 
-def test_hash_rule_shared_and_tampering_refused(tmp_path):
-    a = np.arange(7.0)
-    assert reader_sha(a) == writer_sha(a)
+def test_bundle_arrays_are_the_schema_names(tmp_path):
+    """The writer emits exactly the schema's arrays for each stack, and each array listed in
+    the manifest with the unit-bearing name the reader looks up."""
+    for steering, velocity in (("kinematic", "raceline"), ("msnn", "fbga")):
+        ref, p, cfg = _stack(steering, velocity)
+        m = write_bundle(tmp_path / f"{steering}{velocity}", ref, p, cfg)
+        assert sorted(m["arrays"]) == sorted(schema.expected(m["stack"]))
+        assert m["schema_version"] == schema.SCHEMA_VERSION
+        _, arrays = load_bundle(tmp_path / f"{steering}{velocity}")
+        assert float(arrays["lookahead_l_min"]) == pytest.approx(float(p.lookahead.l_min))
+        assert float(arrays["v_top"]) == pytest.approx(float(p.vehicle.v_max))
+
+
+def test_schema_1_bundles_still_load_and_drive_the_same(tmp_path):
+    ref, p, cfg = _stack("msnn", "fbga")
+    write_bundle(tmp_path / "v2", ref, p, cfg)
+    m = json.loads((tmp_path / "v2" / "manifest.json").read_text())
+    z = dict(np.load(tmp_path / "v2" / "arrays.npz"))
+    old = {k: v for k, v in z.items() if k not in sum(schema._V1_PACKED.values(), ())}
+    for packed, names in schema._V1_PACKED.items():
+        old[packed] = np.array([float(z[n]) for n in names])
+    (tmp_path / "v1").mkdir()
+    np.savez(tmp_path / "v1" / "arrays.npz", **old)
+    m["schema_version"] = 1
+    m["arrays"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype),
+                       "sha256": array_sha256(v)} for k, v in old.items()}
+    (tmp_path / "v1" / "manifest.json").write_text(json.dumps(m))
+    a, b = rrdeploy.load(tmp_path / "v1"), rrdeploy.load(tmp_path / "v2")
+    for c in (a, b):
+        c.reset(float(straight_start(ref)))
+    pt = ref.line.evaluate(jnp.asarray(straight_start(ref)))
+    est = (float(pt.x), float(pt.y), float(pt.psi), 3.0, 0.5, 0.0, 1.0)
+    assert a.compute(*est)[:2] == b.compute(*est)[:2]
+    # a named array removed (its manifest entry too) is refused by name
+    del old["ggv_v_grid"]
+    del m["arrays"]["ggv_v_grid"]
+    np.savez(tmp_path / "v1" / "arrays.npz", **old)
+    (tmp_path / "v1" / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="ggv_v_grid"):
+        rrdeploy.load(tmp_path / "v1")
+
+
+def test_tampering_refused(tmp_path):
     ref, p, cfg = _stack("kinematic")
     write_bundle(tmp_path / "b", ref, p, cfg)
     z = dict(np.load(tmp_path / "b" / "arrays.npz"))
@@ -118,7 +159,7 @@ def test_hash_rule_shared_and_tampering_refused(tmp_path):
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="schema_version"):
         rrdeploy.load(tmp_path / "c")
-    m["schema_version"] = 1
+    m["schema_version"] = schema.SCHEMA_VERSION
     m["stack"]["controller"] = "mpc"
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):

@@ -13,6 +13,7 @@ from rrjax.msnn import (
     DriveLog, MSNNConfig, MSNNParams, aic, fvu, gates, make_windows, predict, read_log_csv,
     report, rmse, write_log_csv,
 )
+from rrjax.msnn.synthetic import synthetic_log
 from rrjax.track.io import FileFormatError
 from rrjax.train.msnn_fit import FitConfig, evaluate, fit, least_squares_start
 
@@ -109,25 +110,8 @@ def test_metrics_definitions():
 L = 0.33
 
 
-def _drive(rng, T=24.0, rate=150.0, noise=0.004, coupling=True):
-    """A log at ``rate`` Hz whose steering follows a known delayed handling-diagram law."""
-    t = np.arange(0, T, 1 / rate)
-    v = 2.6 + 1.2 * np.sin(0.41 * t) + 0.3 * np.sin(1.3 * t + 1)
-    knots = np.arange(0, T + 0.5, 0.25)                # broadband path: identifiable taps
-    rho = 0.9 * np.sin(0.9 * t) + np.interp(t, knots, 0.6 * rng.normal(size=knots.size))
-    ay = rho * v ** 2
-    ax = np.gradient(v, t)
-    r = rho * v
-    phi = rho * L + (0.008 + 0.002 * v + 0.004 * ax) * ay
-    if coupling:
-        phi = phi + (0.0015 - 0.0002 * v + 0.0006 * ax) * ay * ay
-    lag = 0.2                                          # steering leads the path by 0.2 s
-    steer = np.interp(t + lag, t, phi) + noise * rng.normal(size=t.size)
-    psi = np.cumsum(r) / rate
-    x = np.cumsum(v * np.cos(psi)) / rate
-    y = np.cumsum(v * np.sin(psi)) / rate
-    return DriveLog(t=t, x=x, y=y, psi=np.angle(np.exp(1j * psi)), v=v, r=r, ax=ax, ay=ay,
-                    steer_cmd=steer)
+def _drive(rng, **kw):
+    return synthetic_log(rng, wheelbase=L, **kw)
 
 
 def test_recovery_to_noise_floor_and_extended_beats_baseline():

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 from rrjax.msnn import MSNNConfig, MSNNParams, predict, windows_from_signals
 from rrjax.train.msnn_fit import FitConfig, fit
 
-nnodely_ref = pytest.importorskip("tests.msnn.nnodely_ref")
 pytest.importorskip("nnodely")
+from rrjax.msnn import nnodely as nnodely_ref  # noqa: E402
 
 L = 0.33
 

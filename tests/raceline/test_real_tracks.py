@@ -93,11 +93,13 @@ def test_without_the_fold_clip_the_ocp_crosses_the_fold():
 def test_pp_laps_the_jfr_raceline(jfr):
     import jax.numpy as jnp
 
-    from rrjax.experiments.simulate import run, stack_setup
+    from rrjax.experiments.simulate import run
+    from rrjax.scenario import build
     from rrjax.stack.reference import Reference
 
     track, ggv, kmax, rl = jfr
-    ref, p, cfg = stack_setup(track, "pp", "kinematic", "raceline", "cautious", 2)
+    sc = build(track, "pp-kinematic-raceline", "cautious", laps=2, log_every=1)
+    ref, p, cfg = sc.ref, sc.params, sc.config
     # the closed loop's reference is this pipeline's line with the wider closed-loop margin
     # (10 cm instead of 5): a little slower, never faster
     assert rl.profile.lap_time <= float(ref.lap_time) <= 1.1 * rl.profile.lap_time

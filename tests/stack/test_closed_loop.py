@@ -10,7 +10,7 @@ import jax.numpy as jnp
 from rrjax.dynamics import preset
 from rrjax.fbga_jax import GGV
 from rrjax.stack import StackConfig, lap_metrics, make_params, rollout, ticks_for
-from rrjax.stack.loop import cast_floats
+from rrjax.stack import cast_floats
 from rrjax.stack.reference import cached_reference
 
 

@@ -1,4 +1,4 @@
-"""Scenario vocabulary shared by every entry point: a track, an envelope and a reference.
+"""Resolving the user's words: a track, an envelope, an MS-NN and the reference.
 
 * :func:`resolve_track` turns a track *spec* into a :class:`~rrjax.track.Track`: a built-in
   name (``A``, ``B``), a TUM centreline CSV, a ForzaETH ``global_waypoints.json`` or a ROS
@@ -62,3 +62,26 @@ def reference(track, ggv, *, n_knots: int | None = None, vehicle=None):
 
     kw = {} if vehicle is None else vehicle_limits(vehicle)
     return cached_reference(track, ggv, n_knots=n_knots, **kw)
+
+
+# ---------------------------------------------------------------------- MS-NN
+def resolve_msnn(spec, *, train_to=None, progress: bool = True, recipe=None):
+    """An :class:`~rrjax.msnn.MSNN` from itself or an MS-NN directory / ``params.json``
+    (:func:`rrjax.msnn.io.load`). ``None``: with ``train_to`` (a directory), the default
+    MS-NN fitted on closed-loop logs of the virtual car there (reused if already fitted,
+    :func:`rrjax.train.msnn_data.default_msnn`); without, ``None``."""
+    from rrjax.msnn.io import load
+    from rrjax.msnn.model import MSNN
+
+    if isinstance(spec, MSNN):
+        return spec
+    if spec is not None:
+        return load(spec)
+    if train_to is None:
+        return None
+    from rrjax.train.msnn_data import default_msnn
+
+    if progress:
+        print("no MS-NN given: training the default one on closed-loop logs of PP on Track B "
+              "(nominal raceline) ...", flush=True)
+    return default_msnn(train_to, progress=progress, recipe=recipe)

@@ -1,5 +1,11 @@
-"""The MS-NN built in nnodely 1.5.4 (the paper's framework), as the authors structure it:
-the kinematic term inside the gated, filtered function. Used only as a test oracle."""
+"""The same MS-NN built in nnodely 1.5.4 (the paper's framework, PyTorch), as the authors
+structure it: the kinematic term inside the gated, filtered function.
+
+The parity tests and the MS-NN benchmark use it as the peer; users of nnodely can start a
+model there from an rrjax fit (:func:`build` with its ``hd``, ``taps``, ``centres``) and read
+a trained one back (:func:`parameters`). nnodely is optional: install it with
+``pip install --no-deps nnodely==1.5.4`` (plus torch).
+"""
 
 from __future__ import annotations
 

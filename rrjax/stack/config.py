@@ -1,0 +1,182 @@
+"""The stack's structure and numbers: the stack choice (:class:`Stack`), the static
+:class:`StackConfig` (one compile per value) and the traced :class:`StackParams`.
+
+Structural choices (controller, steering, velocity source, horizon sizes) live in the static
+:class:`StackConfig`; a choice set to ``"switch"`` is instead selected per batch element by the
+integer leaves of :class:`StackParams` (both branches are computed and one is kept), so a
+single compiled rollout can hold a whole ablation grid. Everything numeric is a traced leaf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from rrjax.control.tracking import LookaheadSchedule
+from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
+from rrjax.fbga_jax import GGV
+from rrjax.fbga_jax.planner import auto_newton_steps
+from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params
+
+# the choices of each slot, and the integer a "switch" config selects them by
+CHOICES = {"controller": ("pp", "cl"), "steering": ("kinematic", "msnn"),
+           "velocity": ("raceline", "fbga")}
+
+
+@dataclasses.dataclass(frozen=True)
+class Stack:
+    """One stack: path tracker (``pp`` | ``cl``), steering law (``kinematic`` | ``msnn``) and
+    speed source (``raceline`` | ``fbga``). Named ``controller-steering-velocity``, e.g.
+    ``pp-msnn-fbga`` (the names ``rrjax export`` and the bundles use)."""
+
+    controller: str = "pp"
+    steering: str = "kinematic"
+    velocity: str = "raceline"
+
+    def __post_init__(self):
+        for slot, allowed in CHOICES.items():
+            if getattr(self, slot) not in allowed:
+                raise ValueError(f"stack {slot} must be one of {allowed}, got "
+                                 f"{getattr(self, slot)!r}")
+
+    @property
+    def name(self) -> str:
+        return f"{self.controller}-{self.steering}-{self.velocity}"
+
+    @classmethod
+    def parse(cls, spec) -> "Stack":
+        """A :class:`Stack` from itself, a name ``pp-msnn-fbga`` or a 3-tuple."""
+        if isinstance(spec, cls):
+            return spec
+        parts = tuple(spec.split("-")) if isinstance(spec, str) else tuple(spec)
+        if len(parts) != 3:
+            raise ValueError(f"unknown stack {spec!r}: a stack is controller-steering-velocity, "
+                             f"one of {', '.join(STACK_NAMES)}")
+        try:
+            return cls(*parts)
+        except ValueError as e:
+            raise ValueError(f"unknown stack {spec!r}: {e}; expected one of "
+                             f"{', '.join(STACK_NAMES)}") from None
+
+    def ids(self) -> dict:
+        """The :class:`StackParams` integers that select this stack in a ``"switch"`` config."""
+        return {f"{slot}_id": CHOICES[slot].index(getattr(self, slot)) for slot in CHOICES}
+
+    @staticmethod
+    def covering(stacks) -> dict:
+        """The :class:`StackConfig` slots that hold all of ``stacks``: the common choice, or
+        ``"switch"`` where they differ."""
+        stacks = [Stack.parse(s) for s in stacks]
+        out = {}
+        for slot in CHOICES:
+            vals = {getattr(s, slot) for s in stacks}
+            out[slot] = vals.pop() if len(vals) == 1 else "switch"
+        return out
+
+
+STACK_NAMES = tuple(f"{c}-{s}-{v}" for c in CHOICES["controller"] for s in CHOICES["steering"]
+                    for v in CHOICES["velocity"])
+
+CONTROLLERS = CHOICES["controller"] + ("switch",)
+STEERINGS = CHOICES["steering"] + ("switch",)
+VELOCITIES = CHOICES["velocity"] + ("switch",)
+
+
+@dataclasses.dataclass(frozen=True)
+class StackConfig:
+    """Static structure of the stack (hashable; one compile per distinct value)."""
+
+    controller: str = "pp"
+    steering: str = "kinematic"
+    velocity: str = "raceline"
+    horizon_m: float = 8.0
+    horizon_nodes: int = 41
+    replan_every: int = 1
+    fbga_newton_steps: int | None = None   # None: 8; 0 is exact for constant ellipses/boxes
+                                           # (see :func:`newton_steps_for`)
+    msnn: MSNNConfig = MSNNConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    n_laps: int = 3
+    log_every: int = 0          # >0: record the trajectory every k ticks (for plots)
+    freeze_on_crash: bool = True  # False: keep driving after a crash (smooth objectives)
+    # CL: the look-ahead is at least v * steer_preview / cl_preview_share, so the point where
+    # the kinematic steering reads the clothoid (v * steer_preview ahead) lies in its first
+    # cl_preview_share. A 3-arc G2 curve back to the line is an S: its curvature, the only
+    # feedback on a lateral offset, peaks near 0.2 of its length and is zero at mid-length,
+    # where the paper's 1.4 m look-ahead puts the preview point at 4.8 m/s (a steady offset
+    # and a slow drift off the line at speed). 0.4 leaves the paper's schedule unchanged up
+    # to 3.2 m/s (Track A, cautious). None: the bare schedule.
+    cl_preview_share: float | None = 0.4
+
+    def __post_init__(self):
+        for name, val, allowed in (("controller", self.controller, CONTROLLERS),
+                                   ("steering", self.steering, STEERINGS),
+                                   ("velocity", self.velocity, VELOCITIES)):
+            if val not in allowed:
+                raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
+        if self.horizon_nodes < 3 or not self.horizon_m > 0:
+            raise ValueError("stack horizon needs >= 3 nodes and a positive length, got "
+                             f"{self.horizon_nodes}, {self.horizon_m}")
+        if self.replan_every < 1 or self.n_laps < 1:
+            raise ValueError("replan_every and n_laps must be >= 1")
+
+    @property
+    def dt(self) -> float:
+        return self.vehicle.dt
+
+
+@struct.dataclass
+class StackParams:
+    """Traced parameters of the stack (``vmap`` over any of them)."""
+
+    lookahead: LookaheadSchedule
+    ggv: GGV                    # FBGA's envelope
+    msnn: MSNNParams
+    vehicle: VehicleParams      # the plant (domain randomisation acts here)
+    wheelbase: jax.Array        # the controller's nominal L [m] (kinematic steering)
+    speed_preview: jax.Array    # [s]
+    steer_preview: jax.Array    # [s] kinematic steering reads rho(s) at s = v * steer_preview
+    speed_scale: jax.Array      # scales the offline speed profile (raceline velocity)
+    controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
+    steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
+    velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
+
+
+def newton_steps_for(ggv: GGV) -> int:
+    """FBGA refinement steps the envelope needs: 0 where the closed form is exact (a
+    speed-independent ellipse or box, at any scale), else 8. Decide it on the concrete
+    envelope, outside the traced loop."""
+    return auto_newton_steps(ggv, None)
+
+
+def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule | None = None,
+                msnn: MSNNParams | None = None, config: StackConfig = StackConfig(),
+                wheelbase: float | None = None, speed_preview: float = 0.2,
+                steer_preview: float = 0.15,
+                speed_scale: float = 1.0, controller_id: int = 0, steering_id: int = 0,
+                velocity_id: int = 0) -> StackParams:
+    """Stack parameters with the paper's defaults (PP 0.8-1.4 m, CL 1.0-1.4 m look-ahead)."""
+    if lookahead is None:
+        lookahead = (LookaheadSchedule.cl_paper() if config.controller == "cl"
+                     else LookaheadSchedule.pp_paper())
+    if msnn is None:
+        msnn = init_params(config.msnn)
+    f = lambda a: jnp.asarray(float(a))
+    i = lambda a: jnp.asarray(int(a), jnp.int32)
+    return StackParams(lookahead=lookahead, ggv=ggv, msnn=msnn, vehicle=vehicle,
+                       wheelbase=f(vehicle.wheelbase if wheelbase is None else wheelbase),
+                       speed_preview=f(speed_preview), steer_preview=f(steer_preview),
+                       speed_scale=f(speed_scale),
+                       controller_id=i(controller_id), steering_id=i(steering_id),
+                       velocity_id=i(velocity_id))
+
+
+def cast_floats(tree, dtype):
+    """Cast every floating leaf of a pytree to ``dtype`` (integers and bools kept)."""
+    def cast(a):
+        a = jnp.asarray(a)
+        return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
+    return jax.tree_util.tree_map(cast, tree)

@@ -1,0 +1,80 @@
+"""Lap accounting of the closed loop: the per-lap accumulators a rollout carries, the lap
+metrics read from them (one list of names, :data:`LAP_METRICS`), the start line and the
+rollout length."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rrjax.stack.reference import Reference
+
+if TYPE_CHECKING:
+    from rrjax.stack.config import StackConfig
+    from rrjax.stack.loop import LoopState
+
+# the per-lap numbers every entry point reports (tables, SQLite columns, metrics.json)
+LAP_METRICS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
+               "max_ay", "mean_v_err", "rms_v_err", "max_v_err")
+
+
+class LapStats(NamedTuple):
+    """Per-lap accumulators, ``(n_laps + 1,)`` (the last bin collects ticks past the laps)."""
+
+    ticks: jax.Array
+    sum_dev: jax.Array
+    max_dev: jax.Array
+    sum_rate2: jax.Array
+    max_v: jax.Array
+    max_ax: jax.Array
+    max_ay: jax.Array
+    sum_verr: jax.Array
+    sum_verr2: jax.Array
+    max_verr: jax.Array
+    t_cross: jax.Array          # (n_laps + 1,) time the car crossed lap k's end (0 = start)
+
+
+def straight_start(ref: Reference) -> float:
+    """Arc length of the raceline's straightest point (least |curvature|, smoothed over 1 m):
+    the default start/finish line, so the flying start has no cornering transient."""
+    import numpy as np
+
+    k = np.abs(np.asarray(ref.line.kappa, dtype=float))
+    n = max(1, int(round(1.0 / float(ref.line.ds))))
+    smooth = np.convolve(np.r_[k[-n:], k, k[:n]], np.ones(2 * n + 1) / (2 * n + 1), "valid")
+    return float(np.asarray(ref.line.s)[int(np.argmin(smooth))])
+
+
+def ticks_for(ref: Reference, cfg: StackConfig, margin: float = 1.35) -> int:
+    """Ticks for ``cfg.n_laps`` laps at the profile's lap time, with a margin."""
+    return int(float(ref.lap_time) * cfg.n_laps * margin / cfg.dt) + 1
+
+
+METRIC_KEYS = LAP_METRICS + ("crashed", "completed")
+
+
+def lap_metrics(final: LoopState, cfg: StackConfig) -> dict:
+    """Per-lap metrics as arrays ``(..., n_laps)`` (batch dimensions kept)."""
+    L = final.laps
+    nl = cfg.n_laps
+    ticks = L.ticks[..., :nl]
+    n = jnp.maximum(ticks, 1.0)
+    t_cross = L.t_cross
+    t_prev = jnp.concatenate([jnp.zeros_like(t_cross[..., :1]), t_cross[..., 1:nl]], axis=-1)
+    t_end = t_cross[..., 1:nl + 1]
+    completed = t_end > 0
+    lap_time = jnp.where(completed, t_end - t_prev, jnp.nan)
+    crashed = final.crashed[..., None] & ~completed
+    return {
+        "lap_time_s": lap_time,
+        "mean_dev_cm": 100.0 * L.sum_dev[..., :nl] / n,
+        "max_dev_cm": 100.0 * L.max_dev[..., :nl],
+        "rms_steer_rate": jnp.sqrt(L.sum_rate2[..., :nl] / n),
+        "max_v": L.max_v[..., :nl], "max_ax": L.max_ax[..., :nl], "max_ay": L.max_ay[..., :nl],
+        "mean_v_err": L.sum_verr[..., :nl] / n,
+        "rms_v_err": jnp.sqrt(L.sum_verr2[..., :nl] / n),
+        "max_v_err": L.max_verr[..., :nl],
+        "crashed": crashed, "completed": completed,
+    }
