@@ -1,0 +1,64 @@
+"""``rrjax reproduce``: the paper's experimental section, end to end, on the virtual car.
+
+Stages (each writes ``DIR/stages/<name>.json`` when done; a rerun skips finished stages, so an
+interrupted reproduction loses at most the stage in flight):
+
+1. ``envelopes``: the nominal and extended g-g-v envelopes, found the paper's way and
+   automated: racelines for a grid of scales of a conservative ellipse (solved with equal
+   knot counts, so they stack), the closed loop run on all of them as one batched rollout per
+   stack, and the largest scale whose runs (and all smaller ones') stay healthy: no crash,
+   every lap completed, max path deviation <= ``MAX_DEV_M``, RMS speed error <=
+   ``MAX_RMS_V_ERR``. The MS-NN needs data from the nominal raceline and the nominal needs the
+   MS-NN, so: (a) a first nominal with PP + kinematic steering (the data-collection stack),
+   (b) logs and MS-NN training on it, (c) the nominal re-searched with PP and CL + MS-NN
+   without replanning, (d) the extended grown from it with PP + MS-NN + FBGA.
+2. ``msnn``: Table II (extended vs baseline MS-NN, RMSE and FVU), the AIC grid (n x w), the
+   FIR taps and their peak, measured vs predicted steering. Every MS-NN here is fitted with
+   the paper's recipe exactly (Adam from the neutral start, early stopping), which keeps the
+   taps smooth on collinear closed-loop data; the least-squares warm start of
+   ``rrjax msnn train`` fits tighter but extrapolates worse to other racelines.
+3. ``table3``: Track A, cautious raceline, no replanning: CL, PP, CL + MS-NN, PP + MS-NN.
+4. ``table4``: Track B: {CL, PP} + MS-NN x {no replanning, FBGA} x {nominal, extended}.
+5. ``compute``: per-module compute time of a stack step on this machine.
+6. ``report.md``, ``results.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+from rrjax.experiments.reproduce.report import findings, write_report
+from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
+                                              Settings, _json_default, base_envelope,
+                                              envelope_at, run_batch, search)
+from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage_envelopes,
+                                                stage_msnn, stage_sim_to_real, stage_table3,
+                                                stage_table4)
+
+
+def reproduce(out, quick: bool = False, progress: bool = True) -> dict:
+    """Run every stage (skipping finished ones) and write the report. Returns results.json.
+    The racelines are solved in float64: call :func:`rrjax.scenario.offline_precision` first
+    (the CLI does)."""
+    ctx = Context(out, Settings.make(quick), progress)
+    env = stage_envelopes(ctx)
+    if ctx.msnn is None:
+        ctx.msnn = _load_msnn(ctx)
+    ms = stage_msnn(ctx)
+    t3 = stage_table3(ctx)
+    t4 = stage_table4(ctx, env)
+    s2r = stage_sim_to_real(ctx, env)
+    ct = stage_compute(ctx)
+    res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
+           "table4": t4["rows"], "sim_to_real": s2r, "compute_times": ct, "envelopes": env,
+           "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
+           "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
+           "raceline_lap_time_s": {"A_cautious": t3["raceline_lap_time_s"],
+                                   **{f"B_{k}": v for k, v in
+                                      t4["raceline_lap_time_s"].items()}}}
+    res["findings"] = findings(res)
+    (ctx.out / "results.json").write_text(json.dumps(res, indent=2, default=_json_default))
+    write_report(ctx, res)
+    ctx.say(f"wrote {ctx.out}/report.md, results.json, figures/")
+    return res

@@ -1,0 +1,206 @@
+"""The findings table and ``report.md`` of ``rrjax reproduce``."""
+
+from __future__ import annotations
+
+from rrjax.experiments import paper
+from rrjax.experiments.reproduce.runs import MAX_DEV_M, MAX_RMS_V_ERR, Context
+
+
+def _pct(a, b):
+    return None if (a is None or b is None or b == 0) else 100.0 * (a - b) / b
+
+
+def _fmt(x, f=".3f"):
+    return "-" if x is None else format(x, f)
+
+
+def findings(res) -> list[dict]:
+    """The paper's findings read from our numbers: direction and size, and whether it holds."""
+    t2 = res["table2"]
+    t3 = res["table3"]
+    t4 = {(r["controller"], r["replanning"], r["ggv"]): r for r in res["table4"]}
+    out = []
+
+    def add(key, text, ours, paper_val, holds):
+        out.append({"key": key, "finding": text, "ours_pct": ours, "paper_pct": paper_val,
+                    "holds": holds})
+
+    o = _pct(t2["extended"]["val"]["rmse"], t2["baseline"]["val"]["rmse"])
+    add("table2_rmse_val", "extended MS-NN beats the baseline (validation RMSE)", o,
+        paper.FINDINGS["table2_rmse_val"], o is not None and o < 0)
+    o = _pct(t2["extended"]["val"]["fvu"], t2["baseline"]["val"]["fvu"])
+    add("table2_fvu_val", "extended MS-NN beats the baseline (validation FVU)", o,
+        paper.FINDINGS["table2_fvu_val"], o is not None and o < 0)
+    best = res["aic_grid"][0]
+    add("aic_best", f"AIC is lowest at n = 1, w = 9 (ours: n = {best['n']}, w = {best['w']})",
+        None, None, (best["n"], best["w"]) == paper.AIC_BEST)
+    for key, a, b, metric, text in (
+            ("t3_pp_msnn_mean_dev", "PP + MS-NN", "PP", "mean_dev_cm",
+             "PP + MS-NN lowers the mean path deviation vs PP"),
+            ("t3_pp_msnn_steer_rate", "PP + MS-NN", "PP", "rms_steer_rate",
+             "PP + MS-NN lowers the RMS steering rate vs PP"),
+            ("t3_cl_msnn_steer_rate", "CL + MS-NN", "CL", "rms_steer_rate",
+             "CL + MS-NN lowers the RMS steering rate vs CL"),
+            ("t3_cl_msnn_max_dev", "CL + MS-NN", "CL", "max_dev_cm",
+             "CL + MS-NN lowers the max path deviation vs CL")):
+        o = _pct(t3[a][metric], t3[b][metric])
+        add(key, text, o, paper.FINDINGS[key], o is not None and o < 0)
+    crash_no = [t4[(c, "no", "extended")]["crashed"] for c in ("PP + MS-NN", "CL + MS-NN")]
+    add("t4_extended_without_fbga_crashes",
+        "without FBGA the extended envelope crashes (PP and CL + MS-NN)", None, None,
+        all(crash_no))
+    done = {k: r for k, r in t4.items() if r["lap_time_s"] is not None and not r["crashed"]}
+    fastest = min(done, key=lambda k: done[k]["lap_time_s"]) if done else None
+    add("t4_fastest", "PP + MS-NN + FBGA with the extended envelope is the fastest "
+        f"(ours: {' / '.join(fastest) if fastest else 'none completed'})", None, None,
+        fastest == ("PP + MS-NN", "FBGA", "extended"))
+    a = t4[("PP + MS-NN", "FBGA", "extended")]["lap_time_s"]
+    b = t4[("PP + MS-NN", "no", "nominal")]["lap_time_s"]
+    o = _pct(a, b)
+    add("t4_best_vs_pp_nominal", "PP + MS-NN + FBGA (extended) is faster than PP + MS-NN "
+        "without FBGA (nominal)", o, paper.FINDINGS["t4_best_vs_pp_nominal"],
+        o is not None and o < 0)
+    for key, c in (("t4_fbga_gain_pp_nominal", "PP + MS-NN"),
+                   ("t4_fbga_gain_cl_nominal", "CL + MS-NN")):
+        o = _pct(t4[(c, "FBGA", "nominal")]["lap_time_s"], t4[(c, "no", "nominal")]["lap_time_s"])
+        add(key, f"FBGA shortens the lap of {c} with the nominal envelope", o,
+            paper.FINDINGS[key], o is not None and o < 0)
+    ct = res["compute_times"]["modules"]
+    add("compute_realtime", "every module fits the 150 Hz budget (6.7 ms)", None, None,
+        all(v["mean_ms"] < 1000 / 150 for v in ct.values()))
+    return out
+
+
+def write_report(ctx: Context, res: dict) -> None:
+    env = res["envelopes"]
+    L = []
+    w = L.append
+    w("# rrjax reproduce: the paper's benchmark on the virtual RoboRacer\n")
+    w(f"Settings: {'quick' if ctx.settings.quick else 'full'} run; vehicle preset `paper` "
+      "(Magic-Formula single track, steering dead time 8 ticks + lag, PI speed loop, mocap "
+      "and IMU noise); 150 Hz closed loop in float32; racelines by the point-mass OCP "
+      "(CasADi + IPOPT) re-planned with FBGA. The paper's numbers come from the real car; "
+      "ours from the virtual one, so values differ: what is compared is the *findings* "
+      "(directions and orders of magnitude), listed at the end.\n")
+    w("## Envelopes (found by the automated search)\n")
+    w("| envelope | ay_max [m/s^2] | ax_max | ax_min | v_max [m/s] | scale of the base |")
+    w("|---|---:|---:|---:|---:|---:|")
+    w("| cautious (paper) | 3.00 | 1.00 | -1.00 | - | - |")
+    for k in ("nominal", "extended"):
+        e = env[k]
+        w(f"| {k} | {e['ay_max']:.2f} | {e['ax_max']:.2f} | {e['ax_min']:.2f} | "
+          f"{e['v_max']:.1f} | {env[k + '_scale']:.3g} |")
+    w(f"\nSearch: racelines on Track B for scales of the base ellipse ay {env['base']['ay_max']}"
+      f", ax +{env['base']['ax_max']}/{env['base']['ax_min']}; a scale is healthy when no run "
+      f"crashes, every lap completes, max path deviation <= {100 * MAX_DEV_M:.0f} cm and RMS "
+      f"speed error <= {MAX_RMS_V_ERR} m/s; the nominal is the largest scale healthy (with all "
+      "smaller ones) for PP and CL + MS-NN without replanning, the extended the largest for PP + "
+      "MS-NN + FBGA, grown from the nominal. The paper's own nominal / extended reached max "
+      "|ay| ~6.6 / ~9.1 m/s^2 (Table IV). Figure: `figures/envelope_search.png`.\n")
+    t2 = res["table2"]
+    w("## Table II: MS-NN, training and validation\n")
+    w("| data | MS-NN | RMSE [rad] | paper | FVU | paper |")
+    w("|---|---|---:|---:|---:|---:|")
+    for part, label in (("train", "training"), ("val", "validation")):
+        for kind in ("baseline", "extended"):
+            m, pp_ = t2[kind][part], paper.TABLE2[kind][part]
+            w(f"| {label} | {kind} | {m['rmse']:.4f} | {pp_['rmse']:.4f} | {m['fvu']:.4f} | "
+              f"{pp_['fvu']:.4f} |")
+    for part in ("train", "val"):
+        ours_r = _pct(t2["extended"][part]["rmse"], t2["baseline"][part]["rmse"])
+        ours_f = _pct(t2["extended"][part]["fvu"], t2["baseline"][part]["fvu"])
+        pr = _pct(paper.TABLE2["extended"][part]["rmse"], paper.TABLE2["baseline"][part]["rmse"])
+        pf = _pct(paper.TABLE2["extended"][part]["fvu"], paper.TABLE2["baseline"][part]["fvu"])
+        w(f"\nExtended vs baseline ({part}): RMSE {_fmt(ours_r, '+.1f')} % (paper "
+          f"{_fmt(pr, '+.1f')} %), FVU {_fmt(ours_f, '+.1f')} % (paper {_fmt(pf, '+.1f')} %).")
+    w(f"\nData: {res['msnn_data']['train_s']:.1f} s training, {res['msnn_data']['val_s']:.1f} s "
+      "validation of PP + kinematic steering on the first nominal raceline of Track B (the "
+      "paper: ~18 s / ~6 s). FVU is the mean of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
+      f"peak at index {res['fir_peak_index']} = {res['fir_peak_s']:.2f} s (paper: 4 = 0.20 s); "
+      "`figures/fir_taps.png`, `figures/msnn_steering.png`.\n")
+    w("## AIC grid (validation, extended MS-NN)\n")
+    w("| n | w | params | AIC (ours) | rank | AIC (paper) |")
+    w("|---:|---:|---:|---:|---:|---:|")
+    for r in sorted(res["aic_grid"], key=lambda r: (-r["n"], -r["w"])):
+        w(f"| {r['n']} | {r['w']} | {r['n_params']} | {r['val_aic']:.1f} | {r['rank']} | "
+          f"{paper.AIC_GRID[(r['n'], r['w'])]:.1f} |")
+    w("\nAIC = 2k + N (ln(2 pi sigma^2) + 1), every configuration scored on the same validation "
+      "targets. The paper's absolute AICs use its own N and constant; compare the ranking.\n")
+    t3 = res["table3"]
+    w("## Table III: Track A, cautious raceline, no replanning\n")
+    w("| controller | mean dev [cm] | paper | max dev [cm] | paper | lap time [s] | paper | "
+      "RMS steer rate [rad/s] | paper |")
+    w("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for k, p_ in paper.TABLE3.items():
+        r = t3[k]
+        lt = "crash" if r["crashed"] else _fmt(r["lap_time_s"])
+        w(f"| {k} | {r['mean_dev_cm']:.2f} | {p_['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | "
+          f"{p_['max_dev_cm']:.2f} | {lt} | {p_['lap_time_s']:.3f} | "
+          f"{r['rms_steer_rate']:.4f} | {p_['rms_steer_rate']:.4f} |")
+    w("\nFigures: `figures/table3_boxplots.png` (path and velocity deviation), "
+      "`figures/table3_steering.png` (steering traces).\n")
+    w("## Table IV: Track B, online velocity replanning\n")
+    w("| controller | replanning | g-g-v | max v [m/s] | paper | max abs ax | paper | "
+      "max abs ay | paper | lap time [s] | paper |")
+    w("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in res["table4"]:
+        p_ = paper.TABLE4[(r["controller"], r["replanning"], r["ggv"])]
+        lt = "crash" if r["crashed"] else _fmt(r["lap_time_s"])
+        plt_ = "crash" if p_[3] is None else f"{p_[3]:.3f}"
+        w(f"| {r['controller']} | {r['replanning']} | {r['ggv']} | {r['max_v']:.3f} | "
+          f"{p_[0]:.3f} | {r['max_ax']:.3f} | {p_[1]:.3f} | {r['max_ay']:.3f} | {p_[2]:.3f} | "
+          f"{lt} | {plt_} |")
+    w("\nFigures: `figures/table4_gg.png` (executed accelerations), "
+      "`figures/table4_trajectory.png` (the fastest run coloured by speed, with a crashing one "
+      "or the nominal one overlaid).\n")
+    s2r = res.get("sim_to_real", {})
+    w("## Sim-to-real: the single-track-tuned stacks on the MuJoCo multibody car\n")
+    if "rows" not in s2r:
+        w(f"Not run: {s2r.get('skipped', 'no result')} (install the `mjx` extra and rerun: "
+          "finished stages are kept).\n")
+    else:
+        t4r = {(r["controller"], r["replanning"], r["ggv"]): r for r in res["table4"]}
+        w("| controller | replanning | g-g-v | lap time, single track [s] | lap time, MJX [s] | "
+          "change | mean dev, single track [cm] | mean dev, MJX [cm] | max dev, MJX [cm] | "
+          "crash rate, MJX |")
+        w("|---|---|---|---:|---:|---:|---:|---:|---:|---:|")
+        for r in s2r["rows"]:
+            a = t4r[(r["controller"], r["replanning"], r["ggv"])]
+            lt_a = "crash" if a["crashed"] else _fmt(a["lap_time_s"])
+            lt_b = "crash" if r["lap_time_s"] is None else _fmt(r["lap_time_s"])
+            ch = None if (a["crashed"] or r["lap_time_s"] is None) else \
+                _pct(r["lap_time_s"], a["lap_time_s"])
+            w(f"| {r['controller']} | {r['replanning']} | {r['ggv']} | {lt_a} | {lt_b} | "
+              f"{_fmt(ch, '+.1f') + ' %' if ch is not None else '-'} | {a['mean_dev_cm']:.2f} | "
+              f"{r['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | {r['crash_rate']:.2f} |")
+        w(f"\nThe envelopes, look-aheads and MS-NN were all chosen on the single-track car; the "
+          f"MJX car adds roll, pitch and heave on suspension, per-wheel loads and tyres (lateral "
+          f"load transfer, friction circle), and steering servos as filter actuators "
+          f"(`rrjax.dynamics.mjx_car`). {s2r['seeds']} sensor-noise seed(s) per stack; lap "
+          "times over completed laps of runs that did not crash.\n")
+    ct = res["compute_times"]
+    w(f"## Compute times per module ({ct['device']}, one car, jit-compiled, per call)\n")
+    w("| module | median [ms] | mean [ms] | p95 [ms] | max [ms] | paper mean (Jetson) [ms] |")
+    w("|---|---:|---:|---:|---:|---:|")
+    for k, v in ct["modules"].items():
+        pm = paper.COMPUTE_MS.get(k)
+        w(f"| {k} | {v['median_ms']:.3f} | {v['mean_ms']:.3f} | {v['p95_ms']:.3f} | "
+          f"{v['max_ms']:.3f} | {_fmt(pm, '.1f')} |")
+    w("\nEach call includes the Python dispatch of a jitted function (~10-30 us); the whole "
+      "tick is one fused program. Figure: `figures/compute_times.png`.\n")
+    w("## Findings: do the paper's conclusions hold on the virtual car?\n")
+    w("| finding | ours | paper | holds |")
+    w("|---|---:|---:|---|")
+    for f in res["findings"]:
+        w(f"| {f['finding']} | {_fmt(f['ours_pct'], '+.1f') + ' %' if f['ours_pct'] is not None else '-'} | "
+          f"{_fmt(f['paper_pct'], '+.1f') + ' %' if f['paper_pct'] is not None else '-'} | "
+          f"{'yes' if f['holds'] else '**no**'} |")
+    w("\nWhy findings can differ: the virtual car's unmodelled dynamics are only a steering "
+      "dead time, a first-order lag and a speed loop, so a geometric controller with kinematic "
+      "steering already does well and the MS-NN has less to compensate than on the real car; "
+      "its training data are far less noisy (validation RMSE of a few mrad against the paper's "
+      "~0.033 rad). The crash test is geometric (footprint outside the bounds) with no "
+      "localisation failures, tyre heating or battery sag; velocity replanning helps where the "
+      "car leaves the raceline and the offline speeds become infeasible for the path actually "
+      "driven, which on the virtual car happens less often and later than on the real one.\n")
+    (ctx.out / "report.md").write_text("\n".join(L) + "\n")

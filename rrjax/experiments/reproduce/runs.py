@@ -1,0 +1,194 @@
+"""Settings, the shared context and the batched runs of ``rrjax reproduce``: one rollout per
+group of scenarios, the health test and the envelope-scale search."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rrjax.dynamics import preset as vehicle_preset
+from rrjax.fbga_jax import GGV
+from rrjax.scenario import Stack, build
+from rrjax.stack.batch import batched_runner, stack_params
+from rrjax.stack.envelopes import TOP_SPEED
+from rrjax.stack.reference import stack_references
+
+
+MAX_DEV_M = 0.20
+MAX_RMS_V_ERR = 0.5
+N_KNOTS = 400
+
+
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    quick: bool = False
+    nominal_scales: tuple = tuple(np.round(np.arange(1.0, 2.41, 0.05), 3))
+    extended_factors: tuple = tuple(np.round(np.arange(1.0, 1.81, 0.025), 4))
+    search_laps: int = 3
+    search_seeds: int = 3
+    laps: int = 3
+    msnn_epochs: int = 6000
+    grid_epochs: int = 6000
+    timing_calls: int = 300
+    sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
+
+    @classmethod
+    def make(cls, quick: bool) -> "Settings":
+        if not quick:
+            return cls()
+        return cls(quick=True, nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
+                   extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
+                   search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
+                   timing_calls=100, sim_seeds=1)
+
+
+def base_envelope() -> GGV:
+    """The conservative starting point of the search: an ellipse ``ay 3.5, ax +1.2/-1.3``
+    (a little above the paper's cautious one), top speed :data:`TOP_SPEED`."""
+    return GGV.ellipse(ax_max=1.2, ax_min=-1.3, ay_max=3.5, v_max=TOP_SPEED)
+
+
+def envelope_at(scale: float) -> GGV:
+    b = base_envelope()
+    return GGV.ellipse(ax_max=1.2 * scale, ax_min=-1.3 * scale, ay_max=3.5 * scale,
+                       v_max=float(b.v_max))
+
+
+def _limits(g: GGV) -> dict:
+    return {"ay_max": float(g.ay_max[0] * g.ay_scale * g.grip),
+            "ax_max": float(g.ax_max[0] * g.ax_scale * g.grip),
+            "ax_min": float(g.ax_min[0] * g.ax_scale * g.grip), "v_max": float(g.v_max)}
+
+
+class Context:
+    """What the stages share: output folder, settings, the car, the trained MS-NN."""
+
+    def __init__(self, out, settings: Settings, progress=True):
+        self.out = Path(out)
+        self.settings = settings
+        self.progress = progress
+        self.vp, self.vc = vehicle_preset("paper")
+        self.msnn = None
+        (self.out / "stages").mkdir(parents=True, exist_ok=True)
+        (self.out / "figures").mkdir(parents=True, exist_ok=True)
+        self.t0 = time.perf_counter()
+
+    def say(self, msg):
+        if self.progress:
+            print(f"[{time.perf_counter() - self.t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
+
+    def stage(self, name):
+        p = self.out / "stages" / f"{name}.json"
+        return json.loads(p.read_text()) if p.exists() else None
+
+    def save(self, name, doc):
+        p = self.out / "stages" / f"{name}.json"
+        tmp = p.with_suffix(".tmp")
+        tmp.write_text(json.dumps(doc, indent=2, default=_json_default))
+        tmp.replace(p)
+        return doc
+
+    def scenario(self, track, env: GGV, stacks, laps, log_every=0, plant=None,
+                 n_knots: int | None = N_KNOTS):
+        """The paper car on ``track`` with envelope ``env``, holding ``stacks``."""
+        return build(track, [Stack.parse(s) for s in stacks], env, "paper", self.msnn, plant,
+                     jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots,
+                     vehicle_limits=False)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def run_batch(ctx: Context, scenarios, seeds=(0,)):
+    """Run the stacks of each scenario (one per envelope; all holding the same stacks, laps
+    and plant) for every seed, as one batched rollout. Returns a list of
+    ``{"ref": i, "stack": j, "seed": k, "metrics": {...}, "log": {...}}``."""
+    cfg = scenarios[0].config
+    jobs, params, refs_b, keys, s0s = [], [], [], [], []
+    for i, sc in enumerate(scenarios):
+        for j, stack in enumerate(sc.stacks):
+            for k in seeds:
+                jobs.append({"ref": i, "stack": j, "seed": k})
+                params.append(sc.params_for(stack))
+                refs_b.append(sc.ref)
+                keys.append(jax.random.PRNGKey(1000 + k))
+                s0s.append(sc.s0)
+    n_ticks = max(sc.n_ticks(cfg) for sc in scenarios)
+    batched = len(scenarios) > 1
+    R = stack_references(refs_b) if batched else scenarios[0].ref
+    s0 = jnp.asarray(s0s, jnp.float32) if batched else s0s[0]
+    m, logs = batched_runner(cfg, n_ticks, batched)(R, stack_params(params), jnp.stack(keys), s0)
+    m = {k: np.asarray(v) for k, v in m.items()}
+    logs = {k: np.asarray(v) for k, v in logs._asdict().items()} if logs is not None else None
+    for b, job in enumerate(jobs):
+        job["metrics"] = {k: v[b] for k, v in m.items()}
+        job["log"] = {k: v[b] for k, v in logs.items()} if logs is not None else None
+    return jobs
+
+
+def healthy(metrics) -> bool:
+    return bool((not metrics["crashed_any"]) and metrics["completed"].all()
+                and np.all(metrics["max_dev_cm"] <= 100 * MAX_DEV_M)
+                and np.all(metrics["rms_v_err"] <= MAX_RMS_V_ERR))
+
+
+def search(ctx: Context, scales, stacks, label: str):
+    """The largest scale of ``scales`` (increasing) at which every stack and seed is healthy,
+    with all smaller scales healthy too. Returns ``(scale, rows)``."""
+    envs = [envelope_at(float(s)) for s in scales]
+    ctx.say(f"{label}: {len(scales)} racelines (Track B) ...")
+    scs = [ctx.scenario("B", e, stacks, ctx.settings.search_laps) for e in envs]
+    refs = [sc.ref64 for sc in scs]
+    seeds = tuple(range(ctx.settings.search_seeds))
+    ctx.say(f"{label}: {len(scales) * len(stacks) * len(seeds)} closed-loop runs, one batch ...")
+    jobs = run_batch(ctx, scs, seeds)
+    rows, best = [], None
+    ok_so_far = True
+    for i, s in enumerate(scales):
+        mine = [j for j in jobs if j["ref"] == i]
+        ok = all(healthy(j["metrics"]) for j in mine)
+        worst = max(float(np.max(j["metrics"]["max_dev_cm"])) for j in mine)
+        lt = [float(np.nanmean(j["metrics"]["lap_time_s"])) for j in mine
+              if j["metrics"]["completed"].any()]
+        rows.append({"scale": float(s), **_limits(envs[i]), "healthy": ok,
+                     "crashed": any(bool(j["metrics"]["crashed_any"]) for j in mine),
+                     "max_dev_cm": worst, "raceline_lap_time_s": float(refs[i].lap_time),
+                     "lap_time_s": float(np.mean(lt)) if lt else None})
+        ok_so_far = ok_so_far and ok
+        if ok_so_far:
+            best = float(s)
+    if best is None:
+        best = float(scales[0])
+        ctx.say(f"{label}: even the smallest scale failed; using it")
+    ctx.say(f"{label}: scale {best:g} ({_limits(envelope_at(best))})")
+    return best, rows
+
+
+def _lap_summary(m, log=None) -> dict:
+    done = m["completed"]
+    lt = m["lap_time_s"][done]
+    return {"lap_time_s": float(np.mean(lt)) if lt.size else None,
+            "lap_times_s": [float(x) if c else None for x, c in zip(m["lap_time_s"], done)],
+            "mean_dev_cm": float(np.mean(m["mean_dev_cm"][done])) if done.any() else
+            float(m["mean_dev_cm"][0]),
+            "max_dev_cm": float(np.max(m["max_dev_cm"])),
+            "rms_steer_rate": float(np.sqrt(np.mean(m["rms_steer_rate"][done] ** 2)))
+            if done.any() else float(m["rms_steer_rate"][0]),
+            "max_v": float(np.max(m["max_v"])), "max_ax": float(np.max(m["max_ax"])),
+            "max_ay": float(np.max(m["max_ay"])),
+            "rms_v_err": float(np.sqrt(np.mean(m["rms_v_err"][done] ** 2))) if done.any()
+            else float(m["rms_v_err"][0]),
+            "crashed": bool(m["crashed_any"]),
+            "crash_time_s": float(m["crash_time"]) if bool(m["crashed_any"]) else None}
