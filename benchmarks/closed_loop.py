@@ -36,20 +36,20 @@ from _timing import timeit  # noqa: E402
 jax.config.update("jax_enable_x64", True)       # the raceline is solved in float64 ...
 from rrjax.dynamics.randomize import sample_plants  # noqa: E402
 from rrjax.msnn import MSNN  # noqa: E402
-from rrjax.scenario import Stack, build, reference, resolve_envelope  # noqa: E402
+from rrjax.scenario import Stack, build, resolve_envelope  # noqa: E402
 from rrjax.stack import cast_floats, rollout  # noqa: E402
 from rrjax.stack.reference import load_reference, save_reference  # noqa: E402
 
 env = resolve_envelope("nominal")
 STORED = ROOT / "benchmarks" / "data" / "ref_B_nominal.npz"
+STACK = Stack(ARGS.controller, ARGS.steering, ARGS.velocity)
+MS = MSNN.init() if ARGS.steering == "msnn" else None     # weights do not change the cost
 try:
-    ref64 = reference("B", env)
+    ref64 = build("B", STACK, env, msnn=MS).ref64
     STORED.parent.mkdir(exist_ok=True)
     save_reference(ref64, STORED)
 except ImportError:              # no CasADi (the GPU machine): the reference stored here
     ref64 = load_reference(STORED)
-STACK = Stack(ARGS.controller, ARGS.steering, ARGS.velocity)
-MS = MSNN.init() if ARGS.steering == "msnn" else None     # weights do not change the cost
 
 
 def scenario(**config):

@@ -165,8 +165,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         la = la.replace(l_min=jnp.asarray(float(t["l_min"])), l_max=jnp.asarray(float(t["l_max"])))
     if track_options:
         track = resolve_track(track, **track_options)
-    sc = build(track, stack, env, preset, msnn, dtype=jnp.float64, lookahead=la, v_max=v_max,
-               vehicle_limits=False)
+    sc = build(track, stack, env, preset, msnn, dtype=jnp.float64, lookahead=la, v_max=v_max)
     p = sc.params
     if tuned is not None and "ggv" in tuned["final"]:
         t = tuned["final"]["ggv"]

@@ -24,12 +24,11 @@ def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
     """A closed-loop log of PP + kinematic steering on the ``ggv`` raceline of ``track``
     (``duration`` seconds after a ``warmup`` that is dropped). ``envelope``: a
     :class:`~rrjax.fbga_jax.GGV` to use instead of the named one (``ggv`` then names it)."""
-    from rrjax.scenario import build, reference, resolve_envelope
+    from rrjax.scenario import build
 
-    env = resolve_envelope(ggv if envelope is None else envelope, preset=preset)
-    laps = int(duration / float(reference(track, env).lap_time)) + 2
-    sc = build(track, "pp-kinematic-raceline", env, preset, laps=laps, log_every=1,
-               vehicle_limits=False)
+    sc = build(track, "pp-kinematic-raceline", ggv if envelope is None else envelope, preset,
+               log_every=1)
+    sc = sc.with_config(n_laps=int(duration / float(sc.ref64.lap_time)) + 2)
     cfg = sc.config
     n = int((duration + warmup) / cfg.dt)
     final, log = jax.jit(rollout, static_argnums=(2, 4))(sc.ref, sc.params, cfg,

@@ -235,7 +235,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         if _stop_after_chunks is not None and n_run >= _stop_after_chunks:
             raise KeyboardInterrupt("sweep interrupted (test hook)")
         sc = build(spec.track, stacks, g, spec.preset, msnn, spec.plant, dtype,
-                   laps=spec.laps, vehicle_limits=False)
+                   laps=spec.laps)
         ref, cfg, n_ticks = sc.ref, sc.config, sc.n_ticks()
         params = []
         for r in ch:

@@ -172,7 +172,7 @@ class Problem:
 
         track = resolve_track(st.track, **dict(st.track_options))
         sc = build(track, Stack("pp", steering, "fbga"), st.ggv, st.preset, msnn,
-                   laps=st.eval_laps, v_max=st.v_max, vehicle_limits=False)
+                   laps=st.eval_laps, v_max=st.v_max)
         self.scenario = sc
         self.ref64, self.ref, self.s0 = sc.ref64, sc.ref, sc.s0
         vp = self.vp = sc.vehicle

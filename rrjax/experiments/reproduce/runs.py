@@ -99,8 +99,7 @@ class Context:
                  n_knots: int | None = N_KNOTS):
         """The paper car on ``track`` with envelope ``env``, holding ``stacks``."""
         return build(track, [Stack.parse(s) for s in stacks], env, "paper", self.msnn, plant,
-                     jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots,
-                     vehicle_limits=False)
+                     jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots)
 
 
 def _json_default(o):
