@@ -13,6 +13,7 @@
     rrjax reproduce [--quick] --out DIR    the paper's experiments end to end -> report.md
     rrjax tune --track B --params ggv,lookahead [--quick] --out DIR   gradient tuning
     rrjax export --track B --stack pp-msnn-raceline [--from DIR] --out BUNDLE   deploy bundle
+    rrjax identify --logs LOG.csv... [--val V.csv] [--lut LUT.csv] --preset paper --out DIR
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 """
@@ -215,7 +216,7 @@ def _cmd_raceline(args) -> int:
     return 0
 
 
-def _load_logs(spec: str):
+def _load_logs(spec: str, topics: dict | None = None):
     """Driving logs: a CSV, a ROS 2 bag directory (has metadata.yaml), or a folder of CSVs."""
     from rrjax.msnn import read_log_csv, read_rosbag
 
@@ -223,13 +224,70 @@ def _load_logs(spec: str):
     if not path.exists():
         raise FileNotFoundError(f"{spec}: no such driving log, bag or folder")
     if path.is_dir() and (path / "metadata.yaml").exists():
-        return [read_rosbag(path)]
+        return [read_rosbag(path, topics)]
     if path.is_dir():
         files = sorted(path.glob("*.csv"))
         if not files:
             raise FileNotFoundError(f"{spec}: folder holds no *.csv driving logs")
         return [read_log_csv(f) for f in files]
     return [read_log_csv(path)]
+
+
+def _cmd_identify(args) -> int:
+    import json
+
+    from rrjax.dynamics import preset
+    from rrjax.dynamics.identify import (DEFAULT_PARAMS, PARAMS, IdentifySettings, identify,
+                                         preset_document, write_outputs)
+
+    preset(args.preset)                                  # checked before any work
+    if not args.logs and args.lut is None:
+        raise ValueError("identify needs --logs FILE... (driving logs) and/or --lut FILE "
+                         "(a steady-state steering lookup table)")
+    names = tuple(p.strip() for p in args.params.split(",") if p.strip()) if args.params \
+        else None
+    bad = [n for n in (names or ()) if n not in PARAMS]
+    if bad:
+        raise ValueError(f"--params: unknown parameter(s) {bad}; choose from {', '.join(PARAMS)}")
+    topics = {"speed_cmd": args.speed_topic} if args.speed_topic else None
+    train = [lg for spec in args.logs for lg in _load_logs(spec, topics)]
+    val = [lg for spec in (args.val or []) for lg in _load_logs(spec, topics)]
+    start = args.preset
+    lut_doc = None
+    if args.lut is not None:
+        from rrjax.dynamics.lut import DEFAULT_LUT_PARAMS, fit_lut
+
+        lut_names = tuple(n for n in (names or DEFAULT_LUT_PARAMS)
+                          if n in DEFAULT_LUT_PARAMS + ("mu", "D_f", "D_r", "E_f", "E_r"))
+        lut = fit_lut(args.lut, args.preset, lut_names, progress=not args.quiet)
+        lut_doc = {k: lut[k] for k in ("params", "max_rel_err", "rms_rel_err", "cells",
+                                       "lateral_limit")}
+        if not train:                # a table alone: the tyres, written as a preset
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            doc = {"params": lut["params"], "std": {}, "val": {"lut": lut_doc},
+                   "preset": args.preset}
+            (out / "identified.json").write_text(json.dumps(doc, indent=2))
+            pre = preset_document(lut["vehicle"], lut["config"], f"{args.preset} + {args.lut}",
+                                  f"rrjax identify --lut {args.lut}")
+            (out / "preset.json").write_text(json.dumps(pre, indent=2))
+            print(_show(doc))
+            print(f"wrote {out}/identified.json, preset.json")
+            return 0
+        start = (lut["vehicle"], lut["config"])
+    st = IdentifySettings(params=names or DEFAULT_PARAMS, window_s=args.window,
+                          max_delay_ticks=args.max_delay)
+    res = identify(train, val, start, st, progress=not args.quiet)
+    res["preset"] = args.preset
+    if lut_doc is not None:
+        res["val"]["lut"] = lut_doc
+        res["params"].update({k: v for k, v in lut_doc["params"].items()
+                              if k not in res["params"]})
+    write_outputs(args.out, res, args.logs)
+    print(_show({k: res[k] for k in ("params", "std", "val")}))
+    print(f"wrote {args.out}/identified.json, preset.json, fit.json, predictions.png, "
+          "residuals.png, handling.png")
+    return 0
 
 
 def _recipe(args):
@@ -328,7 +386,8 @@ def _cmd_sweep(args) -> int:
 def _cmd_reproduce(args) -> int:
     from rrjax.experiments.reproduce import reproduce
 
-    reproduce(args.out, quick=args.quick, progress=not args.quiet)
+    _check_common(args)
+    reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out}/report.md, results.json, figures/")
     return 0
@@ -499,6 +558,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", default="reproduce", help="output directory (default: reproduce)")
     rp.add_argument("--quick", action="store_true",
                     help="shorter training and coarser searches (< 10 min on 2 cores)")
+    rp.add_argument("--preset", default="paper",
+                    help="the virtual car: a preset name or a preset.json (rrjax identify)")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=_cmd_reproduce)
 
@@ -533,6 +594,30 @@ def build_parser() -> argparse.ArgumentParser:
                     help="multi-host: jax.distributed.initialize() from the environment")
     sw.add_argument("--quiet", action="store_true", help="no progress output")
     sw.set_defaults(func=_cmd_sweep)
+
+    idn = _sub(sub, "identify", help="fit the plant to driving logs (multiple shooting, "
+               "Levenberg-Marquardt) and/or a steering lookup table -> a preset")
+    idn.add_argument("--logs", nargs="*", default=[],
+                     help="training logs: CSVs (the driving-log schema with v_cmd), folders of "
+                          "CSVs, ROS 2 bags")
+    idn.add_argument("--val", nargs="*", default=None,
+                     help="validation logs (default: the last 25 %% of each training log)")
+    idn.add_argument("--lut", default=None,
+                     help="a steady-state steering lookup table (ForzaETH format): fit the tyres")
+    idn.add_argument("--preset", default="paper",
+                     help="the start: a preset name or a preset.json")
+    idn.add_argument("--params", default=None,
+                     help="comma list of parameters to fit (default mu,B_f,B_r,steer_tau,"
+                          "speed_kp,accel_tau; with --lut alone B_f,C_f,B_r,C_r)")
+    idn.add_argument("--window", type=float, default=0.5, help="training window [s]")
+    idn.add_argument("--max-delay", dest="max_delay", type=int, default=16,
+                     help="dead-time search range [ticks]")
+    idn.add_argument("--speed-topic", dest="speed_topic", default=None,
+                     help="ROS 2 bags: the AckermannDriveStamped topic of the speed command "
+                          "(default: the drive topic)")
+    idn.add_argument("--quiet", action="store_true", help="no progress output")
+    idn.add_argument("--out", required=True, help="output directory")
+    idn.set_defaults(func=_cmd_identify)
 
     plant = _sub(sub, "plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")

@@ -4,11 +4,19 @@
   m 3.74 kg, Iz 0.04712 kg m^2, lf 0.15875 m, lr 0.17145 m, h 0.074 m, mu 1.0489,
   C_Sf 4.718, C_Sr 5.4562 1/rad, steering +-0.4189 rad at 3.2 rad/s, a_max 9.51 m/s^2,
   v_switch 7.319 m/s, v in [-5, 20] m/s); use it with ``VehicleConfig(model="linear")``.
-* ``forzaeth``: a 1:10 car with an identified Pacejka tyre in the style of ForzaETH's
-  race stack (m 3.5 kg, Iz 0.05 kg m^2, lf 0.162 m, lr 0.145 m; front B/C/D/E
-  4.8/2.16/0.65/0.37, rear 20/1.5/0.62/0). These are representative values of a
-  ForzaETH-identified car, not the figures of one specific published table: identify your own
-  car and pass its numbers to :func:`~rrjax.dynamics.vehicle.make_params`.
+* ``forzaeth_nuc2`` (alias ``forzaeth``): ForzaETH's NUC2 car as their public race stack
+  identified it (github.com/ForzaETH/race_stack at abb40902, MIT licence):
+  ``stack_master/config/NUC2/NUC2_pacejka.yaml`` (m 3.54 kg, I_z 0.05797 kg m^2, l_f 0.162,
+  l_r 0.145 m, h_cg 0.014 m, mu 1, Pacejka front B/C/D/E 4.7985/2.1640/0.6502/0.3732, rear
+  20.0/1.5/0.6184/0, tau_steer 0.1578 s, a_max 3, a_min -3 m/s^2) and ``car_model.yaml``
+  (steering +-0.4189 rad at 3.2 rad/s, v_max 10 m/s). The tyres' B and C are refitted to
+  their steering lookup table ``NUC2_pacejka_lookup_table.csv`` (kept in
+  ``tests/data/forzaeth``) by ``rrjax identify --lut``: its steady states then match the
+  table within 5 % below 90 % of the car's lateral limit (the yaml's own B and C, preset
+  ``forzaeth_nuc2_yaml``, are within 6.5 %). Not in their files, so rrjax's defaults: the speed
+  loop (kp 4, no integral, 50 ms lag, no power limit below v_max), the dead time (5 ticks),
+  the footprint (0.31 x 0.58 m),
+  noiseless sensors.
 * ``paper`` (the default virtual car): calibrated to the regime of Piccinini et al. 2026:
   RoboRacer geometry (wheelbase 0.33 m), m 3.5 kg, Iz 0.05 kg m^2, h 0.08 m; Magic-Formula
   tyres B 6.0, C 1.5, D 0.98 (front) / 1.0 (rear), E 0, mu 1.0, so the steady lateral
@@ -22,6 +30,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
+from pathlib import Path
+
 from rrjax.dynamics.vehicle import VehicleConfig, make_params
 
 
@@ -31,11 +43,30 @@ def f1tenth_gym():
                        a_max=9.51, a_min=-9.51, v_switch=7.319, v_max=20.0)
 
 
-def forzaeth():
-    return make_params(m=3.5, Iz=0.05, lf=0.162, lr=0.145, h=0.08, mu=1.0,
-                       B_f=4.8, C_f=2.16, D_f=0.65, E_f=0.37, B_r=20.0, C_r=1.5, D_r=0.62,
-                       E_r=0.0, delta_max=0.4, delta_rate_max=4.0, steer_tau=0.05,
-                       a_max=5.0, a_min=-6.0, v_switch=5.0, v_max=10.0, speed_kp=4.0)
+# ForzaETH's identified NUC2 tyres (NUC2_pacejka.yaml): front and rear B, C, D, E
+NUC2_PACEJKA = {"B_f": 4.798521440254997, "C_f": 2.1640281784621833, "D_f": 0.6502296853018044,
+                "E_f": 0.3732212044732381, "B_r": 19.999999999999996, "C_r": 1.4999999999999998,
+                "D_r": 0.6184183350099146, "E_r": 0.0}
+# B and C refitted to their steering lookup table in rrjax's single-track model (rrjax identify
+# --lut tests/data/forzaeth/NUC2_pacejka_lookup_table.csv --preset forzaeth_nuc2_yaml): their
+# model drops the cos(delta) of the front force, so the same tyres steer a little differently
+NUC2_LUT_FIT = {"B_f": 3.3937, "C_f": 3.0313, "B_r": 23.5895, "C_r": 1.3016}
+
+
+def forzaeth_nuc2_yaml():
+    """The NUC2 car with the tyres exactly as ForzaETH's yaml gives them."""
+    return _nuc2(**NUC2_PACEJKA)
+
+
+def forzaeth_nuc2():
+    return _nuc2(**{**NUC2_PACEJKA, **NUC2_LUT_FIT})
+
+
+def _nuc2(**tyres):
+    return make_params(m=3.54, Iz=0.05797, lf=0.162, lr=0.145, h=0.014, mu=1.0, **tyres,
+                       delta_max=0.4189, delta_rate_max=3.2,
+                       steer_tau=0.15779476, a_max=3.0, a_min=-3.0, v_switch=10.0, v_max=10.0,
+                       speed_kp=4.0)
 
 
 def paper():
@@ -48,13 +79,50 @@ def paper():
 
 
 PRESETS = {"paper": (paper, VehicleConfig(model="mf", steer_delay_ticks=8, sensor_delay_ticks=1)),
-           "forzaeth": (forzaeth, VehicleConfig(model="mf", steer_delay_ticks=5)),
+           "forzaeth_nuc2": (forzaeth_nuc2, VehicleConfig(model="mf", steer_delay_ticks=5)),
+           "forzaeth_nuc2_yaml": (forzaeth_nuc2_yaml, VehicleConfig(model="mf",
+                                                                    steer_delay_ticks=5)),
            "f1tenth_gym": (f1tenth_gym, VehicleConfig(model="linear", steer_delay_ticks=2))}
+PRESETS["forzaeth"] = PRESETS["forzaeth_nuc2"]
 
 
-def preset(name: str):
-    """``(params, config)`` of a preset: ``"paper"`` (default car), ``"forzaeth"``, ``"f1tenth_gym"``."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown vehicle preset {name!r}: expected one of {sorted(PRESETS)}")
-    make, config = PRESETS[name]
-    return make(), config
+def preset(name):
+    """``(params, config)`` of a preset: a name (``"paper"``, the default car;
+    ``"forzaeth_nuc2"`` / ``"forzaeth"``; ``"f1tenth_gym"``) or a preset file (``.json``, as
+    ``rrjax identify`` writes it: ``{"params": {field: value}, "config": {...}}``)."""
+    name = str(name)
+    if name in PRESETS:
+        make, config = PRESETS[name]
+        return make(), config
+    if name.endswith(".json") or Path(name).is_file():
+        return _preset_file(Path(name))
+    raise ValueError(f"unknown vehicle preset {name!r}: expected one of {sorted(PRESETS)} or "
+                     "a preset .json file (rrjax identify writes one)")
+
+
+_FILES: dict = {}
+
+
+def _preset_file(path: Path):
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such preset file")
+    key = (str(path.resolve()), path.stat().st_mtime_ns)
+    if key not in _FILES:
+        try:
+            doc = json.loads(path.read_text())
+            params, cfg = dict(doc["params"]), dict(doc.get("config", {}))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: not a preset file ({type(e).__name__}: {e}); expected "
+                             '{"params": {...}, "config": {...}}') from None
+        fields = {f.name for f in dataclasses.fields(VehicleConfig)} - {"mjx"}
+        unknown = sorted(set(cfg) - fields)
+        if unknown:
+            raise ValueError(f"{path}: config has unknown field(s) {unknown}; expected some "
+                             f"of {sorted(fields)}")
+        try:
+            vp = make_params(**{k: float(v) for k, v in params.items()})
+            vc = VehicleConfig(**cfg)
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{path}: {e}") from None
+        _FILES[key] = (vp, vc)
+    return _FILES[key]

@@ -13,6 +13,8 @@ starting with ``#`` are comments, comma separated, SI units):
     r           rad/s    yaw rate (IMU)
     ax, ay      m/s^2    longitudinal and lateral acceleration (IMU, body frame)
     steer_cmd   rad      commanded steering angle (the MS-NN's target)
+    v_cmd       m/s      optional: commanded speed (needed by ``rrjax identify``)
+    steer_meas  rad      optional: measured steering angle (servo feedback)
     ==========  =======  ===========================================================
 
 Windows (as the paper and nnodely align them): the log is resampled to ``Ts`` by linear
@@ -34,6 +36,7 @@ import numpy as np
 from rrjax.track.io import FileFormatError
 
 COLUMNS = ("t", "x", "y", "psi", "v", "r", "ax", "ay", "steer_cmd")
+OPTIONAL = ("v_cmd", "steer_meas")
 
 
 @dataclasses.dataclass
@@ -50,16 +53,30 @@ class DriveLog:
     ay: np.ndarray
     steer_cmd: np.ndarray
     source: str = "<memory>"
+    v_cmd: np.ndarray | None = None
+    steer_meas: np.ndarray | None = None
+    lines: np.ndarray | None = None     # file line of each sample (logs read from a CSV)
+
+    @property
+    def columns(self) -> tuple:
+        """The columns this log holds: :data:`COLUMNS` and the optional ones present."""
+        return COLUMNS + tuple(c for c in OPTIONAL if getattr(self, c) is not None)
+
+    def where(self, i: int) -> str:
+        """``file:N`` (its line; or ``file sample i``) of sample ``i``, for error messages."""
+        if self.lines is not None and 0 <= i < len(self.lines):
+            return f"{self.source}:{int(self.lines[i])}"
+        return f"{self.source} sample {i}"
 
     def __post_init__(self):
-        for c in COLUMNS:
+        for c in self.columns:
             setattr(self, c, np.asarray(getattr(self, c), dtype=float).reshape(-1))
-        n = {c: getattr(self, c).shape[0] for c in COLUMNS}
+        n = {c: getattr(self, c).shape[0] for c in self.columns}
         if len(set(n.values())) != 1:
             raise ValueError(f"{self.source}: log columns differ in length: {n}")
         if n["t"] < 2:
             raise ValueError(f"{self.source}: a log needs at least 2 samples, got {n['t']}")
-        for c in COLUMNS:
+        for c in self.columns:
             bad = np.flatnonzero(~np.isfinite(getattr(self, c)))
             if bad.size:
                 raise ValueError(f"{self.source}: column {c!r} is not finite at sample {bad[0]}")
@@ -76,15 +93,16 @@ class DriveLog:
     def slice_time(self, t0: float, t1: float) -> "DriveLog":
         """The part with ``t0 <= t < t1`` [s]."""
         m = (self.t >= t0) & (self.t < t1)
-        return DriveLog(**{c: getattr(self, c)[m] for c in COLUMNS},
-                        source=f"{self.source}[{t0:g}:{t1:g} s]")
+        return DriveLog(**{c: getattr(self, c)[m] for c in self.columns},
+                        source=f"{self.source}[{t0:g}:{t1:g} s]",
+                        lines=None if self.lines is None else self.lines[m])
 
     def resample(self, ts: float) -> "DriveLog":
         """Linear interpolation on ``t0 + k ts`` (heading unwrapped first)."""
         n = int(math.floor(self.duration / ts + 1e-9)) + 1
         t = self.t[0] + ts * np.arange(n)
         cols = {}
-        for c in COLUMNS[1:]:
+        for c in self.columns[1:]:
             y = np.unwrap(self.psi) if c == "psi" else getattr(self, c)
             cols[c] = np.interp(t, self.t, y)
         cols["psi"] = np.angle(np.exp(1j * cols["psi"]))
@@ -106,6 +124,9 @@ def read_log_csv(path) -> DriveLog:
             if header is None:
                 header, header_line = fields, lineno
                 missing = [c for c in COLUMNS if c not in header]
+                dup = sorted({c for c in header if header.count(c) > 1})
+                if dup:
+                    raise FileFormatError(path, lineno, f"driving log header repeats {dup}")
                 if missing:
                     raise FileFormatError(path, lineno, f"driving log header lacks column(s) {missing}; "
                         f"expected at least {', '.join(COLUMNS)}")
@@ -115,7 +136,7 @@ def read_log_csv(path) -> DriveLog:
                                       f"(as the header on line {header_line}), got {len(fields)}")
             vals = []
             for name, p in zip(header, fields):
-                if name not in COLUMNS:
+                if name not in COLUMNS + OPTIONAL:
                     continue
                 try:
                     x = float(p)
@@ -131,7 +152,7 @@ def read_log_csv(path) -> DriveLog:
         raise FileFormatError(path, None, "empty driving log (no header row)")
     if len(rows) < 2:
         raise FileFormatError(path, None, f"a driving log needs at least 2 rows, got {len(rows)}")
-    names = [c for c in header if c in COLUMNS]
+    names = [c for c in header if c in COLUMNS + OPTIONAL]
     data = np.array([v for _, v in rows])
     t = data[:, names.index("t")]
     bad = np.flatnonzero(np.diff(t) <= 0)
@@ -139,15 +160,17 @@ def read_log_csv(path) -> DriveLog:
         i = bad[0] + 1
         raise FileFormatError(path, rows[i][0], f"time t = {t[i]} is not after the previous "
                               f"row's {t[i - 1]}; t must increase strictly")
-    return DriveLog(**{c: data[:, names.index(c)] for c in COLUMNS}, source=str(path))
+    return DriveLog(**{c: data[:, names.index(c)] for c in names}, source=str(path),
+                    lines=np.array([ln for ln, _ in rows]))
 
 
 def write_log_csv(log: DriveLog, path) -> None:
     """Write a log in the documented schema (``%.17g``: round trips exactly)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = np.stack([getattr(log, c) for c in COLUMNS], axis=1)
-    np.savetxt(path, data, delimiter=",", header=",".join(COLUMNS), comments="", fmt="%.17g")
+    cols = log.columns
+    data = np.stack([getattr(log, c) for c in cols], axis=1)
+    np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
 
 
 # ROS 2 bags --------------------------------------------------------------------------------
@@ -164,6 +187,8 @@ float32 acceleration
 float32 jerk
 """
 DEFAULT_TOPICS = {"odom": "/odom", "imu": "/imu", "drive": "/drive"}
+# the commanded speed: ``drive.speed`` of an AckermannDriveStamped topic (default: the drive
+# topic itself; a stack that publishes its speed command elsewhere names that topic)
 
 
 def _typestore():
@@ -182,12 +207,17 @@ def read_rosbag(path, topics: dict | None = None) -> DriveLog:
 
     topics: ``{"odom": nav_msgs/Odometry (pose, twist.linear.x = v), "imu": sensor_msgs/Imu
     (angular_velocity.z = r, linear_acceleration.x/y = ax, ay), "drive":
-    ackermann_msgs/AckermannDriveStamped (drive.steering_angle)}``; defaults
-    :data:`DEFAULT_TOPICS`. Signals are interpolated onto the IMU's time stamps (header time).
+    ackermann_msgs/AckermannDriveStamped (drive.steering_angle), "speed_cmd": an
+    AckermannDriveStamped topic whose drive.speed is the commanded speed (default: the drive
+    topic)}``; defaults :data:`DEFAULT_TOPICS`. Signals are interpolated onto the IMU's time
+    stamps (header time); the log's ``v_cmd`` is the speed command.
     """
     from rosbags.highlevel import AnyReader
 
     topics = {**DEFAULT_TOPICS, **(topics or {})}
+    speed_topic = topics.pop("speed_cmd", topics["drive"])
+    if speed_topic != topics["drive"]:
+        topics["speed_cmd"] = speed_topic
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such ROS 2 bag")
@@ -213,8 +243,8 @@ def read_rosbag(path, topics: dict | None = None) -> DriveLog:
             elif key == "imu":
                 got[key].append((t, msg.angular_velocity.z, msg.linear_acceleration.x,
                                  msg.linear_acceleration.y))
-            else:
-                got[key].append((t, msg.drive.steering_angle))
+            else:                       # drive / speed_cmd: AckermannDriveStamped
+                got[key].append((t, msg.drive.steering_angle, msg.drive.speed))
     arr = {}
     for k, rows in got.items():
         if len(rows) < 2:
@@ -229,9 +259,11 @@ def read_rosbag(path, topics: dict | None = None) -> DriveLog:
     t = t[m]
     interp = lambda k, i: np.interp(t, arr[k][:, 0], arr[k][:, i])
     psi = np.angle(np.exp(1j * np.interp(t, arr["odom"][:, 0], np.unwrap(arr["odom"][:, 3]))))
+    v_cmd = interp("speed_cmd" if "speed_cmd" in arr else "drive", 2)
     return DriveLog(t=t, x=interp("odom", 1), y=interp("odom", 2), psi=psi,
                     v=interp("odom", 4), r=arr["imu"][m, 1], ax=arr["imu"][m, 2],
-                    ay=arr["imu"][m, 3], steer_cmd=interp("drive", 1), source=str(path))
+                    ay=arr["imu"][m, 3], steer_cmd=interp("drive", 1), v_cmd=v_cmd,
+                    source=str(path))
 
 
 # Windows -----------------------------------------------------------------------------------

@@ -235,6 +235,7 @@ def test_rosbag_import(tmp_path):
         co = wr.add_connection("/car/odom", Odom.__msgtype__, typestore=store)
         ci = wr.add_connection("/car/imu", Imu.__msgtype__, typestore=store)
         cd = wr.add_connection("/car/drive", Ack.__msgtype__, typestore=store)
+        cs = wr.add_connection("/car/speed_cmd", Ack.__msgtype__, typestore=store)
         for k, t in enumerate(log.t):
             sec, nsec = int(t), int(round((t - int(t)) * 1e9))
             hdr = Header(stamp=Time(sec=sec, nanosec=nsec), frame_id="map")
@@ -259,7 +260,16 @@ def test_rosbag_import(tmp_path):
                                             steering_angle_velocity=0.0, speed=log.v[k],
                                             acceleration=0.0, jerk=0.0))
             wr.write(cd, ns, store.serialize_cdr(d, Ack.__msgtype__))
-    got = read_rosbag(bag, {"odom": "/car/odom", "imu": "/car/imu", "drive": "/car/drive"})
+            sc = Ack(header=hdr, drive=Drive(steering_angle=0.0, steering_angle_velocity=0.0,
+                                             speed=2.0 + 0.5 * log.t[k], acceleration=0.0,
+                                             jerk=0.0))
+            wr.write(cs, ns, store.serialize_cdr(sc, Ack.__msgtype__))
+    topics = {"odom": "/car/odom", "imu": "/car/imu", "drive": "/car/drive"}
+    got = read_rosbag(bag, topics)
+    # the speed command: the drive topic's speed by default, a topic of its own if named
+    np.testing.assert_allclose(got.v_cmd, log.v, atol=1e-6)
+    other = read_rosbag(bag, {**topics, "speed_cmd": "/car/speed_cmd"})
+    np.testing.assert_allclose(other.v_cmd, 2.0 + 0.5 * log.t, atol=1e-5)
     np.testing.assert_allclose(got.t, log.t, atol=1e-8)
     np.testing.assert_allclose(got.v, log.v, atol=1e-12)
     np.testing.assert_allclose(got.psi, log.psi, atol=1e-9)

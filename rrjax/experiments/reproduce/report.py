@@ -76,8 +76,9 @@ def write_report(ctx: Context, res: dict) -> None:
     L = []
     w = L.append
     w("# rrjax reproduce: the paper's benchmark on the virtual RoboRacer\n")
-    w(f"Settings: {'quick' if ctx.settings.quick else 'full'} run; vehicle preset `paper` "
-      "(Magic-Formula single track, steering dead time 8 ticks + lag, PI speed loop, mocap "
+    w(f"Settings: {'quick' if ctx.settings.quick else 'full'} run; vehicle preset "
+      f"`{ctx.settings.preset}` ({ctx.vc.model} single track, steering dead time "
+      f"{ctx.vc.steer_delay_ticks} ticks + lag, PI speed loop, mocap "
       "and IMU noise); 150 Hz closed loop in float32; racelines by the point-mass OCP "
       "(CasADi + IPOPT) re-planned with FBGA. The paper's numbers come from the real car; "
       "ours from the virtual one, so values differ: what is compared is the *findings* "

@@ -38,15 +38,16 @@ class Settings:
     grid_epochs: int = 6000
     timing_calls: int = 300
     sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
+    preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
 
     @classmethod
-    def make(cls, quick: bool) -> "Settings":
+    def make(cls, quick: bool, preset: str = "paper") -> "Settings":
         if not quick:
-            return cls()
+            return cls(preset=preset)
         return cls(quick=True, nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
-                   timing_calls=100, sim_seeds=1)
+                   timing_calls=100, sim_seeds=1, preset=preset)
 
 
 def base_envelope() -> GGV:
@@ -74,7 +75,7 @@ class Context:
         self.out = Path(out)
         self.settings = settings
         self.progress = progress
-        self.vp, self.vc = vehicle_preset("paper")
+        self.vp, self.vc = vehicle_preset(settings.preset)
         self.msnn = None
         (self.out / "stages").mkdir(parents=True, exist_ok=True)
         (self.out / "figures").mkdir(parents=True, exist_ok=True)
@@ -98,7 +99,8 @@ class Context:
     def scenario(self, track, env: GGV, stacks, laps, log_every=0, plant=None,
                  n_knots: int | None = N_KNOTS):
         """The paper car on ``track`` with envelope ``env``, holding ``stacks``."""
-        return build(track, [Stack.parse(s) for s in stacks], env, "paper", self.msnn, plant,
+        return build(track, [Stack.parse(s) for s in stacks], env, self.settings.preset,
+                     self.msnn, plant,
                      jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots)
 
 

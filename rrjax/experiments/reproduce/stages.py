@@ -28,7 +28,8 @@ def stage_envelopes(ctx: Context) -> dict:
     first, rows0 = search(ctx, st.nominal_scales, [("pp", "kinematic", "raceline")],
                           "nominal (PP + kinematic, data stack)")
     ctx.say("MS-NN data: PP + kinematic on the first nominal raceline of Track B (24 s) ...")
-    log = collect_logs("B", f"scale{first:.4f}", envelope=envelope_at(first))
+    log = collect_logs("B", f"scale{first:.4f}", envelope=envelope_at(first),
+                       preset=st.preset)
     ctx.msnn = default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
                             recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log)
     nominal, rows1 = search(ctx, st.nominal_scales,
