@@ -16,6 +16,8 @@
     rrjax identify --logs LOG.csv... [--val V.csv] [--lut LUT.csv] --preset paper --out DIR
 
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
+This module is the vocabulary (the options every command shares, their checks, rounded
+printing, the parser); the commands themselves are in :mod:`rrjax.commands`.
 """
 
 from __future__ import annotations
@@ -92,23 +94,6 @@ def _check_track_args(args) -> None:
         raise ValueError(f"--smoothing must be a distance >= 0 m, got {sm}")
 
 
-def _load_track(args):
-    """The track of ``args.track``: a built-in name, a TUM centreline CSV, a ForzaETH
-    global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64)."""
-    from rrjax.scenario import resolve_track
-
-    _check_track_args(args)
-    return resolve_track(args.track, **_track_options(args))
-
-
-def _load_ggv(args):
-    """The envelope of ``args.ggv`` with a top speed (``--v-max``, else the preset car's)."""
-    from rrjax.scenario import resolve_envelope
-
-    return resolve_envelope(args.ggv, v_max=getattr(args, "v_max", None),
-                            preset=getattr(args, "preset", "paper"))
-
-
 def _check_common(args) -> None:
     """Every argument that names something is checked before any slow work starts."""
     from rrjax.dynamics import preset
@@ -125,204 +110,6 @@ def _check_common(args) -> None:
         raise ValueError(f"--v-max must be a speed > 0 m/s, got {v}")
 
 
-def _track_summary(track) -> dict:
-    import numpy as np
-
-    k = np.asarray(track.kappa)
-    w = np.asarray(track.width)
-    sign_changes = int(np.sum(np.sign(k) != np.sign(np.roll(k, 1))))
-    return {
-        "name": track.name,
-        "length_m": float(track.length),
-        "width_min_m": float(w.min()),
-        "width_max_m": float(w.max()),
-        "kappa_min_1pm": float(k.min()),
-        "kappa_max_1pm": float(k.max()),
-        "kappa_sign_changes": sign_changes,
-        "knots": int(track.n_knots),
-    }
-
-
-def _cmd_track_info(args) -> int:
-    print(_show(_track_summary(_load_track(args))))
-    return 0
-
-
-def _cmd_track_export(args) -> int:
-    from rrjax.track.io import track_to_csv
-
-    track = _load_track(args)
-    track_to_csv(track, args.out)
-    print(f"wrote {args.out} ({track.n_knots} points, {float(track.length):.3f} m)")
-    return 0
-
-
-def _cmd_track_show(args) -> int:
-    from rrjax.track.plot import plot_track
-
-    track = _load_track(args)
-    plot_track(track, args.out)
-    info = _track_summary(track)
-    print(
-        f"{info['name']}: length {info['length_m']:.2f} m, width "
-        f"{info['width_min_m']:.2f}-{info['width_max_m']:.2f} m, curvature "
-        f"{info['kappa_min_1pm']:.2f} to {info['kappa_max_1pm']:.2f} 1/m "
-        f"({info['kappa_sign_changes']} sign changes)"
-    )
-    print(f"wrote {args.out}")
-    return 0
-
-
-def _cmd_plant_report(args) -> int:
-    from rrjax.dynamics import preset
-    from rrjax.dynamics.report import plant_report
-
-    params, config = preset(args.preset)
-    if args.plant is not None:
-        import dataclasses
-
-        config = dataclasses.replace(config, model=args.plant)
-    report = plant_report(params, config, args.out)
-    print(_show(report))
-    return 0
-
-
-def _cmd_raceline(args) -> int:
-    import warnings
-
-    from rrjax.dynamics import preset
-    from rrjax.raceline.export import write_raceline
-    from rrjax.raceline.pipeline import RacelineWarning, solve_raceline, vehicle_limits
-
-    _check_common(args)
-    ggv = _load_ggv(args)
-    track = _load_track(args)
-    vp, _ = preset(args.preset)
-    print(f"solving the minimum-time raceline on {track.name} ({track.n_knots} nodes, "
-          f"{float(track.length):.1f} m, top speed {float(ggv.v_max):.2f} m/s) ...", flush=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RacelineWarning)     # reported below, with the files
-        rl = solve_raceline(track, ggv, **vehicle_limits(vp),
-                            progress=None if args.quiet else (lambda m: print(m, flush=True)))
-    info = write_raceline(args.out, track, rl, ggv, args.ggv)
-    print(_show(info))
-    print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
-          "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
-    if not info["feasible"]:
-        print("rrjax: warning: the exported line is not feasible: "
-              + ("; ".join(info["problems"]) or "FBGA found no feasible profile"),
-              file=sys.stderr)
-        return 1
-    return 0
-
-
-def _load_logs(spec: str, topics: dict | None = None):
-    """Driving logs: a CSV, a ROS 2 bag directory (has metadata.yaml), or a folder of CSVs."""
-    from rrjax.msnn import read_log_csv, read_rosbag
-
-    path = Path(spec)
-    if not path.exists():
-        raise FileNotFoundError(f"{spec}: no such driving log, bag or folder")
-    if path.is_dir() and (path / "metadata.yaml").exists():
-        return [read_rosbag(path, topics)]
-    if path.is_dir():
-        files = sorted(path.glob("*.csv"))
-        if not files:
-            raise FileNotFoundError(f"{spec}: folder holds no *.csv driving logs")
-        return [read_log_csv(f) for f in files]
-    return [read_log_csv(path)]
-
-
-def _cmd_identify(args) -> int:
-    import json
-
-    from rrjax.dynamics import preset
-    from rrjax.dynamics.identify import (DEFAULT_PARAMS, PARAMS, IdentifySettings, identify,
-                                         preset_document, write_outputs)
-
-    preset(args.preset)                                  # checked before any work
-    if not args.logs and args.lut is None:
-        raise ValueError("identify needs --logs FILE... (driving logs) and/or --lut FILE "
-                         "(a steady-state steering lookup table)")
-    names = tuple(p.strip() for p in args.params.split(",") if p.strip()) if args.params \
-        else None
-    bad = [n for n in (names or ()) if n not in PARAMS]
-    if bad:
-        raise ValueError(f"--params: unknown parameter(s) {bad}; choose from {', '.join(PARAMS)}")
-    topics = {"speed_cmd": args.speed_topic} if args.speed_topic else None
-    train = [lg for spec in args.logs for lg in _load_logs(spec, topics)]
-    val = [lg for spec in (args.val or []) for lg in _load_logs(spec, topics)]
-    start = args.preset
-    lut_doc = None
-    if args.lut is not None:
-        from rrjax.dynamics.lut import DEFAULT_LUT_PARAMS, fit_lut
-
-        lut_names = tuple(n for n in (names or DEFAULT_LUT_PARAMS)
-                          if n in DEFAULT_LUT_PARAMS + ("mu", "D_f", "D_r", "E_f", "E_r"))
-        lut = fit_lut(args.lut, args.preset, lut_names, progress=not args.quiet)
-        lut_doc = {k: lut[k] for k in ("params", "max_rel_err", "rms_rel_err", "cells",
-                                       "lateral_limit")}
-        if not train:                # a table alone: the tyres, written as a preset
-            out = Path(args.out)
-            out.mkdir(parents=True, exist_ok=True)
-            doc = {"params": lut["params"], "std": {}, "val": {"lut": lut_doc},
-                   "preset": args.preset}
-            (out / "identified.json").write_text(json.dumps(doc, indent=2))
-            pre = preset_document(lut["vehicle"], lut["config"], f"{args.preset} + {args.lut}",
-                                  f"rrjax identify --lut {args.lut}")
-            (out / "preset.json").write_text(json.dumps(pre, indent=2))
-            print(_show(doc))
-            print(f"wrote {out}/identified.json, preset.json")
-            return 0
-        start = (lut["vehicle"], lut["config"])
-    st = IdentifySettings(params=names or DEFAULT_PARAMS, window_s=args.window,
-                          max_delay_ticks=args.max_delay)
-    res = identify(train, val, start, st, progress=not args.quiet)
-    res["preset"] = args.preset
-    if lut_doc is not None:
-        res["val"]["lut"] = lut_doc
-        res["params"].update({k: v for k, v in lut_doc["params"].items()
-                              if k not in res["params"]})
-    write_outputs(args.out, res, args.logs)
-    print(_show({k: res[k] for k in ("params", "std", "val")}))
-    print(f"wrote {args.out}/identified.json, preset.json, fit.json, predictions.png, "
-          "residuals.png, handling.png")
-    return 0
-
-
-def _recipe(args):
-    from rrjax.train.msnn_fit import FitConfig
-
-    return FitConfig(lr=args.lr, batch_size=args.batch, epochs=args.epochs,
-                     patience=None if args.patience <= 0 else args.patience,
-                     warm_start=not args.paper)
-
-
-def _cmd_msnn_train(args) -> int:
-    from rrjax.msnn import MSNNConfig
-    from rrjax.train.msnn_grid import train_one
-
-    cfg = MSNNConfig(args.model, args.n, args.w, args.ts, args.wheelbase)
-    trn, val = _load_logs(args.train), _load_logs(args.val)
-    m, _ = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet)
-    print(_show({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
-                              "epochs_run")}))
-    print(f"wrote {args.out}/metrics.json, params.json, params.npz, fir_taps.png, steering.png")
-    return 0
-
-
-def _cmd_msnn_grid(args) -> int:
-    from rrjax.train.msnn_grid import aic_grid
-
-    trn, val = _load_logs(args.train), _load_logs(args.val)
-    rows = aic_grid(trn, val, args.model, recipe=_recipe(args), out_dir=args.out,
-                    progress=not args.quiet, ts=args.ts, wheelbase=args.wheelbase)
-    print((Path(args.out) / "aic_grid.md").read_text())
-    best = rows[0]
-    print(f"best by validation AIC: n = {best['n']}, w = {best['w']}")
-    return 0
-
-
 def _add_fit_options(p):
     p.add_argument("--train", required=True, help="training log: CSV, folder of CSVs, ROS 2 bag")
     p.add_argument("--val", required=True, help="validation log(s), as --train")
@@ -337,96 +124,9 @@ def _add_fit_options(p):
                    help="exactly the paper's recipe: no least-squares warm start")
     p.add_argument("--ts", type=float, default=0.05, help="window sampling time [s]")
     p.add_argument("--wheelbase", type=float, default=0.33, help="L [m]")
+    p.add_argument("--target", default="commanded", choices=["commanded", "measured"],
+                   help="the steering the MS-NN learns: steer_cmd or steer_meas (the paper's)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
-
-
-def _cmd_simulate(args) -> int:
-    from rrjax.experiments.simulate import run_scenario, write_run
-    from rrjax.scenario import Stack, build, resolve_msnn, track_label
-
-    _check_common(args)
-    if args.laps < 1:
-        raise ValueError(f"--laps must be >= 1, got {args.laps}")
-    track = _load_track(args)
-    stack = Stack(args.controller, args.steering, args.velocity)
-    msnn = None
-    if args.steering == "msnn":
-        msnn = resolve_msnn(args.msnn, train_to=Path(args.out) / "msnn",
-                            progress=not args.quiet)
-    print(f"raceline ({args.ggv}) on {track_label(args.track)} ...", flush=True)
-    sc = build(track, stack, args.ggv, args.preset, msnn, plant=args.plant, laps=args.laps,
-               v_max=args.v_max, log_every=1)
-    cfg = sc.config
-    print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
-          f"{args.steering}, velocity {args.velocity}) ...", flush=True)
-    res = run_scenario(sc, seed=args.seed)
-    label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
-    doc = write_run(args.out, res, {"track": track_label(args.track), "controller": args.controller,
-                                    "steering": args.steering, "velocity": args.velocity,
-                                    "ggv": args.ggv, "preset": args.preset,
-                                    "plant": cfg.vehicle.model, "seed": args.seed,
-                                    "label": label})
-    print(_show(doc["laps"]))
-    print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
-          + (f"crashed at t = {res.crash_time_s:.2f} s" if res.crashed else "no crash"))
-    print(f"wrote {args.out}/metrics.json, trajectory.png")
-    return 0
-
-
-def _cmd_sweep(args) -> int:
-    from rrjax.train.sweep import load_spec, run_sweep
-
-    spec = load_spec(args.config)
-    run_sweep(spec, args.out, progress=not args.quiet, distributed=args.distributed)
-    print((Path(args.out) / "summary.md").read_text())
-    print(f"wrote {args.out}/results.sqlite, summary.md, summary.json")
-    return 0
-
-
-def _cmd_reproduce(args) -> int:
-    from rrjax.experiments.reproduce import reproduce
-
-    _check_common(args)
-    reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset)
-    print((Path(args.out) / "report.md").read_text())
-    print(f"wrote {args.out}/report.md, results.json, figures/")
-    return 0
-
-
-def _cmd_tune(args) -> int:
-    from rrjax.train.tune import TuneSettings, tune
-
-    from rrjax.scenario import is_builtin
-
-    _check_common(args)
-    names = tuple(p.strip() for p in args.params.split(",") if p.strip())
-    kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
-          "params": names, "ggv": args.ggv, "preset": args.preset, "v_max": args.v_max,
-          "track_options": tuple(sorted(_track_options(args).items()))}
-    if args.steps is not None:
-        kw["steps"] = args.steps
-    st = TuneSettings.make(args.quick, **kw)
-    doc = tune(args.out, st, progress=not args.quiet)
-    print(_show({k: doc[k] for k in ("initial", "final", "held_out", "grid_best",
-                              "random_best")}))
-    print(f"wrote {args.out}/tune.json, learning_curve.png")
-    return 0
-
-
-def _cmd_export(args) -> int:
-    from rrjax.experiments.bundle import export
-    from rrjax.scenario import is_builtin
-
-    _check_common(args)
-    if is_builtin(args.track):
-        args.track = args.track.upper()
-
-    m = export(args.out, args.track, args.stack, args.from_dir, args.ggv,
-               progress=not args.quiet, preset=args.preset, v_max=args.v_max,
-               track_options=_track_options(args))
-    print(f"wrote {args.out}/manifest.json, arrays.npz ({len(m['arrays'])} arrays, stack "
-          f"{m['stack']['controller']} + {m['stack']['steering']} + {m['stack']['velocity']})")
-    return 0
 
 
 PLANTS = ("kinematic", "linear", "mf", "mjx")
@@ -492,6 +192,7 @@ def _sub(subparsers, name, **kw):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rrjax import commands as C
     parser = argparse.ArgumentParser(
         prog="rrjax",
         description="Differentiable planning and control near the handling limits (RoboRacer).",
@@ -506,21 +207,21 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("track", help=TRACK_HELP)
     _add_map_args(show)
     show.add_argument("--out", default="track.png", help="output image (PNG)")
-    show.set_defaults(func=_cmd_track_show)
+    show.set_defaults(func=C._cmd_track_show)
     export = _sub(tsub, "export", help="write the TUM centreline CSV")
     export.add_argument("track", help=TRACK_HELP)
     _add_map_args(export)
     export.add_argument("--out", required=True, help="output CSV")
-    export.set_defaults(func=_cmd_track_export)
+    export.set_defaults(func=C._cmd_track_export)
     info = _sub(tsub, "info", help="print length, widths and curvature range as JSON")
     info.add_argument("track", help=TRACK_HELP)
     _add_map_args(info)
-    info.set_defaults(func=_cmd_track_info)
+    info.set_defaults(func=C._cmd_track_info)
     rl = _sub(sub, "raceline", help="offline minimum-time raceline (point mass, g-g-v)")
     _add_scenario_args(rl, track_default=None, ggv_default="cautious")
     rl.add_argument("--quiet", action="store_true", help="no progress output")
     rl.add_argument("--out", required=True, help="output directory")
-    rl.set_defaults(func=_cmd_raceline)
+    rl.set_defaults(func=C._cmd_raceline)
 
     msnn = _sub(sub, "msnn", help="MS-NN steering: train, AIC grid")
     msub = msnn.add_subparsers(dest="msnn_command", metavar="ACTION")
@@ -529,10 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_options(mt)
     mt.add_argument("--n", type=int, default=1, help="speed gates (paper best: 1)")
     mt.add_argument("--w", type=int, default=9, help="window holds w + 1 samples (paper: 9)")
-    mt.set_defaults(func=_cmd_msnn_train)
+    mt.set_defaults(func=C._cmd_msnn_train)
     mg = _sub(msub, "grid", help="n in {1,2,3} x w in {9,14}, ranked by validation AIC")
     _add_fit_options(mg)
-    mg.set_defaults(func=_cmd_msnn_grid)
+    mg.set_defaults(func=C._cmd_msnn_grid)
 
     sim = _sub(sub, "simulate", help="one closed-loop run of the stack on the virtual car")
     _add_scenario_args(sim, track_default="A", ggv_default="cautious")
@@ -551,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
     sim.add_argument("--out", required=True, help="output directory")
-    sim.set_defaults(func=_cmd_simulate)
+    sim.set_defaults(func=C._cmd_simulate)
 
     rp = _sub(sub, "reproduce", help="the paper's experimental section on the virtual "
                         "car: envelopes, MS-NN, Tables II-IV, compute times -> report.md")
@@ -561,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--preset", default="paper",
                     help="the virtual car: a preset name or a preset.json (rrjax identify)")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
-    rp.set_defaults(func=_cmd_reproduce)
+    rp.set_defaults(func=C._cmd_reproduce)
 
     tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
                         "through the closed loop over randomised plants")
@@ -572,7 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
     tn.add_argument("--quiet", action="store_true", help="no progress output")
     tn.add_argument("--out", required=True, help="output directory")
-    tn.set_defaults(func=_cmd_tune)
+    tn.set_defaults(func=C._cmd_tune)
 
     ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
     _add_scenario_args(ex, track_default="B", ggv_default="nominal")
@@ -583,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "envelope replaces --ggv)")
     ex.add_argument("--quiet", action="store_true", help="no progress output")
     ex.add_argument("--out", required=True, help="bundle directory")
-    ex.set_defaults(func=_cmd_export)
+    ex.set_defaults(func=C._cmd_export)
 
     sw = _sub(sub, "sweep", epilog=_sweep_schema(),
               help="a batched grid of stack choices x envelopes x "
@@ -593,7 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--distributed", action="store_true",
                     help="multi-host: jax.distributed.initialize() from the environment")
     sw.add_argument("--quiet", action="store_true", help="no progress output")
-    sw.set_defaults(func=_cmd_sweep)
+    sw.set_defaults(func=C._cmd_sweep)
 
     idn = _sub(sub, "identify", help="fit the plant to driving logs (multiple shooting, "
                "Levenberg-Marquardt) and/or a steering lookup table -> a preset")
@@ -617,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: the drive topic)")
     idn.add_argument("--quiet", action="store_true", help="no progress output")
     idn.add_argument("--out", required=True, help="output directory")
-    idn.set_defaults(func=_cmd_identify)
+    idn.set_defaults(func=C._cmd_identify)
 
     plant = _sub(sub, "plant", help="the virtual car")
     psub = plant.add_subparsers(dest="plant_command", metavar="ACTION")
@@ -627,7 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--plant", default=None, choices=PLANTS,
                      help="vehicle model (default: the preset's)")
     rep.add_argument("--out", required=True, help="output directory")
-    rep.set_defaults(func=_cmd_plant_report)
+    rep.set_defaults(func=C._cmd_plant_report)
     return parser
 
 

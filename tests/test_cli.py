@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 
-from rrjax import cli
+from rrjax import cli, commands
 from rrjax.track import io
 
 
@@ -182,7 +182,7 @@ def test_out_help_interrupt_and_printing_speak_one_vocabulary(tmp_path, capsys, 
         assert "(default: " in text, cmd
     assert "lookahead_scale" in text and "plants:" in text
     # Ctrl-C: one line, exit status 130
-    monkeypatch.setattr(cli, "_cmd_track_info", lambda args: (_ for _ in ()).throw(
+    monkeypatch.setattr(commands, "_cmd_track_info", lambda args: (_ for _ in ()).throw(
         KeyboardInterrupt()))
     assert cli.main(["track", "info", "A"]) == 130
     err = capsys.readouterr().err

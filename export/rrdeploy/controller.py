@@ -22,6 +22,9 @@ BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
 TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
 SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
              "steering": ("kinematic", "msnn")}
+# the details of the stack this runtime implements (absent from older bundles: these)
+DETAILS = {"fbga_curvature": ("tracker+raceline",), "fbga_start": ("measured",),
+           "fbga_end": ("free",), "speed_command": ("preview",)}
 
 
 @dataclass
@@ -194,6 +197,10 @@ class Controller:
         st = manifest["stack"]
         for k, allowed in SUPPORTED.items():
             if st.get(k) not in allowed:
+                raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
+                                  f"(supported: {allowed})")
+        for k, allowed in DETAILS.items():
+            if st.get(k, allowed[0]) not in allowed:
                 raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
                                   f"(supported: {allowed})")
         self.stack = st

@@ -123,13 +123,14 @@ class CurvatureHorizon(NamedTuple):
     s: jax.Array
     kappa: jax.Array
     rho0: jax.Array
+    length: jax.Array          # arc length of the tracking curve itself [m]
 
 
 def pp_horizon(raceline, x, y, psi, target: TrackingTarget, s_grid) -> CurvatureHorizon:
     """PP arc (constant ``rho``) up to the look-ahead point, then the raceline's curvature."""
     rho, arc = pure_pursuit(x, y, psi, target)
     beyond = raceline.curvature(target.s + jnp.maximum(s_grid - arc, 0.0))
-    return CurvatureHorizon(s_grid, jnp.where(s_grid < arc, rho, beyond), rho)
+    return CurvatureHorizon(s_grid, jnp.where(s_grid < arc, rho, beyond), rho, arc)
 
 
 def cl_horizon(raceline, x, y, psi, rho, target: TrackingTarget, s_grid) -> CurvatureHorizon:
@@ -145,4 +146,5 @@ def cl_horizon(raceline, x, y, psi, rho, target: TrackingTarget, s_grid) -> Curv
     cl = jnp.where(s_grid < total, k_curve, beyond)
     pp = pp_horizon(raceline, x, y, psi, target, s_grid)
     return CurvatureHorizon(s_grid, jnp.where(curve.ok, cl, pp.kappa),
-                            jnp.where(curve.ok, curve.kappa0[0], pp.rho0))
+                            jnp.where(curve.ok, curve.kappa0[0], pp.rho0),
+                            jnp.where(curve.ok, total, pp.length))

@@ -59,7 +59,9 @@ def _schema():
 def stack_description(cfg) -> dict:
     d = {"controller": cfg.controller, "steering": cfg.steering, "velocity": cfg.velocity,
          "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt,
-         "cl_preview_share": cfg.cl_preview_share}
+         "cl_preview_share": cfg.cl_preview_share, "fbga_curvature": cfg.fbga_curvature,
+         "fbga_start": cfg.fbga_start, "fbga_end": cfg.fbga_end,
+         "speed_command": cfg.speed_command}
     if cfg.steering == "msnn":
         m = cfg.msnn
         d["msnn"] = {"kind": m.kind, "n": m.n, "w": m.w, "ts": m.ts, "wheelbase": m.wheelbase}
@@ -71,6 +73,12 @@ def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
 
     schema = _schema()
     from rrdeploy.bundle import array_sha256
+    from rrdeploy.controller import DETAILS
+
+    for k, allowed in DETAILS.items():
+        if getattr(cfg, k) not in allowed:
+            raise ValueError(f"rrdeploy runs {k} = {allowed[0]!r} only; this stack has "
+                             f"{getattr(cfg, k)!r}")
 
     out = Path(out)
     arrays = bundle_arrays(ref, params, cfg)

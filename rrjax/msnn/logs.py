@@ -301,12 +301,20 @@ def windows_from_signals(rho, v, ay, ax, target, w: int) -> Windows:
     return Windows(sig[0][idx], sig[1][idx], sig[2][idx], sig[3][idx], sig[4][:n])
 
 
-def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5, reserve: int = 0) -> Windows:
+TARGETS = ("commanded", "measured")
+
+
+def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5, reserve: int = 0,
+                 target: str = "commanded") -> Windows:
     """Windows of ``w + 1`` future samples from one or more logs (never across logs).
 
     ``reserve``: end each log's windows as if the window were ``max(w, reserve) + 1`` long, so
     models with different ``w`` are scored on the same targets (the AIC grid does this).
+    ``target``: the steering the MS-NN learns, ``commanded`` (``steer_cmd``) or ``measured``
+    (``steer_meas``, the servo's angle; the paper trains on the measured one).
     """
+    if target not in TARGETS:
+        raise ValueError(f"MS-NN target must be one of {TARGETS}, got {target!r}")
     if isinstance(logs, DriveLog):
         logs = [logs]
     parts = []
@@ -316,8 +324,11 @@ def make_windows(logs, w: int, ts: float = 0.05, v_min: float = 0.5, reserve: in
         if n < 1:
             raise ValueError(f"{log.source}: {log.duration:.3f} s gives {r.t.shape[0]} samples "
                              f"at Ts = {ts} s, fewer than a window of w + 1 = {w + 1}")
-        win = windows_from_signals(measured_rho(r.r, r.v, v_min), r.v, r.ay, r.ax,
-                                   r.steer_cmd, w)
+        if target == "measured" and r.steer_meas is None:
+            raise ValueError(f"{log.source}: no steer_meas column (the measured steering "
+                             "angle) for MS-NN target 'measured'")
+        y = r.steer_cmd if target == "commanded" else r.steer_meas
+        win = windows_from_signals(measured_rho(r.r, r.v, v_min), r.v, r.ay, r.ax, y, w)
         parts.append(Windows(*(a[:n] for a in win)))
     if not parts:
         raise ValueError("make_windows needs at least one log")

@@ -80,6 +80,10 @@ class Stack:
 STACK_NAMES = tuple(f"{c}-{s}-{v}" for c in CHOICES["controller"] for s in CHOICES["steering"]
                     for v in CHOICES["velocity"])
 
+FBGA_CURVATURES = ("tracker+raceline", "tracker")
+FBGA_STARTS = ("measured", "plan")
+FBGA_ENDS = ("free", "raceline")
+SPEED_COMMANDS = ("preview", "preview+ff")
 CONTROLLERS = CHOICES["controller"] + ("switch",)
 STEERINGS = CHOICES["steering"] + ("switch",)
 VELOCITIES = CHOICES["velocity"] + ("switch",)
@@ -110,11 +114,32 @@ class StackConfig:
     # and a slow drift off the line at speed). 0.4 leaves the paper's schedule unchanged up
     # to 3.2 m/s (Track A, cautious). None: the bare schedule.
     cl_preview_share: float | None = 0.4
+    # Details the paper leaves open (FBGA_CURVATURES etc. list the choices; the defaults are
+    # what rrjax did before they were switches):
+    # - the curvature FBGA plans over: the tracking curve continued by the raceline's beyond
+    #   the look-ahead point ("tracker+raceline"), or the tracking curve alone, its last
+    #   curvature held to the horizon ("tracker": the paper's Fig. 1 feeds FBGA the
+    #   controller's own curvatures)
+    fbga_curvature: str = "tracker+raceline"
+    # - FBGA's start speed: the measured speed ("measured") or the previous plan's speed where
+    #   the car is now ("plan"; the first plan starts from the measured one)
+    fbga_start: str = "measured"
+    # - FBGA's end speed: free up to the envelope's top speed ("free") or the offline
+    #   profile's speed at the horizon's end ("raceline")
+    fbga_end: str = "free"
+    # - the speed command: the plan's speed speed_preview seconds ahead ("preview"), plus the
+    #   plan's acceleration there times StackParams.speed_ff ("preview+ff": feed-forward
+    #   through the speed loop's lag)
+    speed_command: str = "preview"
 
     def __post_init__(self):
         for name, val, allowed in (("controller", self.controller, CONTROLLERS),
                                    ("steering", self.steering, STEERINGS),
-                                   ("velocity", self.velocity, VELOCITIES)):
+                                   ("velocity", self.velocity, VELOCITIES),
+                                   ("fbga_curvature", self.fbga_curvature, FBGA_CURVATURES),
+                                   ("fbga_start", self.fbga_start, FBGA_STARTS),
+                                   ("fbga_end", self.fbga_end, FBGA_ENDS),
+                                   ("speed_command", self.speed_command, SPEED_COMMANDS)):
             if val not in allowed:
                 raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
         if self.horizon_nodes < 3 or not self.horizon_m > 0:
@@ -140,6 +165,7 @@ class StackParams:
     speed_preview: jax.Array    # [s]
     steer_preview: jax.Array    # [s] kinematic steering reads rho(s) at s = v * steer_preview
     speed_scale: jax.Array      # scales the offline speed profile (raceline velocity)
+    speed_ff: jax.Array         # [s] acceleration feed-forward of speed_command "preview+ff"
     controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
     steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
     velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
@@ -156,7 +182,8 @@ def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule |
                 msnn: MSNNParams | None = None, config: StackConfig = StackConfig(),
                 wheelbase: float | None = None, speed_preview: float = 0.2,
                 steer_preview: float = 0.15,
-                speed_scale: float = 1.0, controller_id: int = 0, steering_id: int = 0,
+                speed_scale: float = 1.0, speed_ff: float = 0.2, controller_id: int = 0,
+                steering_id: int = 0,
                 velocity_id: int = 0) -> StackParams:
     """Stack parameters with the paper's defaults (PP 0.8-1.4 m, CL 1.0-1.4 m look-ahead)."""
     if lookahead is None:
@@ -169,7 +196,7 @@ def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule |
     return StackParams(lookahead=lookahead, ggv=ggv, msnn=msnn, vehicle=vehicle,
                        wheelbase=f(vehicle.wheelbase if wheelbase is None else wheelbase),
                        speed_preview=f(speed_preview), steer_preview=f(steer_preview),
-                       speed_scale=f(speed_scale),
+                       speed_scale=f(speed_scale), speed_ff=f(speed_ff),
                        controller_id=i(controller_id), steering_id=i(steering_id),
                        velocity_id=i(velocity_id))
 

@@ -135,7 +135,11 @@ def _horizon(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_gri
     return _select(p.controller_id == 1, hc, hp)
 
 
-def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor) -> Plan:
+def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
+          v_start=None) -> Plan:
+    """The velocity plan over the horizon: the offline profile, or FBGA from ``v_start``
+    (default the measured speed) over the curvature :attr:`StackConfig.fbga_curvature`
+    names, to the end speed :attr:`StackConfig.fbga_end` names."""
     s_grid = hor.s
     if cfg.velocity in ("raceline", "switch"):
         v_r = p.speed_scale * ref.speed(s_est + s_grid)
@@ -143,8 +147,18 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor) -> 
         plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
     if cfg.velocity in ("fbga", "switch"):
         steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-        prof = solve_profile(s_grid, hor.kappa, jnp.maximum(est.v, 0.0), p.ggv.v_max, p.ggv,
-                      "exact", steps)
+        k_f = hor.kappa
+        if cfg.fbga_curvature == "tracker":
+            # the tracking curve alone: its last node (strictly before the curve's end, where
+            # the horizon switches to the raceline) held to the horizon's end
+            h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+            idx = jnp.clip(jnp.ceil(hor.length / h) - 1.0, 0.0, cfg.horizon_nodes - 1.0)
+            k_f = jnp.where(s_grid < hor.length, hor.kappa, _on_grid(idx * h, h, hor.kappa))
+        v0 = jnp.maximum(est.v, 0.0) if v_start is None else v_start
+        v_end = p.ggv.v_max
+        if cfg.fbga_end == "raceline":
+            v_end = jnp.minimum(p.speed_scale * ref.speed(s_est + cfg.horizon_m), v_end)
+        prof = solve_profile(s_grid, k_f, v0, v_end, p.ggv, "exact", steps)
         ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
         v_f = jnp.where(jnp.isfinite(prof.v), prof.v, 0.0)
         plan_f = Plan(s_grid, hor.kappa, v_f, jnp.where(jnp.isfinite(ax_n), ax_n, 0.0),
@@ -216,7 +230,8 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
 
 class TickLog(NamedTuple):
     """One tick: truth (t, x, y, v, n = deviation from the raceline, ax, ay, crashed), the
-    commands, the offline reference speed, and what the stack measured (``est_*``)."""
+    commands, the offline reference speed, what the stack measured (``est_*``) and the
+    steering angle the servo reached (``delta``, what a servo-feedback sensor reads)."""
 
     t: jax.Array
     x: jax.Array
@@ -237,6 +252,7 @@ class TickLog(NamedTuple):
     est_r: jax.Array
     est_ax: jax.Array
     est_ay: jax.Array
+    delta: jax.Array            # the steering angle the servo reached (true) [rad]
 
 
 def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
@@ -261,7 +277,15 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     # velocity plan (re-planned every k ticks; held and advanced in between)
     with jax.named_scope("velocity"):
         if replan or cfg.velocity == "raceline":
-            plan = _plan(ref, p, cfg, est, fe.s, hor)
+            v_start = None
+            if cfg.fbga_start == "plan" and cfg.velocity != "raceline":
+                # the previous plan read where the car is now (the first plan: measured)
+                t_now = (st.plan_age + 1).astype(dtype) * dt
+                h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+                v_prev = _on_grid(_s_at_time(t_now, st.plan.t, st.plan.s), h, st.plan.v)
+                fresh = (st.plan_age < 10 ** 5) & (t_now < st.plan.t[-1])
+                v_start = jnp.where(fresh, v_prev, jnp.maximum(est.v, 0.0))
+            plan = _plan(ref, p, cfg, est, fe.s, hor, v_start)
             age, t0 = jnp.asarray(0, jnp.int32), jnp.zeros((), dtype)
         else:
             plan, age = st.plan, st.plan_age + 1
@@ -269,8 +293,11 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("steer"):
         steer = _steer(p, cfg, plan, hor, t0, v_est)
     with jax.named_scope("speed_command"):
-        v_cmd = _on_grid(_s_at_time(t0 + p.speed_preview, plan.t, plan.s),
-                         cfg.horizon_m / (cfg.horizon_nodes - 1), plan.v)
+        s_cmd = _s_at_time(t0 + p.speed_preview, plan.t, plan.s)
+        h_grid = cfg.horizon_m / (cfg.horizon_nodes - 1)
+        v_cmd = _on_grid(s_cmd, h_grid, plan.v)
+        if cfg.speed_command == "preview+ff":
+            v_cmd = v_cmd + p.speed_ff * _on_grid(s_cmd, h_grid, plan.ax)
     with jax.named_scope("plant"):
         new_plant = plant.step(p.vehicle, st.plant, plant.Command(steer, v_cmd), None,
                                cfg.vehicle)
@@ -355,7 +382,7 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
         barrier=jnp.where(keep, st.barrier, barrier),
         dev2=jnp.where(keep, st.dev2, st.dev2 + ft.n * ft.n))
     log = TickLog(t_new, q[0], q[1], q[2], v_true, ft.n, steer, v_cmd, ax_t, ay_t, v_ref, crashed,
-                  est.x, est.y, est.psi, est.v, est.r, est.ax, est.ay)
+                  est.x, est.y, est.psi, est.v, est.r, est.ax, est.ay, new_plant.delta)
     return new, log
 
 

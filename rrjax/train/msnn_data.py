@@ -41,6 +41,7 @@ def collect_logs(track: str = "B", ggv: str = "nominal", duration: float = 24.0,
     return DriveLog(t=L["t"][keep] - warmup, x=L["est_x"][keep], y=L["est_y"][keep],
                     psi=L["est_psi"][keep], v=L["est_v"][keep], r=L["est_r"][keep],
                     ax=L["est_ax"][keep], ay=L["est_ay"][keep], steer_cmd=L["steer"][keep],
+                    v_cmd=L["v_cmd"][keep], steer_meas=L["delta"][keep],
                     source=f"virtual car, PP on the {ggv} raceline of Track {track}")
 
 
@@ -51,7 +52,8 @@ def paper_split(log: DriveLog, train_s: float = 18.0):
 
 
 def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n: int = 1,
-                 w: int = 9, recipe=None, log: DriveLog | None = None):
+                 w: int = 9, recipe=None, log: DriveLog | None = None,
+                 target: str = "commanded"):
     """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
     the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
     given) and reuses a fit found there. Returns the :class:`~rrjax.msnn.MSNN`."""
@@ -69,7 +71,8 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
         write_log_csv(trn, Path(out_dir) / "train_log.csv")
         write_log_csv(val, Path(out_dir) / "val_log.csv")
     cfg = MSNNConfig(kind, n, w, wheelbase=float(vp.wheelbase))
-    m, msnn = train_one(cfg, [trn], [val], recipe or FitConfig(), out_dir, progress=progress)
+    m, msnn = train_one(cfg, [trn], [val], recipe or FitConfig(), out_dir, progress=progress,
+                        target=target)
     if out_dir is not None and progress:
         print(json.dumps({k: m[k] for k in ("train", "val")}, indent=1), flush=True)
     return msnn

@@ -18,14 +18,14 @@ PAPER_GRID = tuple((n, w) for n in (3, 2, 1) for w in (14, 9))
 
 def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitConfig(),
               out_dir=None, checkpoint=True, progress=True, plots=True,
-              reserve: int = 0) -> tuple[dict, MSNN]:
+              reserve: int = 0, target: str = "commanded") -> tuple[dict, MSNN]:
     """Fit one MS-NN on logs and score it. Returns ``(metrics, msnn)``: the metrics dict (as
     ``metrics.json``) and the fitted :class:`~rrjax.msnn.MSNN`.
 
     ``reserve``: see :func:`~rrjax.msnn.make_windows` (same targets for every window length).
     """
-    tw = make_windows(train_logs, config.w, config.ts, reserve=reserve)
-    vw = make_windows(val_logs, config.w, config.ts, reserve=reserve)
+    tw = make_windows(train_logs, config.w, config.ts, reserve=reserve, target=target)
+    vw = make_windows(val_logs, config.w, config.ts, reserve=reserve, target=target)
     ck = None
     if out_dir is not None and checkpoint:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -34,7 +34,7 @@ def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitC
     pt, pv = evaluate(res.params, config, tw), evaluate(res.params, config, vw)
     metrics = {
         "model": config.kind, "n": config.n, "w": config.w, "ts": config.ts,
-        "n_params": config.n_params,
+        "n_params": config.n_params, "target": target,
         "train": report(tw.target, pt, config.n_params),
         "val": report(vw.target, pv, config.n_params),
         "epochs_run": res.epochs_run, "best_epoch": res.best_epoch + 1,
@@ -60,8 +60,9 @@ def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitC
 
 def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
              recipe: FitConfig = FitConfig(), out_dir=None, progress=True, ts: float = 0.05,
-             wheelbase: float = 0.33) -> list[dict]:
-    """Fit every ``(n, w)`` of ``grid`` and rank by validation AIC (lowest first).
+             wheelbase: float = 0.33, target: str = "commanded") -> list[dict]:
+    """Fit every ``(n, w)`` of ``grid`` and rank by validation AIC (lowest first); ``target``
+    as in :func:`rrjax.msnn.make_windows`.
 
     Every configuration is trained and scored on the same target samples (windows end
     ``max w`` samples before each log's end), so the AICs compare like with like.
@@ -79,7 +80,7 @@ def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
             if progress:
                 print(f"[{i + 1}/{len(grid)}] {kind} n={n} w={w}", flush=True)
             m, _ = train_one(cfg, train_logs, val_logs, recipe, sub, progress=progress,
-                             plots=False, reserve=max(w_ for _, w_ in grid))
+                             plots=False, reserve=max(w_ for _, w_ in grid), target=target)
         rows.append({"n": n, "w": w, "n_params": m["n_params"], "val_aic": m["val"]["aic"],
                      "val_rmse": m["val"]["rmse"], "train_rmse": m["train"]["rmse"],
                      "epochs_run": m["epochs_run"]})

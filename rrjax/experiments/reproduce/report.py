@@ -83,6 +83,15 @@ def write_report(ctx: Context, res: dict) -> None:
       "(CasADi + IPOPT) re-planned with FBGA. The paper's numbers come from the real car; "
       "ours from the virtual one, so values differ: what is compared is the *findings* "
       "(directions and orders of magnitude), listed at the end.\n")
+    from rrjax.stack import StackConfig
+
+    sc = StackConfig()
+    w(f"Details the paper leaves open (`rrjax.stack.StackConfig` switches, these defaults): "
+      f"FBGA plans over `{sc.fbga_curvature}` curvature on a {sc.horizon_m:g} m, "
+      f"{sc.horizon_nodes}-node horizon, from the `{sc.fbga_start}` speed to a "
+      f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "
+      f"speed 0.2 s ahead); the MS-NN learns the `{ctx.settings.msnn_target}` steering "
+      "angle.\n")
     w("## Envelopes (found by the automated search)\n")
     w("| envelope | ay_max [m/s^2] | ax_max | ax_min | v_max [m/s] | scale of the base |")
     w("|---|---:|---:|---:|---:|---:|")

@@ -39,6 +39,7 @@ class Settings:
     timing_calls: int = 300
     sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
     preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
+    msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
 
     @classmethod
     def make(cls, quick: bool, preset: str = "paper") -> "Settings":

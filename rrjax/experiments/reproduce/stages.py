@@ -31,7 +31,8 @@ def stage_envelopes(ctx: Context) -> dict:
     log = collect_logs("B", f"scale{first:.4f}", envelope=envelope_at(first),
                        preset=st.preset)
     ctx.msnn = default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
-                            recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log)
+                            recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log,
+                            target=st.msnn_target)
     nominal, rows1 = search(ctx, st.nominal_scales,
                             [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
                             "nominal (PP and CL + MS-NN, no replanning)")
@@ -81,19 +82,21 @@ def stage_msnn(ctx: Context) -> dict:
             params[kind] = load(d).params
         else:
             m, fitted = train_one(cfg, trn, val, FitConfig.paper(epochs=st.msnn_epochs), d,
-                                  progress=False)
+                                  progress=False, target=st.msnn_target)
             params[kind] = fitted.params
         out[kind] = {"train": m["train"], "val": m["val"], "n_params": m["n_params"],
                      "epochs_run": m["epochs_run"]}
     ctx.say("AIC grid: n in {1, 2, 3} x w in {9, 14} ...")
     grid = aic_grid(trn, val, "extended", recipe=FitConfig.paper(epochs=st.grid_epochs),
-                    out_dir=ctx.out / "msnn" / "aic_grid", progress=False, wheelbase=L)
+                    out_dir=ctx.out / "msnn" / "aic_grid", progress=False, wheelbase=L,
+                    target=st.msnn_target)
     cfg = MSNNConfig("extended", 1, 9, wheelbase=L)
     ext = load(ctx.out / "msnn" / "extended_n1_w9").params
     taps = np.asarray(ext.taps)[0]
     peak = int(np.argmax(taps))
     plot_taps([ext], ["extended MS-NN, n = 1, w = 9"], cfg.ts, ctx.out / "figures" / "fir_taps.png")
-    tw, vw = make_windows(trn, 9), make_windows(val, 9)
+    tw = make_windows(trn, 9, target=st.msnn_target)
+    vw = make_windows(val, 9, target=st.msnn_target)
     series = {}
     for name, win in (("training", tw), ("validation", vw)):
         preds = {}

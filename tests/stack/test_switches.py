@@ -1,0 +1,115 @@
+"""The stack's named details (what the paper leaves open): each switch changes exactly what it
+says, and the defaults are what the stack did before they were switches."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import jax
+import jax.numpy as jnp
+
+from rrjax.control.tracking import CurvatureHorizon
+from rrjax.scenario import build
+from rrjax.stack import Plan, StackConfig, init_state, tick
+from rrjax.stack.loop import _plan, _times
+
+
+@pytest.fixture(scope="module")
+def sc():
+    jax.config.update("jax_enable_x64", True)
+    return build("B", "pp-kinematic-fbga", "nominal", laps=1, dtype=jnp.float64)
+
+
+def _est(v):
+    from rrjax.dynamics.plant import Estimate
+
+    z = jnp.zeros(())
+    return Estimate(z, z, z, jnp.asarray(v), z, z, z)
+
+
+def test_bad_switch_values_are_refused():
+    with pytest.raises(ValueError, match="fbga_curvature must be one of"):
+        StackConfig(fbga_curvature="raceline")
+    with pytest.raises(ValueError, match="speed_command must be one of"):
+        StackConfig(speed_command="bangbang")
+
+
+def test_fbga_curvature_tracker_holds_the_curve_beyond_its_end(sc):
+    """A straight tracking curve of 2 m into a tight raceline corner: with the raceline
+    beyond, FBGA brakes for the corner; with the tracker's curve alone it does not."""
+    cfg = sc.config
+    s = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes)
+    hor = CurvatureHorizon(s, jnp.where(s < 2.0, 0.0, 1.5), jnp.asarray(0.0), jnp.asarray(2.0))
+    p = sc.params
+    both = _plan(sc.ref, p, cfg, _est(3.5), 0.0, hor)
+    alone = _plan(sc.ref, p, dataclasses.replace(cfg, fbga_curvature="tracker"), _est(3.5),
+                  0.0, hor)
+    v_corner = np.sqrt(float(p.ggv.ay_max[0] * p.ggv.ay_scale) / 1.5)
+    assert float(both.v[-1]) <= v_corner + 1e-6
+    assert float(alone.v[-1]) > 1.2 * v_corner
+    assert np.allclose(np.asarray(both.kappa), np.asarray(alone.kappa))   # the steering's input
+
+
+def test_fbga_start_plan_starts_from_the_previous_plan(sc):
+    cfg = sc.config
+    st = init_state(sc.ref, sc.params, cfg, jax.random.PRNGKey(0), sc.s0)
+    s = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes)
+    v_prev = jnp.full_like(s, 1.7)
+    st = st.replace(plan=Plan(s, 0 * s, v_prev, 0 * s, _times(s, v_prev)),
+                    plan_age=jnp.asarray(0, jnp.int32))
+    measured, _ = tick(sc.ref, sc.params, cfg, st)
+    from_plan, _ = tick(sc.ref, sc.params, dataclasses.replace(cfg, fbga_start="plan"), st)
+    assert float(from_plan.plan.v[0]) == pytest.approx(1.7, abs=1e-6)
+    assert abs(float(measured.plan.v[0]) - 1.7) > 0.5          # the flying start's speed
+
+
+def test_fbga_end_raceline_caps_the_horizon_end_at_the_profile(sc):
+    cfg = dataclasses.replace(sc.config, fbga_end="raceline")
+    s = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes)
+    hor = CurvatureHorizon(s, 0 * s, jnp.asarray(0.0), jnp.asarray(8.0))
+    for s0 in np.linspace(0.0, float(sc.ref.length), 7)[:-1]:
+        capped = _plan(sc.ref, sc.params, cfg, _est(2.0), s0, hor)
+        target = float(sc.ref.speed(s0 + cfg.horizon_m))
+        assert float(capped.v[-1]) <= target + 1e-6
+    free = _plan(sc.ref, sc.params, sc.config, _est(2.0), s0, hor)
+    assert float(free.v[-1]) > float(capped.v[-1]) - 1e-9
+
+
+def test_speed_command_feed_forward_adds_the_plans_acceleration():
+    jax.config.update("jax_enable_x64", True)
+    base = build("B", "pp-kinematic-raceline", "nominal", laps=1, dtype=jnp.float64)
+    ff = base.with_config(speed_command="preview+ff")
+    n = 300
+    from rrjax.stack import rollout
+
+    s0 = base.s0
+    run = lambda s: jax.jit(lambda p: rollout(s.ref, p, s.config, jax.random.PRNGKey(0), n,
+                                              s0)[1])(s.params)
+    a, b = run(base.with_config(log_every=1)), run(ff.with_config(log_every=1))
+    d = np.asarray(b.v_cmd) - np.asarray(a.v_cmd)
+    # the first tick, same state: the difference is speed_ff times the plan's acceleration at
+    # the preview point, about the offline profile's there (the raceline velocity's plan)
+    s_prev = base.s0 + float(a.v[0]) * float(base.params.speed_preview)
+    ax_ref = float(base.ref.accel(s_prev))
+    assert abs(ax_ref) > 0.5
+    assert d[0] == pytest.approx(float(base.params.speed_ff) * ax_ref, rel=0.15)
+    # and it is speed_ff times the plan's acceleration: zero feed-forward time, no change
+    c = run(dataclasses.replace(ff, params=ff.params.replace(speed_ff=jnp.asarray(0.0)))
+            .with_config(log_every=1))
+    np.testing.assert_allclose(np.asarray(c.v_cmd)[:50], np.asarray(a.v_cmd)[:50], atol=1e-9)
+
+
+def test_msnn_target_measured_learns_the_servo_angle():
+    from rrjax.msnn import make_windows
+    from rrjax.msnn.synthetic import synthetic_log
+
+    log = synthetic_log(np.random.default_rng(0), T=3.0)
+    with pytest.raises(ValueError, match="no steer_meas column"):
+        make_windows(log, 9, target="measured")
+    log.steer_meas = log.steer_cmd + 0.1
+    cmd = make_windows(log, 9)
+    meas = make_windows(log, 9, target="measured")
+    np.testing.assert_allclose(meas.target - cmd.target, 0.1, atol=1e-12)
+    with pytest.raises(ValueError, match="target must be one of"):
+        make_windows(log, 9, target="desired")
