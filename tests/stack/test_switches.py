@@ -18,7 +18,7 @@ from rrjax.stack.loop import _plan, _times
 @pytest.fixture(scope="module")
 def sc():
     jax.config.update("jax_enable_x64", True)
-    return build("B", "pp-kinematic-fbga", "nominal", laps=1, dtype=jnp.float64)
+    return build("A", "pp-kinematic-fbga", "cautious", laps=1, dtype=jnp.float64)
 
 
 def _est(v):
@@ -78,7 +78,7 @@ def test_fbga_end_raceline_caps_the_horizon_end_at_the_profile(sc):
 
 def test_speed_command_feed_forward_adds_the_plans_acceleration():
     jax.config.update("jax_enable_x64", True)
-    base = build("B", "pp-kinematic-raceline", "nominal", laps=1, dtype=jnp.float64)
+    base = build("A", "pp-kinematic-raceline", "cautious", laps=1, dtype=jnp.float64)
     ff = base.with_config(speed_command="preview+ff")
     n = 300
     from rrjax.stack import rollout
