@@ -1,23 +1,37 @@
 """Parity tests run in float64 (docs/ARCHITECTURE.md, "Conventions"); float32 paths cast explicitly.
 
-Between test modules the compiled programs are dropped (JAX's caches and rrjax's runner and
-predictor caches): a module's executables are not reused by the next, and the whole suite
-otherwise holds every program it ever compiled (the 2-core CI machine ran out of memory in
-XLA's compiler near the end). Solved references and loaded tracks (values, cheap to keep,
-slow to recompute) stay.
+Between test modules, once the process holds more than :data:`RSS_LIMIT` bytes, the compiled
+programs are dropped (JAX's caches and rrjax's runner and predictor caches): the suite
+otherwise keeps every program it ever compiled, and the 2-core CI machine crashed in XLA's
+compiler near the end. Below the limit they stay, so later modules reuse them. Solved
+references and loaded tracks (values, cheap to keep, slow to recompute) always stay.
 """
 
 import gc
+import os
 
 import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
 
+RSS_LIMIT = 2.5e9
+
+
+def _rss() -> float:
+    """Resident memory of this process [bytes] (Linux; 0 elsewhere)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
 
 @pytest.fixture(autouse=True, scope="module")
 def _drop_compiled_programs():
     yield
+    if _rss() < RSS_LIMIT:
+        return
     from rrjax.dynamics import identify
     from rrjax.stack import batch
     from rrjax.train import msnn_fit
