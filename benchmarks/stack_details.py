@@ -1,0 +1,41 @@
+"""The stack's open details (issue 18): lap times of PP and CL + MS-NN with and
+without FBGA on Track B at the nominal envelope of rrjax reproduce, per switch variant of
+``StackConfig`` (3 sensor-noise seeds, 3 laps each).
+
+    python benchmarks/stack_details.py REPRODUCE_DIR     # a finished rrjax reproduce output
+"""
+import jax; jax.config.update("jax_enable_x64", True)
+import json, sys, numpy as np, jax.numpy as jnp
+from rrjax.experiments.reproduce import envelope_at
+from rrjax.msnn.io import load
+from rrjax.scenario import build
+from rrjax.stack.batch import batched_runner, stack_params
+src = sys.argv[1]
+env_doc = json.load(open(f"{src}/stages/envelopes.json"))
+env = envelope_at(env_doc["nominal_scale"])
+msnn = load(f"{src}/msnn/extended_n1_w9")
+variants = {"default": {}, "start=plan": {"fbga_start": "plan"},
+            "curvature=tracker": {"fbga_curvature": "tracker"},
+            "end=raceline": {"fbga_end": "raceline"},
+            "command=preview+ff": {"speed_command": "preview+ff"},
+            "tracker+plan": {"fbga_curvature": "tracker", "fbga_start": "plan"}}
+seeds = 3
+rows = []
+for ctrl in ("pp", "cl"):
+    base = build("B", f"{ctrl}-msnn-raceline", env, msnn=msnn, laps=3, n_knots=400)
+    def laps(sc):
+        P = stack_params([sc.params] * seeds)
+        K = jnp.stack([jax.random.PRNGKey(1000 + k) for k in range(seeds)])
+        m, _ = batched_runner(sc.config, sc.n_ticks())(sc.ref, P, K, sc.s0)
+        lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
+        return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), float(np.max(np.asarray(m["max_v"])))
+    t0, c0, v0 = laps(base)
+    for name, kw in variants.items():
+        sc = build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400, **kw)
+        t, c, v = laps(sc)
+        rows.append((ctrl.upper(), name, t0, t, None if t is None else 100 * (t / t0 - 1), c, v0, v))
+        print(rows[-1], flush=True)
+print("\n| stack | FBGA variant | lap, no replanning [s] | lap, FBGA [s] | FBGA vs none | crash rate | max v none / FBGA |")
+print("|---|---|---:|---:|---:|---:|---:|")
+for r in rows:
+    print(f"| {r[0]} + MS-NN | {r[1]} | {r[2]:.3f} | {'-' if r[3] is None else f'{r[3]:.3f}'} | {'-' if r[4] is None else f'{r[4]:+.1f} %'} | {r[5]:.2f} | {r[6]:.2f} / {r[7]:.2f} |")
