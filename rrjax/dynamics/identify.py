@@ -23,9 +23,8 @@ Method (multiple shooting):
   first guess, the parameters are fitted at every second tick walking away from it (each
   fit warm-started from its neighbour) until the cost rises, then at the ticks beside the
   profile's minimum; among those three the validation error (the weighted residual of 1-s
-  open-loop predictions) chooses. The model also takes a fractional dead time (the command
-  sequence interpolated between ticks; ``free`` in :func:`_fitter` fits it jointly). The
-  sensor delay is the preset's: the logs cannot separate it from the dead time (only their
+  open-loop predictions) chooses. The dead time is a traced integer (a dynamic slice of
+  the command sequence), so one compiled fit serves every tick. The sensor delay is the preset's: the logs cannot separate it from the dead time (only their
   sum shifts the steering response).
 * The fit's residuals are pseudo-Huber (:data:`ROBUST`): the few windows where the car slides
   out and a prediction diverges must not decide the fit.
@@ -219,14 +218,8 @@ def _window(p: VehicleParams, cfg0: VehicleConfig, H: int, W: int, Dmax: int, de
     """Predicted ``x, y, psi, v, r`` (measured, gyro bias included) after each of ``W``
     ticks of one window."""
     dt = cfg0.dt
-    # the dead time in ticks, fractional between ticks (linear interpolation of the command
-    # sequence: exact at whole ticks, differentiable in between)
-    delay = jnp.asarray(delay, steer.dtype)
-    d_int = jnp.floor(delay).astype(jnp.int32)
-    frac = delay - d_int
-    newer = jax.lax.dynamic_slice(steer, (Dmax - d_int,), (H + W,))
-    older = jax.lax.dynamic_slice(steer, (jnp.maximum(Dmax - d_int - 1, 0),), (H + W,))
-    cmds = (1.0 - frac) * newer + frac * older
+    # the dead time in whole ticks (traced: one program for every tick)
+    cmds = jax.lax.dynamic_slice(steer, (Dmax - jnp.asarray(delay, jnp.int32),), (H + W,))
 
     def warm(c, k):
         delta, accel, integ = c
@@ -311,41 +304,33 @@ class Fit(NamedTuple):
 
 
 def _fitter(cfg0, H, W, Dmax, names, p0, sigma, max_steps):
-    """A jitted ``(u0, delay, free, *windows) -> (u, cost, jac, steps)`` (Levenberg-Marquardt,
-    forward-mode Jacobians). ``u`` holds the parameters and, last, the dead time (a logistic
-    onto ``[0, Dmax - 1]`` ticks, fractional): with ``free`` it is fitted too, otherwise the
-    dead time is ``delay`` and that entry does not move. One compiled program serves both."""
+    """A jitted ``(u0, delay, *windows) -> (u, cost, jac, steps)`` (Levenberg-Marquardt,
+    forward-mode Jacobians) at a dead time of ``delay`` ticks (traced: one compiled program
+    for every tick)."""
     import optimistix as optx
 
     apply = _transform(names, p0)
     sig = jnp.asarray(sigma)
 
     def resid(u, args):
-        delay, free, z0, steer, speed, v_hist, a0, target, delta0, vy0 = args
-        d = jnp.where(free, (Dmax - 1) * jax.nn.sigmoid(u[-1]), delay)
-        p = apply(u[:-1])
-        one = lambda *a: _window(p, cfg0, H, W, Dmax, d, *a)
+        delay, z0, steer, speed, v_hist, a0, target, delta0, vy0 = args
+        p = apply(u)
+        one = lambda *a: _window(p, cfg0, H, W, Dmax, delay, *a)
         pred = jax.vmap(one)(z0, steer, speed, v_hist, a0, delta0, vy0)
         return _residuals(pred, target, sig, ROBUST)
 
     solver = optx.LevenbergMarquardt(rtol=1e-5, atol=1e-7)
 
     @jax.jit
-    def run(u0, delay, free, *args):
-        a = (jnp.asarray(delay, float), jnp.asarray(free), *args)
+    def run(u0, delay, *args):
+        a = (jnp.asarray(delay, jnp.int32), *args)
         sol = optx.least_squares(resid, solver, u0, args=a, max_steps=max_steps,
                                  throw=False, options={"jac": "fwd"})
         r = resid(sol.value, a)
         jac = jax.jacfwd(resid)(sol.value, a)
-        return sol.value, jnp.sum(r * r), jac[:, :-1], sol.stats["num_steps"]
+        return sol.value, jnp.sum(r * r), jac, sol.stats["num_steps"]
 
     return run, apply
-
-
-def delay_to_u(d: float, Dmax: int) -> float:
-    """The optimiser coordinate of a dead time of ``d`` ticks (inverse of the logistic)."""
-    x = min(max(d, 0.25), Dmax - 1.25) / (Dmax - 1)
-    return math.log(x / (1.0 - x))
 
 
 def _std(names, p0, u, jac, cost, n_res) -> dict:
@@ -436,34 +421,28 @@ def identify(train_logs, val_logs=None, preset="paper", settings: IdentifySettin
 
     history: list = []
 
-    def fit(u_start, d, free):
-        t0 = time.perf_counter()
-        u, cost, jac, steps = run(u_start, jnp.asarray(float(d)), jnp.asarray(free), *args)
-        d_fit = float((Dmax - 1) * jax.nn.sigmoid(u[-1])) if free else float(d)
-        history.append({"steer_delay_ticks": d_fit, "free_dead_time": bool(free),
-                        "cost": float(cost), "steps": int(steps),
-                        "wall_s": time.perf_counter() - t0})
-        say(f"  {'joint fit' if free else 'fit'} at dead time {d_fit:.2f} ticks "
-            f"({d_fit * dt * 1e3:.0f} ms): cost {float(cost):.4g} after {int(steps)} steps "
-            f"({time.perf_counter() - t0:.1f} s)")
-        return u, cost, jac, d_fit
-
     costs = scan(p0)
     d0 = int(np.argmin(costs))
     say(f"  dead-time scan at the start values: {d0} ticks; the cost profile over the dead "
         "time (it trades off against the steering lag), each tick fitted ...")
-    fits: dict = {}
+    fits: dict = {}          # dead time -> (u, cost, jac, row of the history)
 
     def at(d, u_start):
+        """The fit at a dead time of ``d`` ticks (once), warm-started from ``u_start``."""
         if d not in fits:
-            u, cost, jac, _ = fit(u_start, d, False)
-            fits[d] = (u, float(cost), jac)
+            t0 = time.perf_counter()
+            u, cost, jac, steps = run(u_start, jnp.asarray(d), *args)
+            row = {"steer_delay_ticks": d, "cost": float(cost), "steps": int(steps),
+                   "wall_s": time.perf_counter() - t0}
+            history.append(row)
+            say(f"  fit at dead time {d} ticks ({d * dt * 1e3:.0f} ms): cost "
+                f"{float(cost):.4g} after {int(steps)} steps ({row['wall_s']:.1f} s)")
+            fits[d] = (u, float(cost), jac, row)
         return fits[d]
 
     # walk the profile in steps of PROFILE_STRIDE ticks from the scan's best, each fit
     # warm-started from its neighbour, until the cost rises
-    u_start = jnp.concatenate([jnp.zeros((len(names),)), jnp.array([delay_to_u(d0, Dmax)])])
-    at(d0, u_start)
+    at(d0, jnp.zeros((len(names),)))
     for step in (-PROFILE_STRIDE, PROFILE_STRIDE):
         d, rises, prev = d0, 0, fits[d0][1]
         while 0 <= d + step <= Dmax and rises < 1:
@@ -480,17 +459,14 @@ def identify(train_logs, val_logs=None, preset="paper", settings: IdentifySettin
     cands = [d for d in sorted(fits) if abs(d - d_best) <= 1]
     best = None
     for d in cands:
-        u, cost, jac = fits[d]
-        p_f = apply(u[:-1])
+        u, cost, jac, row = fits[d]
+        p_f = apply(u)
         m = val_metrics(p_f, config, val, d, Dmax, H)
         say(f"    dead time {d} ticks: validation 1-s position RMSE "
             f"{m['pos_rmse_1s_m'] * 100:.2f} cm, weighted RMS {m['weighted_rms']:.3f}")
-        for h in history:
-            if round(h["steer_delay_ticks"]) == d:
-                h["val_weighted_rms"] = m["weighted_rms"]
-                h["val_pos_rmse_1s_m"] = m["pos_rmse_1s_m"]
+        row.update(val_weighted_rms=m["weighted_rms"], val_pos_rmse_1s_m=m["pos_rmse_1s_m"])
         if best is None or m["weighted_rms"] < best[3]["weighted_rms"]:
-            best = (d, u[:-1], (cost, jac), m, p_f)
+            best = (d, u, (cost, jac), m, p_f)
     d, u_best, (cost, jac), m, p_best = best
     n_res = trn.size * W * 5
     std = _std(names, p0, np.asarray(u_best), jac, cost, n_res)
