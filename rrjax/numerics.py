@@ -71,3 +71,30 @@ def _implicit_root_jvp(residual, primals, tangents):
     _, r_w = jax.jvp(lambda z: residual(z, params), (w,), (jnp.ones_like(w),))
     _, r_dot = jax.jvp(lambda p: residual(w, p), (params,), (d_params,))
     return w, safe_div(-r_dot, r_w, jnp.abs(r_w) > 1e-300)
+
+
+def dense_jacobian(resid):
+    """``resid(u, args)`` whose forward-mode linearisation is one materialised Jacobian.
+
+    A Gauss-Newton solver (optimistix) linearises the residuals and then applies the linear
+    map many times: its transpose for the gradient, once per parameter for the QR. Through a
+    long ``scan`` (a simulation) each use is another copy of the scan in the compiled program.
+    Here the JVP computes ``J`` once by ``jacfwd`` (one primal run, one tangent per
+    parameter) and returns ``J @ du``: every later use is a product with that matrix. For
+    few parameters and many residuals; ``u`` a vector, ``args`` not differentiated."""
+
+    def value_and_jac(u, args):
+        jac, r = jax.jacfwd(lambda v: (resid(v, args),) * 2, has_aux=True)(u)
+        return r, jac
+
+    @jax.custom_jvp
+    def wrapped(u, args):
+        return resid(u, args)
+
+    @wrapped.defjvp
+    def _jvp(primals, tangents):
+        u, args = primals
+        r, jac = value_and_jac(u, args)
+        return r, jac @ tangents[0]
+
+    return wrapped

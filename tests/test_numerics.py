@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rrjax.numerics import implicit_newton, implicit_root, newton, safe_div, sqrt0
+from rrjax.numerics import dense_jacobian, implicit_newton, implicit_root, newton, safe_div, sqrt0
 
 
 def test_safe_div_value_and_gradient_at_zero():
@@ -57,3 +57,35 @@ def test_implicit_root_at_a_flat_residual_has_zero_not_nan_gradient():
     # r(w, p) = p: dr/dw = 0 at every w; the tangent is defined as 0, never NaN
     g = jax.grad(lambda p: implicit_root(lambda w, p_: p_ + 0.0 * w, jnp.asarray(1.0), p))(2.0)
     assert float(g) == 0.0
+
+
+def test_dense_jacobian_keeps_values_and_derivatives_and_the_least_squares_optimum():
+    """An exponential-decay fit through a scan: the wrapped residuals have the same values,
+    JVPs and Jacobian as the plain ones, and Levenberg-Marquardt reaches the known optimum
+    (the noise-free data's parameters) with either."""
+    import optimistix as optx
+
+    jax.config.update("jax_enable_x64", True)
+    t = jnp.linspace(0.0, 2.0, 41)
+    data = 1.5 * jnp.exp(-0.7 * t)
+
+    def resid(u, args):
+        scale = args
+
+        def body(y, _):                     # y(t + h) = y(t) exp(-k h): exact on the grid
+            y = y * jnp.exp(-u[1] * 0.05)
+            return y, y
+        _, ys = jax.lax.scan(body, u[0], None, length=40)
+        return scale * (jnp.concatenate([u[0][None], ys]) - data)
+
+    wrapped = dense_jacobian(resid)
+    u = jnp.array([1.2, 0.5])
+    du = jnp.array([0.3, -0.2])
+    np.testing.assert_allclose(wrapped(u, 2.0), resid(u, 2.0), rtol=0, atol=0)
+    np.testing.assert_allclose(jax.jvp(lambda v: wrapped(v, 2.0), (u,), (du,))[1],
+                               jax.jvp(lambda v: resid(v, 2.0), (u,), (du,))[1], rtol=1e-12)
+    np.testing.assert_allclose(jax.jacfwd(wrapped)(u, 2.0), jax.jacfwd(resid)(u, 2.0),
+                               rtol=1e-12)
+    sol = optx.least_squares(wrapped, optx.LevenbergMarquardt(rtol=1e-10, atol=1e-12), u,
+                             args=2.0, max_steps=100, options={"jac": "fwd"})
+    np.testing.assert_allclose(sol.value, [1.5, 0.7], rtol=1e-8)

@@ -48,7 +48,7 @@ import numpy as np
 
 from rrjax.dynamics import plant
 from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
-from rrjax.numerics import sqrt0
+from rrjax.numerics import dense_jacobian, sqrt0
 
 # name: kind. "log": positive, fitted as log(p / p0); "neg": negative (a_min), as
 # log(p / p0) too; "lin": additive (biases, curvature factors), in units of its scale.
@@ -63,6 +63,7 @@ DEFAULT_PARAMS = ("mu", "B_f", "B_r", "steer_tau", "speed_kp", "accel_tau")
 BOUND = 10.0              # a positive parameter stays within [p0 / BOUND, p0 * BOUND]
 PROFILE_STRIDE = 2        # dead-time profile: ticks between fits before the refinement
 ROBUST = 3.0              # pseudo-Huber scale of the fit's residuals [noise units]
+RTOL, ATOL = 1e-4, 1e-6    # Levenberg-Marquardt termination (Cauchy: step and residual changes)
 # residual scales: the preset's sensor noise, floored (a noiseless preset still weighs the
 # five channels sensibly): x, y [m], psi [rad], v [m/s], r [rad/s]
 NOISE_FLOOR = (0.005, 0.005, 0.005, 0.02, 0.02)
@@ -77,7 +78,8 @@ class IdentifySettings:
     val_window_s: float = 1.0      # the validation metric: 1-s open-loop predictions
     val_stride_s: float = 0.1
     max_delay_ticks: int = 16      # dead-time search range [0, max]
-    max_steps: int = 40            # Levenberg-Marquardt iterations per fit
+    max_steps: int = 20            # Levenberg-Marquardt iterations per fit (warm-started
+                                   # fits settle in 15-20; the cost moves < 1e-4 after)
 
     def __post_init__(self):
         bad = [p for p in self.params if p not in PARAMS]
@@ -319,15 +321,20 @@ def _fitter(cfg0, H, W, Dmax, names, p0, sigma, max_steps):
         pred = jax.vmap(one)(z0, steer, speed, v_hist, a0, delta0, vy0)
         return _residuals(pred, target, sig, ROBUST)
 
-    solver = optx.LevenbergMarquardt(rtol=1e-5, atol=1e-7)
+    # the solver sees the residuals with a materialised Jacobian: the windows' scans appear
+    # once in the compiled program, not once per use of the linear map (18 s of XLA
+    # compilation -> 4 s)
+    resid_mat = dense_jacobian(resid)
+
+    solver = optx.LevenbergMarquardt(rtol=RTOL, atol=ATOL)
 
     @jax.jit
     def run(u0, delay, *args):
         a = (jnp.asarray(delay, jnp.int32), *args)
-        sol = optx.least_squares(resid, solver, u0, args=a, max_steps=max_steps,
+        sol = optx.least_squares(resid_mat, solver, u0, args=a, max_steps=max_steps,
                                  throw=False, options={"jac": "fwd"})
-        r = resid(sol.value, a)
-        jac = jax.jacfwd(resid)(sol.value, a)
+        r = sol.state.f_info.residual          # at the accepted point, sol.value
+        jac = sol.state.f_info.jac.as_matrix()
         return sol.value, jnp.sum(r * r), jac, sol.stats["num_steps"]
 
     return run, apply

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rrjax.dynamics.vehicle import G, VehicleParams, chassis_derivative
+from rrjax.numerics import dense_jacobian
 from rrjax.track.io import FileFormatError
 
 
@@ -163,7 +164,7 @@ def fit_lut(path, preset="paper", params=DEFAULT_LUT_PARAMS, max_steps: int = 80
 
     t0 = time.perf_counter()
     u_fit = jax.jit(lambda u: optx.least_squares(
-        resid, optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u, max_steps=max_steps,
+        dense_jacobian(resid), optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u, max_steps=max_steps,
         throw=False, options={"jac": "fwd"}).value)(jnp.zeros((len(params),)))
     p = apply(u_fit)
     mask = lut_mask(ay, lateral_limit(p))           # checked on the fitted car's own limit
