@@ -42,7 +42,7 @@ from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
 from rrjax.stack.config import StackConfig, StackParams
-from rrjax.stack.metrics import LapStats
+from rrjax.stack.metrics import STEER_LP_HZ, LapStats, lowpass_init, lowpass_step
 from rrjax.stack.reference import Reference
 
 
@@ -64,6 +64,7 @@ class LoopState:
     s_true: jax.Array           # foot point of the true position [m]
     progress: jax.Array         # unwrapped true progress since the start [m]
     steer_prev: jax.Array       # last steering command [rad]
+    steer_lp: jax.Array         # (3,) the command's 5 Hz low-pass (filter state, last output)
     plan: Plan                  # last plan (held between re-plans)
     plan_age: jax.Array         # ticks since the plan was made
     tick: jax.Array
@@ -193,7 +194,7 @@ def bound_margin(ref: Reference, fp, vehicle: VehicleParams):
 
 def _empty_laps(n_laps, dtype):
     z = jnp.zeros((n_laps + 1,), dtype)
-    return LapStats(z, z, z, z, z, z, z, z, z, z, z)
+    return LapStats(z, z, z, z, z, z, z, z, z, z, z, z)
 
 
 def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0=None,
@@ -222,6 +223,7 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
     plan0 = Plan(jnp.zeros((n,), dtype), jnp.zeros((n,), dtype), jnp.zeros((n,), dtype),
                  jnp.zeros((n,), dtype), jnp.linspace(0.0, 1.0, n, dtype=dtype))
     return LoopState(plant=ps, s_est=s0, s_true=s0, progress=zero, steer_prev=ps.delta,
+                     steer_lp=lowpass_init(ps.delta, STEER_LP_HZ, cfg.dt),
                      plan=plan0, plan_age=jnp.asarray(10 ** 6, jnp.int32),
                      tick=jnp.asarray(0, jnp.int32), crashed=jnp.asarray(False),
                      crash_time=jnp.asarray(-1.0, dtype), key=key,
@@ -352,6 +354,8 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
     t_cross = jnp.where(crossed, t_new - dt + frac * dt, 0.0)
     idx = jnp.clip(lap_old, 0, nl).astype(jnp.int32)
     rate = (steer - st.steer_prev) / dt
+    steer_lp, y_lp = lowpass_step(st.steer_lp, steer, STEER_LP_HZ, dt)
+    rate_lp = (y_lp - st.steer_lp[2]) / dt
     v_ref = ref.speed(ft.s) * p.speed_scale
     verr = v_true - v_ref
     L = st.laps
@@ -365,6 +369,7 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
     laps = LapStats(
         ticks=add(L.ticks, 1.0), sum_dev=add(L.sum_dev, jnp.abs(ft.n)),
         max_dev=mx(L.max_dev, jnp.abs(ft.n)), sum_rate2=add(L.sum_rate2, rate * rate),
+        sum_rate2_lp=add(L.sum_rate2_lp, rate_lp * rate_lp),
         max_v=mx(L.max_v, v_true), max_ax=mx(L.max_ax, jnp.abs(ax_t)),
         max_ay=mx(L.max_ay, jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
         sum_verr2=add(L.sum_verr2, verr * verr), max_verr=mx(L.max_verr, jnp.abs(verr)),
@@ -377,6 +382,7 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
         plant=_select(keep, st.plant, new_plant),
         s_est=jnp.where(keep, st.s_est, fe.s), s_true=jnp.where(keep, st.s_true, ft.s),
         progress=jnp.where(keep, st.progress, progress), steer_prev=jnp.where(keep, st.steer_prev, steer),
+        steer_lp=jnp.where(keep, st.steer_lp, steer_lp),
         plan=plan, plan_age=age, tick=st.tick + 1, crashed=crashed,
         crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps,
         barrier=jnp.where(keep, st.barrier, barrier),

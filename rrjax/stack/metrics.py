@@ -16,8 +16,40 @@ if TYPE_CHECKING:
     from rrjax.stack.loop import LoopState
 
 # the per-lap numbers every entry point reports (tables, SQLite columns, metrics.json)
-LAP_METRICS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "max_ax",
-               "max_ay", "mean_v_err", "rms_v_err", "max_v_err")
+LAP_METRICS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate",
+               "rms_steer_rate_5hz", "max_v", "max_ax", "max_ay", "mean_v_err", "rms_v_err",
+               "max_v_err")
+
+# The steering rate with the command low-passed at 5 Hz (a second-order Butterworth): at
+# 150 Hz the raw rate of a command computed from noisy mocap poses is mostly the noise
+# differentiated; below 5 Hz is the steering the car's motion needs (and its oscillations).
+STEER_LP_HZ = 5.0
+
+
+def butterworth2(fc: float, dt: float):
+    """``(b0, b1, b2, a1, a2)`` of a second-order Butterworth low-pass at ``fc`` [Hz] for the
+    sampling step ``dt`` (bilinear transform with pre-warping; unit gain at DC)."""
+    import math
+
+    k = math.tan(math.pi * fc * dt)
+    q = 1.0 / math.sqrt(2.0)
+    norm = 1.0 / (1.0 + k / q + k * k)
+    b0 = k * k * norm
+    return b0, 2.0 * b0, b0, 2.0 * (k * k - 1.0) * norm, (1.0 - k / q + k * k) * norm
+
+
+def lowpass_init(x0, fc: float, dt: float):
+    """The filter state ``(z1, z2, y)`` at rest at the input ``x0`` (output ``y = x0``)."""
+    b0, b1, b2, a1, a2 = butterworth2(fc, dt)
+    return jnp.stack([(b1 + b2 - a1 - a2) * x0, (b2 - a2) * x0, x0])
+
+
+def lowpass_step(state, x, fc: float, dt: float):
+    """One step of :func:`butterworth2` (direct form II transposed): ``(new state, y)``."""
+    b0, b1, b2, a1, a2 = butterworth2(fc, dt)
+    z1, z2 = state[0], state[1]
+    y = b0 * x + z1
+    return jnp.stack([b1 * x - a1 * y + z2, b2 * x - a2 * y, y]), y
 
 
 class LapStats(NamedTuple):
@@ -27,6 +59,7 @@ class LapStats(NamedTuple):
     sum_dev: jax.Array
     max_dev: jax.Array
     sum_rate2: jax.Array
+    sum_rate2_lp: jax.Array     # the squared rate of the 5 Hz low-passed command
     max_v: jax.Array
     max_ax: jax.Array
     max_ay: jax.Array
@@ -72,6 +105,7 @@ def lap_metrics(final: LoopState, cfg: StackConfig) -> dict:
         "mean_dev_cm": 100.0 * L.sum_dev[..., :nl] / n,
         "max_dev_cm": 100.0 * L.max_dev[..., :nl],
         "rms_steer_rate": jnp.sqrt(L.sum_rate2[..., :nl] / n),
+        "rms_steer_rate_5hz": jnp.sqrt(L.sum_rate2_lp[..., :nl] / n),
         "max_v": L.max_v[..., :nl], "max_ax": L.max_ax[..., :nl], "max_ay": L.max_ay[..., :nl],
         "mean_v_err": L.sum_verr[..., :nl] / n,
         "rms_v_err": jnp.sqrt(L.sum_verr2[..., :nl] / n),

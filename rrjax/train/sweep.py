@@ -173,6 +173,11 @@ def _open_db(path: Path, spec: SweepSpec):
                f"lookahead_scale REAL, plant INTEGER, {cols}, crashed INTEGER, "
                f"PRIMARY KEY (row_key, lap))")
     db.execute("CREATE TABLE IF NOT EXISTS done (row_key TEXT PRIMARY KEY)")
+    # a sweep begun before a metric existed gains its column (NULL for the rows it holds)
+    have = {r[1] for r in db.execute("PRAGMA table_info(laps)")}
+    for c in LAP_COLUMNS:
+        if c not in have:
+            db.execute(f"ALTER TABLE laps ADD COLUMN {c} REAL")
     fp = spec.fingerprint()
     got = db.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
     if got is None:

@@ -46,6 +46,15 @@ def test_pp_kinematic_cautious_track_a_laps(ref_a):
     rate = np.diff(steer) / cfg.dt
     rms = np.sqrt(np.mean(rate[second[1:]] ** 2))
     assert abs(rms - m["rms_steer_rate"][1]) < 0.05 * rms + 1e-3
+    # the 5 Hz rate: scipy's second-order Butterworth over the logged commands (started at
+    # rest at the first one; by the second lap the start is forgotten)
+    from scipy import signal
+
+    b, a = signal.butter(2, 5.0, fs=1.0 / cfg.dt)
+    lp, _ = signal.lfilter(b, a, steer, zi=signal.lfilter_zi(b, a) * steer[0])
+    rms_lp = np.sqrt(np.mean((np.diff(lp) / cfg.dt)[second[1:]] ** 2))
+    assert abs(rms_lp - m["rms_steer_rate_5hz"][1]) < 0.02 * rms_lp + 1e-4
+    assert m["rms_steer_rate_5hz"][1] < 0.8 * m["rms_steer_rate"][1]   # noise filtered out
 
 
 def test_batched_configurations_equal_single_runs(ref_a):
