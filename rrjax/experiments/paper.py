@@ -30,16 +30,3 @@ TABLE4 = {  # Track B: (controller, replanning, envelope) -> max v, max |ax|, ma
 }
 
 COMPUTE_MS = {"PP": 0.5, "CL": 0.5, "MS-NN": 2.3, "FBGA (PP)": 1.4, "FBGA (CL)": 3.0}
-
-# the relative changes the paper states (ours are computed the same way)
-FINDINGS = {
-    "table2_rmse_val": -10.6,   # extended vs baseline, validation RMSE [%]
-    "table2_fvu_val": -22.7,
-    "t3_pp_msnn_mean_dev": -21.2,     # PP + MS-NN vs PP, mean deviation [%]
-    "t3_pp_msnn_steer_rate": -36.4,   # PP + MS-NN vs PP, RMS steering rate [%]
-    "t3_cl_msnn_steer_rate": -57.2,   # CL + MS-NN vs CL
-    "t3_cl_msnn_max_dev": -10.8,      # CL + MS-NN vs CL, max deviation
-    "t4_best_vs_pp_nominal": -8.3,    # PP + MS-NN + FBGA extended vs PP + MS-NN nominal
-    "t4_fbga_gain_pp_nominal": -6.3,  # FBGA vs none, nominal, PP + MS-NN
-    "t4_fbga_gain_cl_nominal": -3.2,
-}

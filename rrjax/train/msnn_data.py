@@ -53,15 +53,16 @@ def paper_split(log: DriveLog, train_s: float = 18.0):
 
 def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n: int = 1,
                  w: int = 9, recipe=None, log: DriveLog | None = None,
-                 target: str = "commanded"):
+                 target: str = "commanded", overwrite: bool = False):
     """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
     the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
-    given) and reuses a fit found there. Returns the :class:`~rrjax.msnn.MSNN`."""
+    given) and reuses a fit found there unless ``overwrite``. Returns the
+    :class:`~rrjax.msnn.MSNN`."""
     from rrjax.msnn.io import load
     from rrjax.train.msnn_fit import FitConfig
     from rrjax.train.msnn_grid import train_one
 
-    if out_dir is not None and (Path(out_dir) / "params.json").exists():
+    if out_dir is not None and not overwrite and (Path(out_dir) / "params.json").exists():
         return load(Path(out_dir))
     vp, _ = vehicle_preset("paper")
     log = collect_logs() if log is None else log

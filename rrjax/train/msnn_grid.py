@@ -58,6 +58,19 @@ def train_one(config: MSNNConfig, train_logs, val_logs, recipe: FitConfig = FitC
     return metrics, MSNN(res.params, config)
 
 
+CONVERGED_SHARE = 0.99   # converged: the best epoch is not in the last 1 % of the budget
+
+
+def converged(metrics: dict) -> bool:
+    """Whether a fit of :func:`train_one` converged: early stopping fired, or its best
+    validation epoch lies before the last 1 % of the epoch budget."""
+    budget = metrics.get("recipe", {}).get("epochs")
+    best = metrics.get("best_epoch")
+    if budget is None or best is None:
+        return False
+    return bool(metrics.get("stopped_early")) or best <= CONVERGED_SHARE * budget
+
+
 def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
              recipe: FitConfig = FitConfig(), out_dir=None, progress=True, ts: float = 0.05,
              wheelbase: float = 0.33, target: str = "commanded") -> list[dict]:
@@ -83,7 +96,9 @@ def aic_grid(train_logs, val_logs, kind: str = "extended", grid=PAPER_GRID,
                              plots=False, reserve=max(w_ for _, w_ in grid), target=target)
         rows.append({"n": n, "w": w, "n_params": m["n_params"], "val_aic": m["val"]["aic"],
                      "val_rmse": m["val"]["rmse"], "train_rmse": m["train"]["rmse"],
-                     "epochs_run": m["epochs_run"]})
+                     "epochs_run": m["epochs_run"], "best_epoch": m.get("best_epoch"),
+                     "budget": m.get("recipe", {}).get("epochs"),
+                     "converged": converged(m)})
     rows.sort(key=lambda r: r["val_aic"])
     for rank, r in enumerate(rows, start=1):
         r["rank"] = rank

@@ -9,12 +9,15 @@ interrupted reproduction loses at most the stage in flight):
    stack, and the largest scale whose runs (and all smaller ones') stay healthy: no crash,
    every lap completed, max path deviation <= ``MAX_DEV_M``, RMS speed error <=
    ``MAX_RMS_V_ERR``. The MS-NN needs data from the nominal raceline and the nominal needs the
-   MS-NN, so: (a) a first nominal with PP + kinematic steering (the data-collection stack),
-   (b) logs and MS-NN training on it, (c) the nominal re-searched with PP and CL + MS-NN
-   without replanning, (d) the extended grown from it with PP + MS-NN + FBGA.
+   MS-NN, so: (a) the limit of PP + kinematic steering (the data-collection stack), (b) logs
+   there and a first MS-NN, (c) a first nominal with PP and CL + MS-NN without replanning,
+   (d) the paper's data: logs of PP + kinematic on that nominal and the MS-NN trained on
+   them, (e) the nominal searched again with it, (f) the extended grown from the nominal with
+   PP + MS-NN + FBGA.
 2. ``msnn``: Table II (extended vs baseline MS-NN, RMSE and FVU), the AIC grid (n x w), the
    FIR taps and their peak, measured vs predicted steering. Every MS-NN here is fitted with
-   the paper's recipe exactly (Adam from the neutral start, early stopping), which keeps the
+   the paper's recipe (Adam from the neutral start, early stopping with patience 400; a
+   budget of 30000 epochs instead of 6000, so that the fits converge), which keeps the
    taps smooth on collinear closed-loop data; the least-squares warm start of
    ``rrjax msnn train`` fits tighter but extrapolates worse to other racelines.
 3. ``table3``: Track A, cautious raceline, no replanning: CL, PP, CL + MS-NN, PP + MS-NN.
@@ -28,7 +31,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from rrjax.experiments.reproduce.report import findings, write_report
+from rrjax.experiments.reproduce.findings import findings
+from rrjax.experiments.reproduce.report import write_report
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
                                               Settings, _json_default, base_envelope,
                                               envelope_at, run_batch, search)

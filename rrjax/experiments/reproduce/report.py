@@ -14,61 +14,39 @@ def _fmt(x, f=".3f"):
     return "-" if x is None else format(x, f)
 
 
-def findings(res) -> list[dict]:
-    """The paper's findings read from our numbers: direction and size, and whether it holds."""
-    t2 = res["table2"]
-    t3 = res["table3"]
-    t4 = {(r["controller"], r["replanning"], r["ggv"]): r for r in res["table4"]}
-    out = []
+def _cell(v, unit):
+    if v is None:
+        return "-"
+    return f"{v:+.1f} %" if unit == "%" else str(v)
 
-    def add(key, text, ours, paper_val, holds):
-        out.append({"key": key, "finding": text, "ours_pct": ours, "paper_pct": paper_val,
-                    "holds": holds})
 
-    o = _pct(t2["extended"]["val"]["rmse"], t2["baseline"]["val"]["rmse"])
-    add("table2_rmse_val", "extended MS-NN beats the baseline (validation RMSE)", o,
-        paper.FINDINGS["table2_rmse_val"], o is not None and o < 0)
-    o = _pct(t2["extended"]["val"]["fvu"], t2["baseline"]["val"]["fvu"])
-    add("table2_fvu_val", "extended MS-NN beats the baseline (validation FVU)", o,
-        paper.FINDINGS["table2_fvu_val"], o is not None and o < 0)
-    best = res["aic_grid"][0]
-    add("aic_best", f"AIC is lowest at n = 1, w = 9 (ours: n = {best['n']}, w = {best['w']})",
-        None, None, (best["n"], best["w"]) == paper.AIC_BEST)
-    for key, a, b, metric, text in (
-            ("t3_pp_msnn_mean_dev", "PP + MS-NN", "PP", "mean_dev_cm",
-             "PP + MS-NN lowers the mean path deviation vs PP"),
-            ("t3_pp_msnn_steer_rate", "PP + MS-NN", "PP", "rms_steer_rate",
-             "PP + MS-NN lowers the RMS steering rate vs PP"),
-            ("t3_cl_msnn_steer_rate", "CL + MS-NN", "CL", "rms_steer_rate",
-             "CL + MS-NN lowers the RMS steering rate vs CL"),
-            ("t3_cl_msnn_max_dev", "CL + MS-NN", "CL", "max_dev_cm",
-             "CL + MS-NN lowers the max path deviation vs CL")):
-        o = _pct(t3[a][metric], t3[b][metric])
-        add(key, text, o, paper.FINDINGS[key], o is not None and o < 0)
-    crash_no = [t4[(c, "no", "extended")]["crashed"] for c in ("PP + MS-NN", "CL + MS-NN")]
-    add("t4_extended_without_fbga_crashes",
-        "without FBGA the extended envelope crashes (PP and CL + MS-NN)", None, None,
-        all(crash_no))
-    done = {k: r for k, r in t4.items() if r["lap_time_s"] is not None and not r["crashed"]}
-    fastest = min(done, key=lambda k: done[k]["lap_time_s"]) if done else None
-    add("t4_fastest", "PP + MS-NN + FBGA with the extended envelope is the fastest "
-        f"(ours: {' / '.join(fastest) if fastest else 'none completed'})", None, None,
-        fastest == ("PP + MS-NN", "FBGA", "extended"))
-    a = t4[("PP + MS-NN", "FBGA", "extended")]["lap_time_s"]
-    b = t4[("PP + MS-NN", "no", "nominal")]["lap_time_s"]
-    o = _pct(a, b)
-    add("t4_best_vs_pp_nominal", "PP + MS-NN + FBGA (extended) is faster than PP + MS-NN "
-        "without FBGA (nominal)", o, paper.FINDINGS["t4_best_vs_pp_nominal"],
-        o is not None and o < 0)
-    for key, c in (("t4_fbga_gain_pp_nominal", "PP + MS-NN"),
-                   ("t4_fbga_gain_cl_nominal", "CL + MS-NN")):
-        o = _pct(t4[(c, "FBGA", "nominal")]["lap_time_s"], t4[(c, "no", "nominal")]["lap_time_s"])
-        add(key, f"FBGA shortens the lap of {c} with the nominal envelope", o,
-            paper.FINDINGS[key], o is not None and o < 0)
-    ct = res["compute_times"]["modules"]
-    add("compute_realtime", "every module fits the 150 Hz budget (6.7 ms)", None, None,
-        all(v["mean_ms"] < 1000 / 150 for v in ct.values()))
-    return out
+def _write_findings(w, found: list, quick: bool) -> None:
+    """The findings table, generated from ``results.json``'s list (every entry, in order)."""
+    n_hold = sum(f["holds"] for f in found)
+    w("## Findings: do the paper's conclusions hold on the virtual car?\n")
+    w(f"**{n_hold} of {len(found)}** comparisons hold (every comparison of Tables II-IV, the "
+      "sim-to-real runs and the compute budget; a pair holds when our change and the paper's "
+      "both exceed 1 % with the same sign, or both are below 1 %: no difference).")
+    if quick:
+        unresolved = [f for f in found if f.get("quick") == "not resolved at quick size"]
+        w(f" Quick run: {len(unresolved)} finding(s) differ from the last full run and are "
+          "marked *not resolved at quick size*.")
+    w("")
+    by_table: dict = {}
+    for f in found:
+        by_table.setdefault(f["table"], []).append(f)
+    for table, rows in by_table.items():
+        head = f"Table {table}" if table in ("II", "III", "IV") else table
+        w(f"### {head} ({sum(f['holds'] for f in rows)} of {len(rows)} hold)\n")
+        w("| id | finding | paper | rrjax | holds |" + (" quick vs full |" if quick else ""))
+        w("|---|---|---:|---:|---|" + ("---|" if quick else ""))
+        for f in rows:
+            line = (f"| `{f['id']}` | {f['finding']} | {_cell(f['paper'], f['unit'])} | "
+                    f"{_cell(f['rrjax'], f['unit'])} | {'yes' if f['holds'] else '**no**'} |")
+            if quick:
+                line += f" {f.get('quick', '-')} |"
+            w(line)
+        w("")
 
 
 def write_report(ctx: Context, res: dict) -> None:
@@ -123,19 +101,33 @@ def write_report(ctx: Context, res: dict) -> None:
         pf = _pct(paper.TABLE2["extended"][part]["fvu"], paper.TABLE2["baseline"][part]["fvu"])
         w(f"\nExtended vs baseline ({part}): RMSE {_fmt(ours_r, '+.1f')} % (paper "
           f"{_fmt(pr, '+.1f')} %), FVU {_fmt(ours_f, '+.1f')} % (paper {_fmt(pf, '+.1f')} %).")
+    ds = env.get("data_scale")
+    rounds = env.get("data_rounds", [])
+    trail = "; ".join(f"data at scale {r['data_scale']:.4g} -> nominal {r['nominal_scale']:.4g}"
+                      for r in rounds)
+    if not env.get("data_within_nominal"):
+        fixed = "the MS-NN stacks are not healthy on the data's raceline: the rounds ran out"
+    elif ds == env["nominal_scale"]:
+        fixed = "the data come from the nominal raceline itself, as in the paper"
+    else:
+        fixed = ("the data come from a raceline below the nominal, where the MS-NN stacks are "
+                 "healthy (the paper's come from the nominal itself)")
     w(f"\nData: {res['msnn_data']['train_s']:.1f} s training, {res['msnn_data']['val_s']:.1f} s "
-      "validation of PP + kinematic steering on the first nominal raceline of Track B (the "
-      "paper: ~18 s / ~6 s). FVU is the mean of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
+      "validation of PP + kinematic steering on Track B at envelope scale "
+      f"{_fmt(ds, '.4g')} (rounds of data collection: {trail}; {fixed}; the first round's "
+      "data come from the data stack's own limit) (""paper: ~18 s / ~6 s). FVU is the mean of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
       f"peak at index {res['fir_peak_index']} = {res['fir_peak_s']:.2f} s (paper: 4 = 0.20 s); "
       "`figures/fir_taps.png`, `figures/msnn_steering.png`.\n")
     w("## AIC grid (validation, extended MS-NN)\n")
-    w("| n | w | params | AIC (ours) | rank | AIC (paper) |")
-    w("|---:|---:|---:|---:|---:|---:|")
+    w("| n | w | params | AIC (ours) | rank | AIC (paper) | best epoch / budget | converged |")
+    w("|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in sorted(res["aic_grid"], key=lambda r: (-r["n"], -r["w"])):
         w(f"| {r['n']} | {r['w']} | {r['n_params']} | {r['val_aic']:.1f} | {r['rank']} | "
-          f"{paper.AIC_GRID[(r['n'], r['w'])]:.1f} |")
+          f"{paper.AIC_GRID[(r['n'], r['w'])]:.1f} | {r.get('best_epoch', '-')} / "
+          f"{r.get('budget', '-')} | {'yes' if r.get('converged') else '**no**'} |")
     w("\nAIC = 2k + N (ln(2 pi sigma^2) + 1), every configuration scored on the same validation "
-      "targets. The paper's absolute AICs use its own N and constant; compare the ranking.\n")
+      "targets; converged: early stopping (patience 400) ended the fit, or its best epoch is "
+      "not in the last 1 % of the budget. The paper's absolute AICs use its own N and constant; compare the ranking.\n")
     t3 = res["table3"]
     w("## Table III: Track A, cautious raceline, no replanning\n")
     w("| controller | mean dev [cm] | paper | max dev [cm] | paper | lap time [s] | paper | "
@@ -198,13 +190,7 @@ def write_report(ctx: Context, res: dict) -> None:
           f"{v['max_ms']:.3f} | {_fmt(pm, '.1f')} |")
     w("\nEach call includes the Python dispatch of a jitted function (~10-30 us); the whole "
       "tick is one fused program. Figure: `figures/compute_times.png`.\n")
-    w("## Findings: do the paper's conclusions hold on the virtual car?\n")
-    w("| finding | ours | paper | holds |")
-    w("|---|---:|---:|---|")
-    for f in res["findings"]:
-        w(f"| {f['finding']} | {_fmt(f['ours_pct'], '+.1f') + ' %' if f['ours_pct'] is not None else '-'} | "
-          f"{_fmt(f['paper_pct'], '+.1f') + ' %' if f['paper_pct'] is not None else '-'} | "
-          f"{'yes' if f['holds'] else '**no**'} |")
+    _write_findings(w, res["findings"], ctx.settings.quick)
     w("\nWhy findings can differ: the virtual car's unmodelled dynamics are only a steering "
       "dead time, a first-order lag and a speed loop, so a geometric controller with kinematic "
       "steering already does well and the MS-NN has less to compensate than on the real car; "

@@ -34,8 +34,10 @@ class Settings:
     search_laps: int = 3
     search_seeds: int = 3
     laps: int = 3
-    msnn_epochs: int = 6000
-    grid_epochs: int = 6000
+    # the paper's recipe (Adam 1e-4, batch 200, patience 400) with a budget that lets early
+    # stopping end the fits (its 6000 epochs end most of ours before they converge)
+    msnn_epochs: int = 30000
+    grid_epochs: int = 30000
     timing_calls: int = 300
     sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
     preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
@@ -188,6 +190,8 @@ def _lap_summary(m, log=None) -> dict:
             "max_dev_cm": float(np.max(m["max_dev_cm"])),
             "rms_steer_rate": float(np.sqrt(np.mean(m["rms_steer_rate"][done] ** 2)))
             if done.any() else float(m["rms_steer_rate"][0]),
+            "rms_steer_rate_5hz": float(np.sqrt(np.mean(m["rms_steer_rate_5hz"][done] ** 2)))
+            if done.any() else float(m["rms_steer_rate_5hz"][0]),
             "max_v": float(np.max(m["max_v"])), "max_ax": float(np.max(m["max_ax"])),
             "max_ay": float(np.max(m["max_ay"])),
             "rms_v_err": float(np.sqrt(np.mean(m["rms_v_err"][done] ** 2))) if done.any()

@@ -16,6 +16,9 @@ from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, Context,
                                               search)
 
 
+DATA_ROUNDS = 3     # rounds of MS-NN data collection on the nominal raceline
+
+
 def stage_envelopes(ctx: Context) -> dict:
     from rrjax.train.msnn_data import collect_logs, default_msnn
     from rrjax.train.msnn_fit import FitConfig
@@ -27,25 +30,48 @@ def stage_envelopes(ctx: Context) -> dict:
         return done
     first, rows0 = search(ctx, st.nominal_scales, [("pp", "kinematic", "raceline")],
                           "nominal (PP + kinematic, data stack)")
-    ctx.say("MS-NN data: PP + kinematic on the first nominal raceline of Track B (24 s) ...")
-    log = collect_logs("B", f"scale{first:.4f}", envelope=envelope_at(first),
-                       preset=st.preset)
-    ctx.msnn = default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
+
+    def train_on(scale, what):
+        ctx.say(f"MS-NN data: PP + kinematic on the {what} raceline of Track B (scale "
+                f"{scale:g}, 24 s) ...")
+        log = collect_logs("B", f"scale{scale:.4f}", envelope=envelope_at(scale),
+                           preset=st.preset)
+        return default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
                             recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log,
-                            target=st.msnn_target)
+                            target=st.msnn_target, overwrite=True)
+
+    # the paper's data come from PP on the *nominal* raceline, and the nominal is found with
+    # the MS-NN: a first MS-NN from the data stack's own limit finds a first nominal; while
+    # the data's raceline lies above the nominal their MS-NN finds (the MS-NN stacks are not
+    # healthy where their data came from), the data are collected again on that nominal and
+    # the MS-NN retrained (at most DATA_ROUNDS rounds)
+    ctx.msnn = train_on(first, "data stack's limit")
     nominal, rows1 = search(ctx, st.nominal_scales,
                             [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
-                            "nominal (PP and CL + MS-NN, no replanning)")
+                            "nominal (PP and CL + MS-NN, no replanning), round 1")
+    rounds = [{"data_scale": first, "nominal_scale": nominal}]
+    while len(rounds) < DATA_ROUNDS and rounds[-1]["data_scale"] > nominal:
+        data_scale = nominal
+        ctx.msnn = train_on(data_scale, "nominal")
+        nominal, rows1 = search(ctx, st.nominal_scales,
+                                [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
+                                f"nominal (PP and CL + MS-NN, no replanning), round "
+                                f"{len(rounds) + 1}")
+        rounds.append({"data_scale": data_scale, "nominal_scale": nominal})
+    data_scale = rounds[-1]["data_scale"]
     ext_scales = tuple(np.round(nominal * np.asarray(st.extended_factors), 4))
     extended, rows2 = search(ctx, ext_scales, [("pp", "msnn", "fbga")],
                              "extended (PP + MS-NN + FBGA)")
-    doc = {"base": _limits(base_envelope()), "data_scale": first, "nominal_scale": nominal,
+    doc = {"base": _limits(base_envelope()), "data_scale": data_scale,
+           "data_stack_scale": first, "data_rounds": rounds,
+           "data_within_nominal": data_scale <= nominal, "nominal_scale": nominal,
            "extended_scale": extended, "nominal": _limits(envelope_at(nominal)),
            "extended": _limits(envelope_at(extended)),
            "criteria": {"max_dev_m": MAX_DEV_M, "max_rms_v_err_mps": MAX_RMS_V_ERR,
                         "crash": "footprint outside the bounds", "laps": st.search_laps,
                         "seeds": st.search_seeds},
-           "search": {"data_stack": rows0, "nominal": rows1, "extended": rows2}}
+           "search": {"data_stack": rows0, "nominal": rows1,
+                      "extended": rows2}}
     _plot_search(ctx, doc)
     return ctx.save("envelopes", doc)
 

@@ -1,0 +1,103 @@
+"""The findings list of `rrjax reproduce`: complete (every comparison of the paper's Tables
+II-IV, the sim-to-real runs, the compute budget), true to the paper (the paper's own numbers
+make every finding hold), sensitive (one changed number flips exactly its findings), and the
+quick run's marking against the full run's reference."""
+
+import copy
+import itertools
+
+import pytest
+
+from rrjax.experiments import paper
+from rrjax.experiments.reproduce.findings import (CONTROLLERS, ENVELOPES, REPLANNING,
+                                                  T3_METRICS, T3_PAIRS, T4_METRICS, findings,
+                                                  slug)
+
+
+def _paper_as_results() -> dict:
+    """A results.json whose numbers are the paper's."""
+    t2 = {k: {p: dict(v) for p, v in parts.items()} for k, parts in paper.TABLE2.items()}
+    grid = [{"n": n, "w": w, "val_aic": a} for (n, w), a in paper.AIC_GRID.items()]
+    for rank, r in enumerate(sorted(grid, key=lambda r: r["val_aic"]), start=1):
+        r["rank"] = rank
+    t3 = {k: {**v, "rms_steer_rate_5hz": v["rms_steer_rate"], "crashed": False}
+          for k, v in paper.TABLE3.items()}
+    t4 = [{"controller": c, "replanning": rp, "ggv": g, "max_v": v[0], "max_ax": v[1],
+           "max_ay": v[2], "lap_time_s": v[3], "crashed": v[3] is None}
+          for (c, rp, g), v in paper.TABLE4.items()]
+    s2r = [{"controller": c, "replanning": rp, "ggv": g, "lap_time_s": v[3],
+            "crash_rate": 1.0 if v[3] is None else 0.0}
+           for (c, rp, g), v in paper.TABLE4.items()]
+    compute = {k: {"mean_ms": v} for k, v in paper.COMPUTE_MS.items()}
+    return {"table2": t2, "aic_grid": grid, "fir_peak_index": 4, "fir_peak_s": 0.2,
+            "table3": t3, "table4": t4, "sim_to_real": {"rows": s2r},
+            "compute_times": {"modules": compute}, "settings": {"quick": False}}
+
+
+def test_the_papers_own_numbers_make_every_finding_hold_and_the_list_is_complete():
+    found = findings(_paper_as_results())
+    assert all(f["holds"] for f in found), [f["id"] for f in found if not f["holds"]]
+    ids = {f["id"] for f in found}
+    assert len(ids) == len(found)
+    for f in found:
+        assert set(f) >= {"id", "paper", "rrjax", "holds"}
+    # Table II: both metrics, both data sets; the AIC choice; the FIR peak
+    assert {f"t2_{p}_{m}" for p in ("train", "val") for m in ("rmse", "fvu")} <= ids
+    assert {"aic_best", "fir_peak"} <= ids
+    # Table III: every pair the paper discusses, every metric (the 5 Hz rate included)
+    assert {f"t3_{m}_{slug(a)}_vs_{slug(b)}" for a, b in T3_PAIRS for m in T3_METRICS} <= ids
+    # Table IV: each row's outcome (CL + MS-NN + FBGA extended included), and FBGA vs none,
+    # extended vs nominal, PP vs CL in top speed, ax, ay (lap time where both lapped)
+    assert {f"t4_{slug(c)}_{slug(r)}_{g}_outcome"
+            for c, r, g in itertools.product(CONTROLLERS, REPLANNING, ENVELOPES)} <= ids
+    assert "t4_cl_msnn_fbga_extended_outcome" in ids
+    for m in T4_METRICS:
+        expect = {f"t4_{m}_{slug(c)}_{g}_fbga_vs_no" for c in CONTROLLERS for g in ENVELOPES}
+        expect |= {f"t4_{m}_{slug(c)}_{slug(r)}_extended_vs_nominal"
+                   for c in CONTROLLERS for r in REPLANNING}
+        expect |= {f"t4_{m}_{slug(r)}_{g}_pp_vs_cl" for r in REPLANNING for g in ENVELOPES}
+        if m == "lap_time_s":     # the paper's car crashed on the extended without FBGA
+            expect = {i for i in expect if "no_extended" not in i
+                      and not ("extended_fbga_vs_no" in i)}
+        assert expect <= ids, sorted(expect - ids)
+    assert {"t4_fastest", "t4_best_vs_pp_nominal", "t4_extended_without_fbga_crashes"} <= ids
+    assert sum(i.startswith("s2r_") for i in ids) == 8
+    assert {f"compute_{slug(k).replace('(', '').replace(')', '')}" for k in paper.COMPUTE_MS} <= ids
+
+
+def test_one_changed_number_flips_its_findings_only():
+    res = _paper_as_results()
+    base = {f["id"]: f["holds"] for f in findings(res)}
+    bad = copy.deepcopy(res)
+    bad["table3"]["PP + MS-NN"]["rms_steer_rate_5hz"] = 0.2        # above PP's 0.1323
+    got = {f["id"]: f["holds"] for f in findings(bad)}
+    flipped = {k for k in base if base[k] != got[k]}
+    assert flipped == {"t3_rms_steer_rate_5hz_pp_msnn_vs_pp",
+                       "t3_rms_steer_rate_5hz_pp_msnn_vs_cl_msnn"}
+    bad = copy.deepcopy(res)
+    row = next(r for r in bad["table4"] if (r["controller"], r["replanning"], r["ggv"]) ==
+               ("CL + MS-NN", "FBGA", "extended"))
+    row.update(crashed=True, lap_time_s=None)
+    got = {f["id"]: f["holds"] for f in findings(bad)}
+    flipped = {k for k in base if base[k] != got[k]}
+    assert "t4_cl_msnn_fbga_extended_outcome" in flipped
+    assert "t4_lap_time_s_cl_msnn_fbga_extended_vs_nominal" in flipped
+    assert all("cl_msnn" in k or "pp_vs_cl" in k for k in flipped), flipped
+    # a paper tie (below 1 %) holds only when ours ties too
+    bad = copy.deepcopy(res)
+    for r in bad["table4"]:
+        if r["replanning"] == "no" and r["ggv"] == "nominal" and r["controller"] == "PP + MS-NN":
+            r["max_v"] = 1.05 * 4.001                                # +5 %: no longer a tie
+    got = {f["id"]: f["holds"] for f in findings(bad)}
+    assert base["t4_max_v_no_nominal_pp_vs_cl"] and not got["t4_max_v_no_nominal_pp_vs_cl"]
+
+
+@pytest.mark.parametrize("full_holds,mark", [(True, "agrees with the full run"),
+                                             (False, "not resolved at quick size")])
+def test_quick_runs_are_marked_against_the_full_reference(full_holds, mark):
+    res = _paper_as_results()
+    res["settings"]["quick"] = True
+    found = findings(res, reference={"aic_best": full_holds})
+    f = next(f for f in found if f["id"] == "aic_best")
+    assert f["holds"] and f["quick"] == mark
+    assert next(f for f in found if f["id"] == "fir_peak")["quick"] == "no full reference"
