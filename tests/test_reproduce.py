@@ -45,6 +45,15 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     for title in ("Table II", "AIC grid", "Table III", "Table IV", "Sim-to-real", "Compute times",
                   "Findings"):
         assert title in report
+    # the findings: every comparison, each with the paper's and our value, the report's table
+    # generated from the list (one row per entry), each marked against the full run
+    found = res["findings"]
+    assert len(found) >= 90 and all({"id", "paper", "rrjax", "holds", "quick"} <= set(f)
+                                    for f in found)
+    assert sum(report.count(f"| `{f['id']}` |") for f in found) == len(found)
+    assert {"t4_cl_msnn_fbga_extended_outcome", "t3_rms_steer_rate_5hz_pp_msnn_vs_pp",
+            "aic_best"} <= {f["id"] for f in found}
+    assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
     for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",
                 "compute_times", "envelope_search"):
         assert (out / "figures" / f"{fig}.png").exists(), fig
