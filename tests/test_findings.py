@@ -101,3 +101,42 @@ def test_quick_runs_are_marked_against_the_full_reference(full_holds, mark):
     f = next(f for f in found if f["id"] == "aic_best")
     assert f["holds"] and f["quick"] == mark
     assert next(f for f in found if f["id"] == "fir_peak")["quick"] == "no full reference"
+
+
+def test_the_sensitivity_table_lists_what_each_variant_changes():
+    from rrjax.experiments.reproduce import sensitivity
+
+    res = _paper_as_results()
+    worse = copy.deepcopy(res["table3"])
+    worse["PP + MS-NN"]["mean_dev_cm"] = 6.0                       # above PP's 5.13
+    res["sensitivity"] = {"variants": [
+        {"factor": "preset", "level": 1.0, "table3": res["table3"], "table4": res["table4"]},
+        {"factor": "sensor noise", "level": 2.0, "table3": worse, "table4": res["table4"]}]}
+    tab = sensitivity.table(res)
+    assert tab["columns"] == [("preset", 1.0), ("sensor noise", 2.0)]
+    assert {r["id"]: r["holds"] for r in tab["rows"]} == {
+        "t3_mean_dev_cm_pp_msnn_vs_pp": [True, False],
+        "t3_mean_dev_cm_pp_msnn_vs_cl_msnn": [True, False]}
+    assert tab["fails_on_every_variant"] == []
+    assert tab["unchanged"] + len(tab["rows"]) == sum(
+        f["table"] in ("III", "IV") for f in findings(res))
+
+
+def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
+    from types import SimpleNamespace
+
+    from rrjax.dynamics import preset
+    from rrjax.experiments.reproduce import sensitivity
+
+    vp, vc = preset("paper")
+    vs = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc))
+    assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + 2 * len(sensitivity.FACTORS)
+    for factor, level, vehicle, ticks in vs[1:]:
+        if factor == "steering dead time":
+            assert vehicle is None and ticks == int(level * vc.steer_delay_ticks)
+            continue
+        assert ticks == vc.steer_delay_ticks
+        for f in ("pos_noise", "gyro_noise", "steer_tau", "accel_tau"):
+            changed = f in sensitivity.FACTORS[factor]
+            want = float(getattr(vp, f)) * (level if changed else 1.0)
+            assert float(getattr(vehicle, f)) == pytest.approx(want), (factor, f)

@@ -22,8 +22,12 @@ interrupted reproduction loses at most the stage in flight):
    ``rrjax msnn train`` fits tighter but extrapolates worse to other racelines.
 3. ``table3``: Track A, cautious raceline, no replanning: CL, PP, CL + MS-NN, PP + MS-NN.
 4. ``table4``: Track B: {CL, PP} + MS-NN x {no replanning, FBGA} x {nominal, extended}.
-5. ``compute``: per-module compute time of a stack step on this machine.
-6. ``report.md``, ``results.json`` and the figures.
+5. ``sim_to_real``: the Table IV stacks on the MuJoCo multibody car.
+6. ``sensitivity``: Tables III and IV on the car with each imperfection (sensor noise,
+   steering dead time, steering lag, speed-loop lag) at 0 and 2x, the findings read again
+   on every variant.
+7. ``compute``: per-module compute time of a stack step on this machine.
+8. ``report.md``, ``results.json`` and the figures.
 """
 
 from __future__ import annotations
@@ -37,8 +41,8 @@ from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS,
                                               Settings, _json_default, base_envelope,
                                               envelope_at, run_batch, search)
 from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage_envelopes,
-                                                stage_msnn, stage_sim_to_real, stage_table3,
-                                                stage_table4)
+                                                stage_msnn, stage_sensitivity, stage_sim_to_real,
+                                                stage_table3, stage_table4)
 
 
 def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "paper") -> dict:
@@ -53,15 +57,20 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     t3 = stage_table3(ctx)
     t4 = stage_table4(ctx, env)
     s2r = stage_sim_to_real(ctx, env)
+    sens = stage_sensitivity(ctx, env)
     ct = stage_compute(ctx)
     res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
-           "table4": t4["rows"], "sim_to_real": s2r, "compute_times": ct, "envelopes": env,
+           "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens, "compute_times": ct, "envelopes": env,
            "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
            "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
            "raceline_lap_time_s": {"A_cautious": t3["raceline_lap_time_s"],
                                    **{f"B_{k}": v for k, v in
                                       t4["raceline_lap_time_s"].items()}}}
     res["findings"] = findings(res)
+    from rrjax.experiments.reproduce import sensitivity
+
+    res["sensitivity_table"] = sensitivity.table(res)
+    sensitivity.plot(res["sensitivity_table"], ctx.out / "figures" / "sensitivity.png")
     (ctx.out / "results.json").write_text(json.dumps(res, indent=2, default=_json_default))
     write_report(ctx, res)
     ctx.say(f"wrote {ctx.out}/report.md, results.json, figures/")

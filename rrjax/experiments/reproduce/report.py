@@ -49,6 +49,30 @@ def _write_findings(w, found: list, quick: bool) -> None:
         w("")
 
 
+def _write_sensitivity(w, res) -> None:
+    tab = res.get("sensitivity_table")
+    if not tab:
+        return
+    w("## Sensitivity: which imperfection of the car makes which finding appear or vanish\n")
+    w("Tables III and IV run again with one imperfection of the virtual car at 0 or twice its "
+      "preset value (sensor noise: all mocap and IMU channels; steering dead time; steering "
+      "lag; speed-loop lag), the stacks, envelopes and MS-NN unchanged; every finding of "
+      f"Tables III and IV read again on each. {tab['unchanged']} findings hold or fail on "
+      f"every variant alike; the {len(tab['rows'])} that change (yes: holds):\n")
+    head = ["preset" if f == "preset" else f"{f} x{lv:g}" for f, lv in tab["columns"]]
+    w("| finding | " + " | ".join(head) + " |")
+    w("|---|" + "---|" * len(head))
+    for r in tab["rows"]:
+        cells = [("yes" if h else "**no**") + f" ({_cell(v, '%' if isinstance(v, float) else '')})"
+                 for h, v in zip(r["holds"], r["rrjax"])]
+        w(f"| `{r['id']}` | " + " | ".join(cells) + " |")
+    never = tab.get("fails_on_every_variant", [])
+    w(f"\nFailing on every variant ({len(never)}; no single imperfection of the car, at 0 or "
+      "2x, makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
+      "the car does not model): " + (", ".join(f"`{i}`" for i in never) or "none") + ".")
+    w("\nFigure: `figures/sensitivity.png`.\n")
+
+
 def write_report(ctx: Context, res: dict) -> None:
     env = res["envelopes"]
     L = []
@@ -180,6 +204,7 @@ def write_report(ctx: Context, res: dict) -> None:
           f"load transfer, friction circle), and steering servos as filter actuators "
           f"(`rrjax.dynamics.mjx_car`). {s2r['seeds']} sensor-noise seed(s) per stack; lap "
           "times over completed laps of runs that did not crash.\n")
+    _write_sensitivity(w, res)
     ct = res["compute_times"]
     w(f"## Compute times per module ({ct['device']}, one car, jit-compiled, per call)\n")
     w("| module | median [ms] | mean [ms] | p95 [ms] | max [ms] | paper mean (Jetson) [ms] |")

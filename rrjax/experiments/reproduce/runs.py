@@ -115,20 +115,22 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def run_batch(ctx: Context, scenarios, seeds=(0,)):
+def run_batch(ctx: Context, scenarios, seeds=(0,), vehicles=(None,)):
     """Run the stacks of each scenario (one per envelope; all holding the same stacks, laps
-    and plant) for every seed, as one batched rollout. Returns a list of
-    ``{"ref": i, "stack": j, "seed": k, "metrics": {...}, "log": {...}}``."""
+    and plant) for every seed and plant ``vehicles`` (``None``: the scenario's car), as one
+    batched rollout. Returns a list of ``{"ref": i, "stack": j, "seed": k, "vehicle": v,
+    "metrics": {...}, "log": {...}}``."""
     cfg = scenarios[0].config
     jobs, params, refs_b, keys, s0s = [], [], [], [], []
     for i, sc in enumerate(scenarios):
         for j, stack in enumerate(sc.stacks):
-            for k in seeds:
-                jobs.append({"ref": i, "stack": j, "seed": k})
-                params.append(sc.params_for(stack))
-                refs_b.append(sc.ref)
-                keys.append(jax.random.PRNGKey(1000 + k))
-                s0s.append(sc.s0)
+            for v, vehicle in enumerate(vehicles):
+                for k in seeds:
+                    jobs.append({"ref": i, "stack": j, "seed": k, "vehicle": v})
+                    params.append(sc.params_for(stack, vehicle=vehicle))
+                    refs_b.append(sc.ref)
+                    keys.append(jax.random.PRNGKey(1000 + k))
+                    s0s.append(sc.s0)
     n_ticks = max(sc.n_ticks(cfg) for sc in scenarios)
     batched = len(scenarios) > 1
     R = stack_references(refs_b) if batched else scenarios[0].ref

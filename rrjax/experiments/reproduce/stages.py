@@ -190,6 +190,19 @@ def stage_table4(ctx: Context, env_doc: dict) -> dict:
                                                        "extended": float(refs[1].lap_time)}})
 
 
+def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
+    """Table III and IV stacks on the car with each imperfection at 0 / preset / 2x (see
+    :mod:`rrjax.experiments.reproduce.sensitivity`)."""
+    from rrjax.experiments.reproduce import sensitivity
+
+    done = ctx.stage("sensitivity")
+    if done is not None:
+        return done
+    ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x "
+            f"({', '.join(sensitivity.FACTORS)}) ...")
+    return ctx.save("sensitivity", sensitivity.run(ctx, env_doc, T3_STACKS, T4_STACKS))
+
+
 def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
     """The Table IV stacks, tuned on the single-track car (envelopes, look-aheads, MS-NN),
     driven on the MuJoCo multibody car (``rrjax.dynamics.mjx_car``): roll, pitch, per-wheel

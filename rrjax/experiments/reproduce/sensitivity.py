@@ -1,0 +1,129 @@
+"""The sensitivity study of ``rrjax reproduce`` (beyond the paper): each imperfection of the
+virtual car at 0, its preset value ("measured") and twice that, one at a time, crossed with
+the Table III and Table IV stacks; the findings are read again from every variant, so the
+table says which imperfection makes which finding appear or vanish.
+
+The imperfections are those the plant has: the mocap and IMU noise (all channels together),
+the steering dead time (a static tick count: one compiled rollout per value), the steering
+lag and the speed loop's acceleration lag. The controllers, the envelopes and the MS-NN stay
+the ones the reproduction found on the preset car: only the plant changes.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+
+import numpy as np
+
+from rrjax.experiments.reproduce.findings import findings
+from rrjax.experiments.reproduce.runs import Context, _lap_summary, envelope_at, run_batch
+
+LEVELS = (0.0, 1.0, 2.0)
+NOISE = ("pos_noise", "yaw_noise", "speed_noise", "gyro_noise", "accel_noise")
+# name -> the VehicleParams fields it scales (traced, batched), or the config's dead time
+FACTORS = {"sensor noise": NOISE, "steering dead time": "steer_delay_ticks",
+           "steering lag": ("steer_tau",), "speed-loop lag": ("accel_tau",)}
+
+
+def _vehicle(vp, fields, level):
+    return vp.replace(**{f: getattr(vp, f) * level for f in fields})
+
+
+def _variants(ctx: Context):
+    """``[(factor, level, vehicle or None, dead-time ticks)]``: the preset car first, then
+    each factor at 0 and 2x."""
+    out = [("preset", 1.0, None, ctx.vc.steer_delay_ticks)]
+    for name, fields in FACTORS.items():
+        for level in LEVELS:
+            if level == 1.0:
+                continue
+            if fields == "steer_delay_ticks":
+                out.append((name, level, None, int(round(level * ctx.vc.steer_delay_ticks))))
+            else:
+                out.append((name, level, _vehicle(ctx.vp, fields, level),
+                            ctx.vc.steer_delay_ticks))
+    return out
+
+
+def run(ctx: Context, env_doc: dict, t3_stacks, t4_stacks) -> dict:
+    """Table III and IV rows of every variant: ``{"variants": [{"factor", "level", "table3",
+    "table4"}]}`` (one seed, the settings' laps; no logs)."""
+    variants = _variants(ctx)
+    laps = ctx.settings.laps
+    sc3 = ctx.scenario("A", "cautious", [s for _, s in t3_stacks], laps, n_knots=None)
+    scales = {"nominal": env_doc["nominal_scale"], "extended": env_doc["extended_scale"]}
+    sc4 = [ctx.scenario("B", envelope_at(scales[k]), [s for _, _, s in t4_stacks], laps)
+           for k in ("nominal", "extended")]
+    rows = {i: {"table3": {}, "table4": []} for i in range(len(variants))}
+    # one batch per dead time (a static config), every traced variant of it in the batch
+    for ticks in sorted({v[3] for v in variants}):
+        idx = [i for i, v in enumerate(variants) if v[3] == ticks]
+        veh = tuple(variants[i][2] for i in idx)
+
+        def cfg(sc):
+            return sc.with_config(vehicle=dataclasses.replace(sc.config.vehicle,
+                                                              steer_delay_ticks=ticks))
+        for job in run_batch(ctx, [cfg(sc3)], vehicles=veh):
+            name = t3_stacks[job["stack"]][0]
+            rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
+        for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh):
+            name, rep, _ = t4_stacks[job["stack"]]
+            rows[idx[job["vehicle"]]]["table4"].append(
+                {"controller": name, "replanning": rep,
+                 "ggv": ("nominal", "extended")[job["ref"]], **_lap_summary(job["metrics"])})
+    return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
+                        FACTORS.items()},
+            "levels": list(LEVELS),
+            "variants": [{"factor": v[0], "level": v[1], "steer_delay_ticks": v[3],
+                          **rows[i]} for i, v in enumerate(variants)]}
+
+
+def table(res: dict) -> dict:
+    """The findings of Tables III and IV read again on every variant: ``{"columns":
+    [(factor, level)], "rows": [{"id", "finding", "holds": [per column]}]}``, only the
+    findings some variant changes; ``"unchanged"``: how many no variant changes, and
+    ``"fails_on_every_variant"``: the ids of those among them that never hold."""
+    sens = res["sensitivity"]
+    cols, verdicts = [], []
+    for v in sens["variants"]:
+        r = copy.deepcopy(res)
+        r["table3"], r["table4"] = v["table3"], v["table4"]
+        r["settings"] = {**r.get("settings", {}), "quick": False}
+        got = {f["id"]: f for f in findings(r) if f["table"] in ("III", "IV")}
+        cols.append((v["factor"], v["level"]))
+        verdicts.append(got)
+    ids = list(verdicts[0])
+    rows, same, never = [], 0, []
+    for i in ids:
+        holds = [bool(vd[i]["holds"]) for vd in verdicts]
+        if len(set(holds)) == 1:
+            same += 1
+            if not holds[0]:
+                never.append(i)
+            continue
+        rows.append({"id": i, "finding": verdicts[0][i]["finding"], "holds": holds,
+                     "rrjax": [vd[i]["rrjax"] for vd in verdicts]})
+    return {"columns": cols, "rows": rows, "unchanged": same, "fails_on_every_variant": never}
+
+
+def plot(tab: dict, path) -> None:
+    """A map of the changed findings (rows) over the variants (columns): holds or not."""
+    from rrjax.experiments.reproduce.figures import _plt
+
+    plt = _plt()
+    rows = tab["rows"]
+    if not rows:
+        return
+    m = np.array([[1.0 if h else 0.0 for h in r["holds"]] for r in rows])
+    fig, ax = plt.subplots(figsize=(1.2 + 0.55 * m.shape[1], 1.0 + 0.22 * m.shape[0]))
+    ax.imshow(m, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
+    ax.set_xticks(range(m.shape[1]))
+    ax.set_xticklabels([f"{f}\nx{lv:g}" if f != "preset" else "preset" for f, lv in
+                        tab["columns"]], fontsize=6, rotation=90)
+    ax.set_yticks(range(m.shape[0]))
+    ax.set_yticklabels([r["id"] for r in rows], fontsize=6)
+    ax.set_title("findings that an imperfection changes (green: holds)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
