@@ -274,8 +274,12 @@ def _cmd_sweep(args) -> int:
 def _cmd_reproduce(args) -> int:
     from rrjax.experiments.reproduce import reproduce
 
+    from rrjax.stack.config import parse_details
+
     _check_common(args)
-    reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset)
+    details = parse_details(args.detail)
+    reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset,
+              details=details)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out}/report.md, results.json, figures/")
     return 0

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from rrjax import cli, commands
 from rrjax.track import io
@@ -210,3 +211,23 @@ def test_a_corrupted_bundle_is_a_bundle_error(tmp_path):
     (out / "arrays.npz").write_bytes(bytes(raw))
     with pytest.raises(BundleError, match="arrays.npz"):
         rrdeploy.load(out)
+
+
+def test_reproduce_details_are_checked_and_a_rerun_with_other_settings_is_refused(tmp_path,
+                                                                                 capsys):
+    from rrjax.experiments.reproduce.runs import Context, Settings
+
+    out = tmp_path / "rep"
+    for bad, word in ((["fbga_curvature=arc"], "fbga_curvature"), (["nodes=3"], "NAME=VALUE"),
+                      (["horizon_nodes=many"], "horizon_nodes must be a int")):
+        args = ["reproduce", "--quick", "--out", str(out), "--quiet"]
+        assert cli.main(args + [x for d in bad for x in ("--detail", d)]) == 2, bad
+        assert word in capsys.readouterr().err
+    assert not out.exists()
+    # the settings of a run are kept; the same settings resume, others are refused
+    Context(out, Settings.make(True, details=(("fbga_curvature", "tracker"),)),
+            progress=False).check_settings()
+    Context(out, Settings.make(True, details=(("fbga_curvature", "tracker"),)),
+            progress=False).check_settings()
+    with pytest.raises(ValueError, match="other settings .*details"):
+        Context(out, Settings.make(True), progress=False).check_settings()

@@ -207,3 +207,29 @@ def cast_floats(tree, dtype):
         a = jnp.asarray(a)
         return a.astype(dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a
     return jax.tree_util.tree_map(cast, tree)
+
+
+# the details a reproduction may set for every stack (``rrjax reproduce --detail``)
+DETAIL_FIELDS = {"fbga_curvature": str, "fbga_start": str, "fbga_end": str,
+                 "speed_command": str, "horizon_m": float, "horizon_nodes": int}
+
+
+def parse_details(items) -> tuple:
+    """``("name=value", ...)`` -> sorted ``((name, value), ...)`` of :data:`DETAIL_FIELDS`,
+    each checked by :class:`StackConfig` (an unknown name or value is a ``ValueError``
+    that names it and the choices)."""
+    out = {}
+    for item in items or ():
+        name, sep, raw = str(item).partition("=")
+        name = name.strip()
+        if not sep or name not in DETAIL_FIELDS:
+            raise ValueError(f"--detail {item!r}: expected NAME=VALUE with NAME one of "
+                             f"{', '.join(DETAIL_FIELDS)}")
+        try:
+            out[name] = DETAIL_FIELDS[name](raw.strip())
+        except ValueError:
+            raise ValueError(f"--detail {item!r}: {name} must be a "
+                             f"{DETAIL_FIELDS[name].__name__}") from None
+    StackConfig(**out)                       # the choices checked here
+    return tuple(sorted(out.items()))
+

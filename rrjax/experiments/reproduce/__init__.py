@@ -45,11 +45,13 @@ from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage
                                                 stage_table3, stage_table4)
 
 
-def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "paper") -> dict:
+def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "paper",
+              details: tuple = ()) -> dict:
     """Run every stage (skipping finished ones) and write the report. Returns results.json.
     The racelines are solved in float64: call :func:`rrjax.scenario.offline_precision` first
     (the CLI does)."""
-    ctx = Context(out, Settings.make(quick, preset), progress)
+    ctx = Context(out, Settings.make(quick, preset, details), progress)
+    ctx.check_settings()
     env = stage_envelopes(ctx)
     if ctx.msnn is None:
         ctx.msnn = _load_msnn(ctx)

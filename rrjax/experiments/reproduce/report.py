@@ -87,8 +87,10 @@ def write_report(ctx: Context, res: dict) -> None:
       "(directions and orders of magnitude), listed at the end.\n")
     from rrjax.stack import StackConfig
 
-    sc = StackConfig()
-    w(f"Details the paper leaves open (`rrjax.stack.StackConfig` switches, these defaults): "
+    sc = StackConfig(**dict(ctx.settings.details))
+    chosen = ("rrjax's defaults" if not ctx.settings.details else "set by --detail: " +
+              ", ".join(f"{k}={v}" for k, v in ctx.settings.details))
+    w(f"Details the paper leaves open (`rrjax.stack.StackConfig` switches; {chosen}): "
       f"FBGA plans over `{sc.fbga_curvature}` curvature on a {sc.horizon_m:g} m, "
       f"{sc.horizon_nodes}-node horizon, from the `{sc.fbga_start}` speed to a "
       f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "

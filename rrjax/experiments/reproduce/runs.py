@@ -42,12 +42,13 @@ class Settings:
     sim_seeds: int = 3            # sensor-noise seeds per stack on the MJX car
     preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
     msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
+    details: tuple = ()           # ((StackConfig field, value), ...) for every stack
 
     @classmethod
-    def make(cls, quick: bool, preset: str = "paper") -> "Settings":
+    def make(cls, quick: bool, preset: str = "paper", details: tuple = ()) -> "Settings":
         if not quick:
-            return cls(preset=preset)
-        return cls(quick=True, nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
+            return cls(preset=preset, details=tuple(details))
+        return cls(quick=True, details=tuple(details), nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
                    timing_calls=100, sim_seeds=1, preset=preset)
@@ -88,6 +89,20 @@ class Context:
         if self.progress:
             print(f"[{time.perf_counter() - self.t0:6.0f} s] {msg}", file=sys.stderr, flush=True)
 
+    def check_settings(self):
+        """A rerun reuses finished stages only with the same settings: ``DIR/stages/
+        settings.json`` holds them; other settings are refused (nothing is overwritten)."""
+        p = self.out / "stages" / "settings.json"
+        mine = json.loads(json.dumps(dataclasses.asdict(self.settings), default=_json_default))
+        if p.exists():
+            theirs = json.loads(p.read_text())
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            if diff:
+                raise ValueError(f"{self.out} holds a reproduction with other settings "
+                                 f"({', '.join(diff)}); use another --out, or delete it")
+        else:
+            p.write_text(json.dumps(mine, indent=1))
+
     def stage(self, name):
         p = self.out / "stages" / f"{name}.json"
         return json.loads(p.read_text()) if p.exists() else None
@@ -104,7 +119,8 @@ class Context:
         """The paper car on ``track`` with envelope ``env``, holding ``stacks``."""
         return build(track, [Stack.parse(s) for s in stacks], env, self.settings.preset,
                      self.msnn, plant,
-                     jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots)
+                     jnp.float32, laps=laps, log_every=log_every, n_knots=n_knots,
+                     **dict(self.settings.details))
 
 
 def _json_default(o):
