@@ -78,6 +78,31 @@ def paper():
                        accel_noise=0.05)
 
 
+# Where each imperfection of the ``paper`` car comes from: (fields, source). "paper" means a
+# number derived from Piccinini et al. 2026; "rrjax" an assumption no published figure backs
+# (the sensitivity study of ``rrjax reproduce`` varies these at 0 and 2x).
+PAPER_PROVENANCE = (
+    ("steer_delay_ticks, steer_tau", "paper: an effective steering delay near 0.2 s, the "
+     "MS-NN's FIR taps peak at 0.20 s (Sec. IV-B); split into 8 ticks of dead time and a "
+     "90 ms lag by rrjax"),
+    ("delta_rate_max", "rrjax: 4 rad/s (ForzaETH's NUC2 servo smoother limits at 3.2 rad/s, "
+     "race_stack vesc.yaml)"),
+    ("a_max, a_min", "paper: executed abs(ax) up to ~3 m/s^2 (Table IV, max 3.018)"),
+    ("v_max", "paper: top speed reached 4.52 m/s (Table IV); 5 m/s by rrjax"),
+    ("mu, B, C, D (tyres)", "paper: executed abs(ay) up to 9.05 m/s^2 (Table IV): the tyres "
+     "saturate near 9.6; the curve shape (B, C) is rrjax's"),
+    ("m, Iz, lf, lr, h", "paper: the RoboRacer's 0.33 m wheelbase; mass, inertia and "
+     "centre of gravity are rrjax's (the 1:10 class)"),
+    ("speed_kp, speed_ki, accel_tau", "rrjax: a PI speed loop with an 80 ms lag (the paper's "
+     "VESC tracks the speed; no gains published)"),
+    ("pos_noise, yaw_noise", "rrjax: 2 mm, 2 mrad (an OptiTrack-class mocap pose)"),
+    ("speed_noise, gyro_noise, accel_noise", "rrjax: 0.02 m/s, 0.01 rad/s, 0.05 m/s^2 (an "
+     "onboard IMU and the mocap speed)"),
+    ("sensor_delay_ticks", "rrjax: one tick"),
+    ("compute-time overruns", "not modelled: the paper's module means and peaks (Sec. V-D) "
+     "do not fix how often the 6.7 ms budget is exceeded"),
+)
+
 PRESETS = {"paper": (paper, VehicleConfig(model="mf", steer_delay_ticks=8, sensor_delay_ticks=1)),
            "forzaeth_nuc2": (forzaeth_nuc2, VehicleConfig(model="mf", steer_delay_ticks=5)),
            "forzaeth_nuc2_yaml": (forzaeth_nuc2_yaml, VehicleConfig(model="mf",

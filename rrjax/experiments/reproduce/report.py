@@ -96,6 +96,17 @@ def write_report(ctx: Context, res: dict) -> None:
       f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "
       f"speed 0.2 s ahead); the MS-NN learns the `{ctx.settings.msnn_target}` steering "
       "angle.\n")
+    if ctx.settings.preset == "paper":
+        from rrjax.dynamics.presets import PAPER_PROVENANCE
+
+        w("## The virtual car and where its numbers come from\n")
+        w("| parameters | source |")
+        w("|---|---|")
+        for fields, src in PAPER_PROVENANCE:
+            w(f"| {fields} | {src} |")
+        w("\nNo log of the paper's car is public here, so no number is identified from its "
+          "data; `rrjax identify` fits a preset to logs where they exist. The sensitivity "
+          "section below varies each imperfection at 0 and 2x.\n")
     w("## Envelopes (found by the automated search)\n")
     w("| envelope | ay_max [m/s^2] | ax_max | ax_min | v_max [m/s] | scale of the base |")
     w("|---|---:|---:|---:|---:|---:|")
