@@ -39,8 +39,8 @@ T3_PAIRS = (("PP + MS-NN", "PP"), ("CL + MS-NN", "CL"), ("PP", "CL"),
 T3_METRICS = {"lap_time_s": "lap time", "mean_dev_cm": "mean deviation",
               "max_dev_cm": "max deviation", "rms_steer_rate": "RMS steering rate",
               "rms_steer_rate_5hz": "RMS steering rate (5 Hz)"}
-T4_METRICS = {"lap_time_s": "lap time", "max_v": "top speed", "max_ax": "max |ax|",
-              "max_ay": "max |ay|"}
+T4_METRICS = {"lap_time_s": "lap time", "max_v": "top speed", "max_ax": "max abs(ax)",
+              "max_ay": "max abs(ay)"}
 _T4_INDEX = {"max_v": 0, "max_ax": 1, "max_ay": 2, "lap_time_s": 3}
 CONTROLLERS = ("CL + MS-NN", "PP + MS-NN")
 REPLANNING = ("no", "FBGA")
