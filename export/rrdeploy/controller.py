@@ -24,7 +24,8 @@ SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
              "steering": ("kinematic", "msnn")}
 # the details of the stack this runtime implements (absent from older bundles: these)
 DETAILS = {"fbga_curvature": ("tracker+raceline",), "fbga_start": ("measured",),
-           "fbga_end": ("free",), "speed_command": ("preview",)}
+           "fbga_end": ("free",), "speed_command": ("preview",),
+           "msnn_curvature": ("tracker+raceline",)}
 
 
 @dataclass

@@ -131,12 +131,17 @@ class StackConfig:
     #   plan's acceleration there times StackParams.speed_ff ("preview+ff": feed-forward
     #   through the speed loop's lag)
     speed_command: str = "preview"
+    # - the curvature the MS-NN's windows read: the tracking curve continued by the raceline
+    #   ("tracker+raceline") or the tracking curve alone, its last curvature held
+    #   ("tracker"), as FBGA's fbga_curvature
+    msnn_curvature: str = "tracker+raceline"
 
     def __post_init__(self):
         for name, val, allowed in (("controller", self.controller, CONTROLLERS),
                                    ("steering", self.steering, STEERINGS),
                                    ("velocity", self.velocity, VELOCITIES),
                                    ("fbga_curvature", self.fbga_curvature, FBGA_CURVATURES),
+                                   ("msnn_curvature", self.msnn_curvature, FBGA_CURVATURES),
                                    ("fbga_start", self.fbga_start, FBGA_STARTS),
                                    ("fbga_end", self.fbga_end, FBGA_ENDS),
                                    ("speed_command", self.speed_command, SPEED_COMMANDS)):
@@ -210,7 +215,8 @@ def cast_floats(tree, dtype):
 
 
 # the details a reproduction may set for every stack (``rrjax reproduce --detail``)
-DETAIL_FIELDS = {"fbga_curvature": str, "fbga_start": str, "fbga_end": str,
+DETAIL_FIELDS = {"fbga_curvature": str, "msnn_curvature": str, "fbga_start": str,
+                 "fbga_end": str,
                  "speed_command": str, "horizon_m": float, "horizon_nodes": int}
 
 

@@ -136,6 +136,14 @@ def _horizon(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_gri
     return _select(p.controller_id == 1, hc, hp)
 
 
+def _tracker_only(hor, cfg: StackConfig):
+    """The tracking curve alone: its last node (strictly before the curve's end, where the
+    horizon switches to the raceline) held to the horizon's end."""
+    h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+    idx = jnp.clip(jnp.ceil(hor.length / h) - 1.0, 0.0, cfg.horizon_nodes - 1.0)
+    return jnp.where(hor.s < hor.length, hor.kappa, _on_grid(idx * h, h, hor.kappa))
+
+
 def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
           v_start=None) -> Plan:
     """The velocity plan over the horizon: the offline profile, or FBGA from ``v_start``
@@ -148,13 +156,7 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
         plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
     if cfg.velocity in ("fbga", "switch"):
         steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-        k_f = hor.kappa
-        if cfg.fbga_curvature == "tracker":
-            # the tracking curve alone: its last node (strictly before the curve's end, where
-            # the horizon switches to the raceline) held to the horizon's end
-            h = cfg.horizon_m / (cfg.horizon_nodes - 1)
-            idx = jnp.clip(jnp.ceil(hor.length / h) - 1.0, 0.0, cfg.horizon_nodes - 1.0)
-            k_f = jnp.where(s_grid < hor.length, hor.kappa, _on_grid(idx * h, h, hor.kappa))
+        k_f = _tracker_only(hor, cfg) if cfg.fbga_curvature == "tracker" else hor.kappa
         v0 = jnp.maximum(est.v, 0.0) if v_start is None else v_start
         v_end = p.ggv.v_max
         if cfg.fbga_end == "raceline":
@@ -310,6 +312,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
 
 def _steer(p: StackParams, cfg: StackConfig, plan: Plan, hor, t0, v_est):
     """The steering command: kinematic ``atan(rho L)`` at the preview, or the MS-NN."""
+    if cfg.msnn_curvature == "tracker":
+        plan = plan._replace(kappa=_tracker_only(hor, cfg))
     rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
     if cfg.steering in ("kinematic", "switch"):
         # delta(s) = atan(rho(s) L) read where the car will be when the command takes effect

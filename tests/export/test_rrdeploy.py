@@ -164,6 +164,12 @@ def test_tampering_refused(tmp_path):
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):
         rrdeploy.load(tmp_path / "c")
+    # a detail this runtime does not implement is refused by name
+    m["stack"]["controller"] = "pp"
+    m["stack"]["msnn_curvature"] = "tracker"
+    (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError, match="msnn_curvature 'tracker' is not supported"):
+        rrdeploy.load(tmp_path / "c")
     with pytest.raises(BundleError, match="not a bundle"):
         rrdeploy.load(tmp_path / "nothing")
 

@@ -51,6 +51,46 @@ def test_fbga_curvature_tracker_holds_the_curve_beyond_its_end(sc):
     assert np.allclose(np.asarray(both.kappa), np.asarray(alone.kappa))   # the steering's input
 
 
+def test_msnn_curvature_tracker_feeds_the_msnn_the_curve_alone(sc):
+    """The same horizon (a straight 1 m curve into a 1.5 1/m raceline corner): the MS-NN's
+    windows read the corner with the raceline beyond, the straight held with the tracker's
+    curve alone; the kinematic steering does not change."""
+    from rrjax.stack.loop import _steer, _windows
+
+    cfg = sc.config
+    s = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes)
+    hor = CurvatureHorizon(s, jnp.where(s < 1.0, 0.0, 1.5), jnp.asarray(0.0), jnp.asarray(1.0))
+    p = sc.params
+    plan = _plan(sc.ref, p, cfg, _est(3.5), 0.0, hor)
+    plan = plan._replace(v=jnp.full_like(plan.v, 3.5), t=_times(plan.s, jnp.full_like(plan.v,
+                                                                                   3.5)))
+    # windows 0.05 s apart for w + 1 samples at 3.5 m/s reach 0.175 w m > 1 m
+    rho_both = _windows(plan, dataclasses.replace(cfg, steering="msnn"), 0.0)[0]
+    assert float(rho_both[-1]) == pytest.approx(1.5)
+    seen = {}
+
+    def spy(params, config, rho, v, ay, ax):
+        seen["rho"] = rho
+        return jnp.zeros(())
+    import rrjax.stack.loop as L
+
+    orig = L.predict
+    L.predict = spy
+    try:
+        for mode in ("tracker+raceline", "tracker"):
+            c = dataclasses.replace(cfg, steering="msnn", msnn_curvature=mode)
+            _steer(p, c, plan, hor, 0.0, jnp.asarray(3.5))
+            seen[mode] = np.asarray(seen["rho"])
+    finally:
+        L.predict = orig
+    assert seen["tracker+raceline"][-1] == pytest.approx(1.5)
+    assert np.allclose(seen["tracker"][1:], 0.0)          # the straight curve, held
+    kin = dataclasses.replace(cfg, steering="kinematic", msnn_curvature="tracker")
+    assert float(_steer(p, kin, plan, hor, 0.0, jnp.asarray(3.5))) == \
+        float(_steer(p, dataclasses.replace(kin, msnn_curvature="tracker+raceline"), plan,
+                     hor, 0.0, jnp.asarray(3.5)))
+
+
 def test_fbga_start_plan_starts_from_the_previous_plan(sc):
     cfg = sc.config
     st = init_state(sc.ref, sc.params, cfg, jax.random.PRNGKey(0), sc.s0)

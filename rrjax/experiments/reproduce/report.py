@@ -94,8 +94,9 @@ def write_report(ctx: Context, res: dict) -> None:
       f"FBGA plans over `{sc.fbga_curvature}` curvature on a {sc.horizon_m:g} m, "
       f"{sc.horizon_nodes}-node horizon, from the `{sc.fbga_start}` speed to a "
       f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "
-      f"speed 0.2 s ahead); the MS-NN learns the `{ctx.settings.msnn_target}` steering "
-      "angle.\n")
+      f"speed 0.2 s ahead); the MS-NN reads `{sc.msnn_curvature}` curvature and learns the "
+      f"`{ctx.settings.msnn_target}` steering angle. The evidence for these defaults: "
+      "`benchmarks/RESULTS.md`, \"The FBGA curvature default, with evidence\".\n")
     if ctx.settings.preset == "paper":
         from rrjax.dynamics.presets import PAPER_PROVENANCE
 
