@@ -50,13 +50,14 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     found = res["findings"]
     assert len(found) >= 90 and all({"id", "paper", "rrjax", "holds", "quick"} <= set(f)
                                     for f in found)
-    assert sum(report.count(f"| `{f['id']}` |") for f in found) == len(found)
+    table = report.split("## Findings")[1]
+    assert sum(table.count(f"| `{f['id']}` |") for f in found) == len(found)
     assert {"t4_cl_msnn_fbga_extended_outcome", "t3_rms_steer_rate_5hz_pp_msnn_vs_pp",
             "aic_best"} <= {f["id"] for f in found}
     assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
     # the sensitivity study: the preset car and each imperfection at 0 and 2x
     sens = res["sensitivity"]["variants"]
-    assert len(sens) == 9 and sens[0]["factor"] == "preset"
+    assert len(sens) == 7 and sens[0]["factor"] == "preset"       # quick: no dead-time rows
     assert all(len(v["table3"]) == 4 and len(v["table4"]) == 8 for v in sens)
     assert "## Sensitivity" in report and (out / "figures" / "sensitivity.png").exists()
     for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",

@@ -59,6 +59,9 @@ def _write_sensitivity(w, res) -> None:
       "lag; speed-loop lag), the stacks, envelopes and MS-NN unchanged; every finding of "
       f"Tables III and IV read again on each. {tab['unchanged']} findings hold or fail on "
       f"every variant alike; the {len(tab['rows'])} that change (yes: holds):\n")
+    if res.get("settings", {}).get("quick"):
+        w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
+          "count); the full run varies it.\n")
     head = ["preset" if f == "preset" else f"{f} x{lv:g}" for f, lv in tab["columns"]]
     w("| finding | " + " | ".join(head) + " |")
     w("|---|" + "---|" * len(head))

@@ -43,12 +43,17 @@ class Settings:
     preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
     msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
     details: tuple = ()           # ((StackConfig field, value), ...) for every stack
+    # the sensitivity study's factors (rrjax.experiments.reproduce.sensitivity.FACTORS);
+    # None: all. The quick run leaves out the dead time (a static tick count: one compiled
+    # rollout per value)
+    sensitivity_factors: tuple | None = None
 
     @classmethod
     def make(cls, quick: bool, preset: str = "paper", details: tuple = ()) -> "Settings":
         if not quick:
             return cls(preset=preset, details=tuple(details))
-        return cls(quick=True, details=tuple(details), nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
+        return cls(quick=True, details=tuple(details),
+                   sensitivity_factors=("sensor noise", "steering lag", "speed-loop lag"), nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
                    timing_calls=100, sim_seeds=1, preset=preset)

@@ -34,7 +34,10 @@ def _variants(ctx: Context):
     """``[(factor, level, vehicle or None, dead-time ticks)]``: the preset car first, then
     each factor at 0 and 2x."""
     out = [("preset", 1.0, None, ctx.vc.steer_delay_ticks)]
+    chosen = getattr(getattr(ctx, "settings", None), "sensitivity_factors", None)
     for name, fields in FACTORS.items():
+        if chosen is not None and name not in chosen:
+            continue
         for level in LEVELS:
             if level == 1.0:
                 continue
@@ -73,7 +76,7 @@ def run(ctx: Context, env_doc: dict, t3_stacks, t4_stacks) -> dict:
                 {"controller": name, "replanning": rep,
                  "ggv": ("nominal", "extended")[job["ref"]], **_lap_summary(job["metrics"])})
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
-                        FACTORS.items()},
+                        FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
             "variants": [{"factor": v[0], "level": v[1], "steer_delay_ticks": v[3],
                           **rows[i]} for i, v in enumerate(variants)]}

@@ -198,8 +198,9 @@ def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
     done = ctx.stage("sensitivity")
     if done is not None:
         return done
+    names = ctx.settings.sensitivity_factors or tuple(sensitivity.FACTORS)
     ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x "
-            f"({', '.join(sensitivity.FACTORS)}) ...")
+            f"({', '.join(names)}) ...")
     return ctx.save("sensitivity", sensitivity.run(ctx, env_doc, T3_STACKS, T4_STACKS))
 
 
