@@ -94,7 +94,10 @@ PAPER_PROVENANCE = (
     ("m, Iz, lf, lr, h", "paper: the RoboRacer's 0.33 m wheelbase; mass, inertia and "
      "centre of gravity are rrjax's (the 1:10 class)"),
     ("speed_kp, speed_ki, accel_tau", "rrjax: a PI speed loop with an 80 ms lag (the paper's "
-     "VESC tracks the speed; no gains published)"),
+     "VESC tracks the speed; no gains published). A current-limited VESC as ForzaETH's NUC2 "
+     "configures it (race_stack vesc.yaml: 65 A / 50 A, current = 8.938 a + 3.693 v, a 50 ms "
+     "current time constant) allows 5.3-7.3 m/s^2 of drive and 8.4 of braking below 4.8 m/s: "
+     "above a_max / a_min, so its limit would not bind on this car"),
     ("pos_noise, yaw_noise", "rrjax: 2 mm, 2 mrad (an OptiTrack-class mocap pose)"),
     ("speed_noise, gyro_noise, accel_noise", "rrjax: 0.02 m/s, 0.01 rad/s, 0.05 m/s^2 (an "
      "onboard IMU and the mocap speed)"),
