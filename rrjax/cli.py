@@ -267,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "fbga_start=measured|plan, "
                          "fbga_end=free|raceline, speed_command=preview|preview+ff, "
                          "horizon_m=M, horizon_nodes=N")
+    rp.add_argument("--msnn-target", default="commanded", choices=["commanded", "measured"],
+                    help="what the MS-NN learns: the commanded steering angle or the angle the "
+                         "servo reached (default: commanded)")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=C._cmd_reproduce)
 

@@ -279,7 +279,7 @@ def _cmd_reproduce(args) -> int:
     _check_common(args)
     details = parse_details(args.detail)
     reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset,
-              details=details)
+              details=details, msnn_target=args.msnn_target)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out}/report.md, results.json, figures/")
     return 0

@@ -224,6 +224,9 @@ def test_reproduce_details_are_checked_and_a_rerun_with_other_settings_is_refuse
         assert cli.main(args + [x for d in bad for x in ("--detail", d)]) == 2, bad
         assert word in capsys.readouterr().err
     assert not out.exists()
+    a = cli.build_parser().parse_args(["reproduce", "--msnn-target", "measured", "--detail",
+                                       "msnn_curvature=tracker"])
+    assert (a.msnn_target, a.detail) == ("measured", ["msnn_curvature=tracker"])
     # the settings of a run are kept; the same settings resume, others are refused
     Context(out, Settings.make(True, details=(("fbga_curvature", "tracker"),)),
             progress=False).check_settings()

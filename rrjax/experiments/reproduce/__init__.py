@@ -46,11 +46,13 @@ from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage
 
 
 def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "paper",
-              details: tuple = ()) -> dict:
+              details: tuple = (), msnn_target: str = "commanded") -> dict:
     """Run every stage (skipping finished ones) and write the report. Returns results.json.
     The racelines are solved in float64: call :func:`rrjax.scenario.offline_precision` first
     (the CLI does)."""
-    ctx = Context(out, Settings.make(quick, preset, details), progress)
+    settings = dataclasses.replace(Settings.make(quick, preset, details),
+                                   msnn_target=msnn_target)
+    ctx = Context(out, settings, progress)
     ctx.check_settings()
     env = stage_envelopes(ctx)
     if ctx.msnn is None:
