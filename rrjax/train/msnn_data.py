@@ -53,19 +53,20 @@ def paper_split(log: DriveLog, train_s: float = 18.0):
 
 def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n: int = 1,
                  w: int = 9, recipe=None, log: DriveLog | None = None,
-                 target: str = "commanded", overwrite: bool = False):
+                 target: str = "commanded", overwrite: bool = False, preset: str = "paper"):
     """Collect the paper's data set on the virtual car and fit an MS-NN (paper recipe, with
     the least-squares warm start). Writes logs, parameters and metrics to ``out_dir`` (if
-    given) and reuses a fit found there unless ``overwrite``. Returns the
-    :class:`~rrjax.msnn.MSNN`."""
+    given) and reuses a fit found there unless ``overwrite``. ``preset``: the car whose logs
+    these are (its wheelbase enters the MS-NN; the logs collected when ``log`` is None come
+    from it). Returns the :class:`~rrjax.msnn.MSNN`."""
     from rrjax.msnn.io import load
     from rrjax.train.msnn_fit import FitConfig
     from rrjax.train.msnn_grid import train_one
 
     if out_dir is not None and not overwrite and (Path(out_dir) / "params.json").exists():
         return load(Path(out_dir))
-    vp, _ = vehicle_preset("paper")
-    log = collect_logs() if log is None else log
+    vp, _ = vehicle_preset(preset)
+    log = collect_logs(preset=preset) if log is None else log
     trn, val = paper_split(log)
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

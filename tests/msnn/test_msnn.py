@@ -327,3 +327,14 @@ def test_fit_rejects_mismatched_windows():
     win = make_windows(_drive(rng, T=3.0), 9)
     with pytest.raises(ValueError, match="w \\+ 1 = 15"):
         fit(MSNNConfig("extended", 1, 14), win, progress=False)
+
+
+def test_default_msnn_takes_the_wheelbase_of_the_car_its_logs_come_from():
+    from rrjax.dynamics import preset
+    from rrjax.train.msnn_data import default_msnn
+
+    log = synthetic_log(np.random.default_rng(0), T=24.0, wheelbase=0.307)
+    for name in ("paper", "forzaeth"):
+        m = default_msnn(None, progress=False, log=log, recipe=FitConfig.paper(epochs=20),
+                         preset=name)
+        assert m.config.wheelbase == pytest.approx(float(preset(name)[0].wheelbase))

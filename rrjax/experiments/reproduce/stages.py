@@ -38,7 +38,7 @@ def stage_envelopes(ctx: Context) -> dict:
                            preset=st.preset)
         return default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
                             recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log,
-                            target=st.msnn_target, overwrite=True)
+                            target=st.msnn_target, overwrite=True, preset=st.preset)
 
     # the paper's data come from PP on the *nominal* raceline, and the nominal is found with
     # the MS-NN: a first MS-NN from the data stack's own limit finds a first nominal; while
