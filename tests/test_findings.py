@@ -62,7 +62,8 @@ def test_the_papers_own_numbers_make_every_finding_hold_and_the_list_is_complete
         assert expect <= ids, sorted(expect - ids)
     assert {"t4_fastest", "t4_best_vs_pp_nominal", "t4_extended_without_fbga_crashes"} <= ids
     assert sum(i.startswith("s2r_") for i in ids) == 8
-    assert {f"compute_{slug(k).replace('(', '').replace(')', '')}" for k in paper.COMPUTE_MS} <= ids
+    assert {"compute_pp", "compute_cl", "compute_msnn", "compute_fbga_pp",
+            "compute_fbga_cl"} <= ids
 
 
 def test_one_changed_number_flips_its_findings_only():
@@ -129,7 +130,8 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
     from rrjax.experiments.reproduce import sensitivity
 
     vp, vc = preset("paper")
-    vs = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc))
+    full = SimpleNamespace(sensitivity_factors=None)
+    vs = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc, settings=full))
     assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + 2 * len(sensitivity.FACTORS)
     for factor, level, vehicle, ticks in vs[1:]:
         if factor == "steering dead time":

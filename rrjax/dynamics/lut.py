@@ -164,7 +164,8 @@ def fit_lut(path, preset="paper", params=DEFAULT_LUT_PARAMS, max_steps: int = 80
 
     t0 = time.perf_counter()
     u_fit = jax.jit(lambda u: optx.least_squares(
-        dense_jacobian(resid), optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u, max_steps=max_steps,
+        dense_jacobian(resid), optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u,
+        max_steps=max_steps,
         throw=False, options={"jac": "fwd"}).value)(jnp.zeros((len(params),)))
     p = apply(u_fit)
     mask = lut_mask(ay, lateral_limit(p))           # checked on the fitted car's own limit

@@ -50,9 +50,7 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     """Run every stage (skipping finished ones) and write the report. Returns results.json.
     The racelines are solved in float64: call :func:`rrjax.scenario.offline_precision` first
     (the CLI does)."""
-    settings = dataclasses.replace(Settings.make(quick, preset, details),
-                                   msnn_target=msnn_target)
-    ctx = Context(out, settings, progress)
+    ctx = Context(out, Settings.make(quick, preset, details, msnn_target), progress)
     ctx.check_settings()
     env = stage_envelopes(ctx)
     if ctx.msnn is None:
@@ -64,7 +62,8 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     sens = stage_sensitivity(ctx, env)
     ct = stage_compute(ctx)
     res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
-           "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens, "compute_times": ct, "envelopes": env,
+           "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens,
+           "compute_times": ct, "envelopes": env,
            "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
            "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
            "raceline_lap_time_s": {"A_cautious": t3["raceline_lap_time_s"],

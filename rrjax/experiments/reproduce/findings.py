@@ -48,7 +48,9 @@ ENVELOPES = ("nominal", "extended")
 
 
 def slug(name: str) -> str:
-    return name.lower().replace(" + ", "_").replace("-", "").replace(" ", "_")
+    """``"FBGA (PP)" -> "fbga_pp"``, ``"PP + MS-NN" -> "pp_msnn"``."""
+    return (name.lower().replace(" + ", "_").replace("-", "").replace("(", "")
+            .replace(")", "").replace(" ", "_"))
 
 
 def _pct(a, b):
@@ -177,7 +179,7 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
     # ---- compute
     for name, v in res["compute_times"]["modules"].items():
         pm = paper.COMPUTE_MS.get(name)
-        add(f"compute_{slug(name).replace('(', '').replace(')', '')}", "compute",
+        add(f"compute_{slug(name)}", "compute",
             f"{name} fits the 150 Hz budget (6.7 ms)",
             "-" if pm is None else f"{pm:.1f} ms (Jetson)", f"{v['mean_ms']:.3f} ms",
             v["mean_ms"] < 1000 / 150, unit="")

@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 from rrjax.experiments import paper
+from rrjax.experiments.reproduce.findings import _pct
 from rrjax.experiments.reproduce.runs import MAX_DEV_M, MAX_RMS_V_ERR, Context
-
-
-def _pct(a, b):
-    return None if (a is None or b is None or b == 0) else 100.0 * (a - b) / b
 
 
 def _fmt(x, f=".3f"):
@@ -156,7 +153,8 @@ def write_report(ctx: Context, res: dict) -> None:
     w(f"\nData: {res['msnn_data']['train_s']:.1f} s training, {res['msnn_data']['val_s']:.1f} s "
       "validation of PP + kinematic steering on Track B at envelope scale "
       f"{_fmt(ds, '.4g')} (rounds of data collection: {trail}; {fixed}; the first round's "
-      "data come from the data stack's own limit) (""paper: ~18 s / ~6 s). FVU is the mean of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
+      "data come from the data stack's own limit) (paper: ~18 s / ~6 s). FVU is the mean "
+      "of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
       f"peak at index {res['fir_peak_index']} = {res['fir_peak_s']:.2f} s (paper: 4 = 0.20 s); "
       "`figures/fir_taps.png`, `figures/msnn_steering.png`.\n")
     w("## AIC grid (validation, extended MS-NN)\n")
@@ -168,7 +166,8 @@ def write_report(ctx: Context, res: dict) -> None:
           f"{r.get('budget', '-')} | {'yes' if r.get('converged') else '**no**'} |")
     w("\nAIC = 2k + N (ln(2 pi sigma^2) + 1), every configuration scored on the same validation "
       "targets; converged: early stopping (patience 400) ended the fit, or its best epoch is "
-      "not in the last 1 % of the budget. The paper's absolute AICs use its own N and constant; compare the ranking.\n")
+      "not in the last 1 % of the budget. The paper's absolute AICs use its own N and "
+      "constant; compare the ranking.\n")
     t3 = res["table3"]
     w("## Table III: Track A, cautious raceline, no replanning\n")
     w("| controller | mean dev [cm] | paper | max dev [cm] | paper | lap time [s] | paper | "

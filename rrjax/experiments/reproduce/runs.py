@@ -49,14 +49,17 @@ class Settings:
     sensitivity_factors: tuple | None = None
 
     @classmethod
-    def make(cls, quick: bool, preset: str = "paper", details: tuple = ()) -> "Settings":
+    def make(cls, quick: bool, preset: str = "paper", details: tuple = (),
+             msnn_target: str = "commanded") -> "Settings":
+        common = {"preset": preset, "details": tuple(details), "msnn_target": msnn_target}
         if not quick:
-            return cls(preset=preset, details=tuple(details))
-        return cls(quick=True, details=tuple(details),
-                   sensitivity_factors=("sensor noise", "steering lag", "speed-loop lag"), nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
+            return cls(**common)
+        return cls(quick=True, sensitivity_factors=("sensor noise", "steering lag",
+                                                    "speed-loop lag"),
+                   nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
-                   timing_calls=100, sim_seeds=1, preset=preset)
+                   timing_calls=100, sim_seeds=1, **common)
 
 
 def base_envelope() -> GGV:

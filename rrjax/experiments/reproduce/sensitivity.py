@@ -11,13 +11,14 @@ the ones the reproduction found on the preset car: only the plant changes.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 
 import numpy as np
 
 from rrjax.experiments.reproduce.findings import findings
-from rrjax.experiments.reproduce.runs import Context, _lap_summary, envelope_at, run_batch
+from rrjax.experiments.reproduce.runs import Context, _lap_summary, run_batch
+from rrjax.experiments.reproduce.stages import (T3_STACKS, table3_scenario, table4_row,
+                                                table4_scenarios)
 
 LEVELS = (0.0, 1.0, 2.0)
 NOISE = ("pos_noise", "yaw_noise", "speed_noise", "gyro_noise", "accel_noise")
@@ -34,7 +35,7 @@ def _variants(ctx: Context):
     """``[(factor, level, vehicle or None, dead-time ticks)]``: the preset car first, then
     each factor at 0 and 2x."""
     out = [("preset", 1.0, None, ctx.vc.steer_delay_ticks)]
-    chosen = getattr(getattr(ctx, "settings", None), "sensitivity_factors", None)
+    chosen = ctx.settings.sensitivity_factors
     for name, fields in FACTORS.items():
         if chosen is not None and name not in chosen:
             continue
@@ -49,15 +50,12 @@ def _variants(ctx: Context):
     return out
 
 
-def run(ctx: Context, env_doc: dict, t3_stacks, t4_stacks) -> dict:
+def run(ctx: Context, env_doc: dict) -> dict:
     """Table III and IV rows of every variant: ``{"variants": [{"factor", "level", "table3",
     "table4"}]}`` (one seed, the settings' laps; no logs)."""
     variants = _variants(ctx)
-    laps = ctx.settings.laps
-    sc3 = ctx.scenario("A", "cautious", [s for _, s in t3_stacks], laps, n_knots=None)
-    scales = {"nominal": env_doc["nominal_scale"], "extended": env_doc["extended_scale"]}
-    sc4 = [ctx.scenario("B", envelope_at(scales[k]), [s for _, _, s in t4_stacks], laps)
-           for k in ("nominal", "extended")]
+    sc3 = table3_scenario(ctx)
+    sc4 = table4_scenarios(ctx, env_doc)
     rows = {i: {"table3": {}, "table4": []} for i in range(len(variants))}
     # one batch per dead time (a static config), every traced variant of it in the batch
     for ticks in sorted({v[3] for v in variants}):
@@ -68,13 +66,11 @@ def run(ctx: Context, env_doc: dict, t3_stacks, t4_stacks) -> dict:
             return sc.with_config(vehicle=dataclasses.replace(sc.config.vehicle,
                                                               steer_delay_ticks=ticks))
         for job in run_batch(ctx, [cfg(sc3)], vehicles=veh):
-            name = t3_stacks[job["stack"]][0]
+            name = T3_STACKS[job["stack"]][0]
             rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
         for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh):
-            name, rep, _ = t4_stacks[job["stack"]]
             rows[idx[job["vehicle"]]]["table4"].append(
-                {"controller": name, "replanning": rep,
-                 "ggv": ("nominal", "extended")[job["ref"]], **_lap_summary(job["metrics"])})
+                table4_row(job, **_lap_summary(job["metrics"])))
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
@@ -90,9 +86,9 @@ def table(res: dict) -> dict:
     sens = res["sensitivity"]
     cols, verdicts = [], []
     for v in sens["variants"]:
-        r = copy.deepcopy(res)
-        r["table3"], r["table4"] = v["table3"], v["table4"]
-        r["settings"] = {**r.get("settings", {}), "quick": False}
+        # the variant's tables in place of the preset car's (findings reads, never writes)
+        r = {**res, "table3": v["table3"], "table4": v["table4"],
+             "settings": {**res.get("settings", {}), "quick": False}}
         got = {f["id"]: f for f in findings(r) if f["table"] in ("III", "IV")}
         cols.append((v["factor"], v["level"]))
         verdicts.append(got)

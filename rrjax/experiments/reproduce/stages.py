@@ -45,18 +45,18 @@ def stage_envelopes(ctx: Context) -> dict:
     # the data's raceline lies above the nominal their MS-NN finds (the MS-NN stacks are not
     # healthy where their data came from), the data are collected again on that nominal and
     # the MS-NN retrained (at most DATA_ROUNDS rounds)
+    def search_nominal(round_no):
+        return search(ctx, st.nominal_scales,
+                      [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
+                      f"nominal (PP and CL + MS-NN, no replanning), round {round_no}")
+
     ctx.msnn = train_on(first, "data stack's limit")
-    nominal, rows1 = search(ctx, st.nominal_scales,
-                            [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
-                            "nominal (PP and CL + MS-NN, no replanning), round 1")
+    nominal, rows1 = search_nominal(1)
     rounds = [{"data_scale": first, "nominal_scale": nominal}]
     while len(rounds) < DATA_ROUNDS and rounds[-1]["data_scale"] > nominal:
         data_scale = nominal
         ctx.msnn = train_on(data_scale, "nominal")
-        nominal, rows1 = search(ctx, st.nominal_scales,
-                                [("pp", "msnn", "raceline"), ("cl", "msnn", "raceline")],
-                                f"nominal (PP and CL + MS-NN, no replanning), round "
-                                f"{len(rounds) + 1}")
+        nominal, rows1 = search_nominal(len(rounds) + 1)
         rounds.append({"data_scale": data_scale, "nominal_scale": nominal})
     data_scale = rounds[-1]["data_scale"]
     ext_scales = tuple(np.round(nominal * np.asarray(st.extended_factors), 4))
@@ -70,8 +70,7 @@ def stage_envelopes(ctx: Context) -> dict:
            "criteria": {"max_dev_m": MAX_DEV_M, "max_rms_v_err_mps": MAX_RMS_V_ERR,
                         "crash": "footprint outside the bounds", "laps": st.search_laps,
                         "seeds": st.search_seeds},
-           "search": {"data_stack": rows0, "nominal": rows1,
-                      "extended": rows2}}
+           "search": {"data_stack": rows0, "nominal": rows1, "extended": rows2}}
     _plot_search(ctx, doc)
     return ctx.save("envelopes", doc)
 
@@ -141,13 +140,18 @@ T3_STACKS = [("CL", ("cl", "kinematic", "raceline")), ("PP", ("pp", "kinematic",
              ("CL + MS-NN", ("cl", "msnn", "raceline")), ("PP + MS-NN", ("pp", "msnn", "raceline"))]
 
 
+def table3_scenario(ctx: Context, **kw):
+    """Track A, the cautious raceline, the Table III stacks."""
+    return ctx.scenario("A", "cautious", [s for _, s in T3_STACKS], ctx.settings.laps,
+                        n_knots=None, **kw)
+
+
 def stage_table3(ctx: Context) -> dict:
     done = ctx.stage("table3")
     if done is not None:
         return done
     ctx.say("Table III: Track A, cautious raceline, no replanning, 4 stacks ...")
-    sc = ctx.scenario("A", "cautious", [s for _, s in T3_STACKS], ctx.settings.laps,
-                      log_every=1, n_knots=None)
+    sc = table3_scenario(ctx, log_every=1)
     ref = sc.ref64
     jobs = run_batch(ctx, [sc])
     rows = {}
@@ -165,25 +169,35 @@ T4_STACKS = [("CL + MS-NN", "no", ("cl", "msnn", "raceline")),
              ("PP + MS-NN", "FBGA", ("pp", "msnn", "fbga"))]
 
 
+ENVELOPE_NAMES = ("nominal", "extended")
+
+
+def table4_scenarios(ctx: Context, env_doc: dict, **kw):
+    """Track B with the nominal and the extended envelope, the Table IV stacks."""
+    return [ctx.scenario("B", envelope_at(env_doc[f"{k}_scale"]), [s for _, _, s in T4_STACKS],
+                         ctx.settings.laps, **kw) for k in ENVELOPE_NAMES]
+
+
+def table4_row(job, **summary) -> dict:
+    """A Table IV row from a job of :func:`run_batch` over :func:`table4_scenarios`."""
+    name, rep, _ = T4_STACKS[job["stack"]]
+    return {"controller": name, "replanning": rep, "ggv": ENVELOPE_NAMES[job["ref"]],
+            **summary}
+
+
 def stage_table4(ctx: Context, env_doc: dict) -> dict:
     done = ctx.stage("table4")
     if done is not None:
         return done
     ctx.say("Table IV: Track B, {CL, PP} + MS-NN x {no, FBGA} x {nominal, extended} ...")
-    scales = {"nominal": env_doc["nominal_scale"], "extended": env_doc["extended_scale"]}
-    envs = [envelope_at(scales[k]) for k in ("nominal", "extended")]
-    scs = [ctx.scenario("B", e, [s for _, _, s in T4_STACKS], ctx.settings.laps, log_every=1)
-           for e in envs]
+    scs = table4_scenarios(ctx, env_doc, log_every=1)
     refs = [sc.ref64 for sc in scs]
     jobs = run_batch(ctx, scs)
     rows, logs = [], {}
     for job in jobs:
-        name, rep, _ = T4_STACKS[job["stack"]]
-        env_name = ("nominal", "extended")[job["ref"]]
-        r = {"controller": name, "replanning": rep, "ggv": env_name,
-             **_lap_summary(job["metrics"])}
+        r = table4_row(job, **_lap_summary(job["metrics"]))
         rows.append(r)
-        logs[(name, rep, env_name)] = job["log"]
+        logs[(r["controller"], r["replanning"], r["ggv"])] = job["log"]
     _plot_table4(ctx, rows, logs, refs)
     return ctx.save("table4", {"rows": rows,
                                "raceline_lap_time_s": {"nominal": float(refs[0].lap_time),
@@ -201,7 +215,7 @@ def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
     names = ctx.settings.sensitivity_factors or tuple(sensitivity.FACTORS)
     ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x "
             f"({', '.join(names)}) ...")
-    return ctx.save("sensitivity", sensitivity.run(ctx, env_doc, T3_STACKS, T4_STACKS))
+    return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
 
 
 def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
@@ -222,26 +236,21 @@ def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
     seeds = tuple(range(ctx.settings.sim_seeds))
     ctx.say(f"sim-to-real: the Table IV stacks on the MuJoCo multibody car ({len(seeds)} "
             "sensor-noise seeds each) ...")
-    scales = {"nominal": env_doc["nominal_scale"], "extended": env_doc["extended_scale"]}
-    envs = [envelope_at(scales[k]) for k in ("nominal", "extended")]
-    scs = [ctx.scenario("B", e, [s for _, _, s in T4_STACKS], ctx.settings.laps, plant="mjx")
-           for e in envs]
+    scs = table4_scenarios(ctx, env_doc, plant="mjx")
     t = time.perf_counter()
     jobs = run_batch(ctx, scs, seeds=seeds)
     rows = []
     for (i, j) in sorted({(job["ref"], job["stack"]) for job in jobs}):
         mine = [job for job in jobs if job["ref"] == i and job["stack"] == j]
-        name, rep, _ = T4_STACKS[j]
         per = [_lap_summary(job["metrics"]) for job in mine]
         times = [r["lap_time_s"] for r in per if r["lap_time_s"] is not None and not r["crashed"]]
-        rows.append({"controller": name, "replanning": rep,
-                     "ggv": ("nominal", "extended")[i],
-                     "lap_time_s": float(np.mean(times)) if times else None,
-                     "mean_dev_cm": float(np.mean([r["mean_dev_cm"] for r in per])),
-                     "max_dev_cm": float(np.max([r["max_dev_cm"] for r in per])),
-                     "max_ay": float(np.max([r["max_ay"] for r in per])),
-                     "crash_rate": float(np.mean([r["crashed"] for r in per])),
-                     "runs": len(per)})
+        rows.append(table4_row(mine[0],
+                               lap_time_s=float(np.mean(times)) if times else None,
+                               mean_dev_cm=float(np.mean([r["mean_dev_cm"] for r in per])),
+                               max_dev_cm=float(np.max([r["max_dev_cm"] for r in per])),
+                               max_ay=float(np.max([r["max_ay"] for r in per])),
+                               crash_rate=float(np.mean([r["crashed"] for r in per])),
+                               runs=len(per)))
     return ctx.save("sim_to_real", {"rows": rows, "seeds": len(seeds),
                                     "wall_s": time.perf_counter() - t})
 
