@@ -132,14 +132,34 @@ def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> 
     or any track spec of :func:`rrjax.track.load.resolve_track`: ``A``, ``B``, a CSV, JSON or
     map.yaml), the envelope's leaves, ``n_knots`` and the options. ``key`` is accepted for
     older callers and ignored: two envelopes of equal values share one solve, two of different
-    values never do, whatever they are called."""
+    values never do, whatever they are called.
+
+    With the environment variable ``RRJAX_REFERENCE_CACHE`` (a directory) solved references
+    are also kept there as ``.npz`` (:func:`save_reference`) under the digest of that key, and
+    read back instead of solving: a machine without CasADi (the GPU one) runs what another
+    solved."""
     del key
+    import os
+
     from rrjax.track.load import resolve_track
 
     track = resolve_track(track)
     k = (value_key(track, ggv), n_knots, tuple(sorted(kw.items())))
     if k not in _CACHE:
-        _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
+        disk = os.environ.get("RRJAX_REFERENCE_CACHE")
+        path = None
+        if disk:
+            import hashlib
+            from pathlib import Path
+
+            path = Path(disk) / f"{hashlib.sha1(repr(k).encode()).hexdigest()[:20]}.npz"
+        if path is not None and path.exists():
+            _CACHE[k] = load_reference(path)
+        else:
+            _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
+            if path is not None:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                save_reference(_CACHE[k], path)
     return _CACHE[k]
 
 
