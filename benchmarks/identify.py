@@ -7,6 +7,12 @@ identification fits a tyre model; f1tenth_gym and TUM take parameters by hand), 
 comparison row is the untouched preset.
 
     python benchmarks/identify.py [--seconds 60]
+    python benchmarks/identify.py --plant mjx    # the MuJoCo multibody car's single-track
+                                                 # equivalent (the tuner's randomisation)
+
+With ``--plant mjx`` the logs come from the multibody car (``rrjax.dynamics.mjx_car``) of the
+untouched preset: the "true" column is the preset and the fit says what single-track car the
+multibody one behaves like (it has no single-track parameters of its own).
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ import time
 p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 p.add_argument("--seconds", type=float, default=60.0, help="training log length [s]")
 p.add_argument("--val-seconds", type=float, default=15.0)
+p.add_argument("--plant", default="mf", choices=["mf", "mjx"],
+               help="the car that drives the logs (default: the single track, altered)")
 ARGS = p.parse_args()
 
 import jax  # noqa: E402
@@ -30,13 +38,16 @@ from rrjax.dynamics.lut import fit_lut  # noqa: E402
 from rrjax.dynamics.synthetic import excitation, simulated_log  # noqa: E402
 
 p0, c0 = preset("paper")
-true = p0.replace(mu=p0.mu * 0.85, steer_tau=p0.steer_tau * 1.3, speed_kp=p0.speed_kp * 0.7,
-                  B_f=p0.B_f * 1.2, B_r=p0.B_r * 0.85)
-ct = dataclasses.replace(c0, steer_delay_ticks=10)
+if ARGS.plant == "mjx":
+    true, ct = p0, dataclasses.replace(c0, model="mjx")
+else:
+    true = p0.replace(mu=p0.mu * 0.85, steer_tau=p0.steer_tau * 1.3,
+                      speed_kp=p0.speed_kp * 0.7, B_f=p0.B_f * 1.2, B_r=p0.B_r * 0.85)
+    ct = dataclasses.replace(c0, steer_delay_ticks=10)
 s, v = excitation(ARGS.seconds, c0.dt, seed=1)
-train = simulated_log(true, ct, s, v, seed=2)
+train = simulated_log(true, ct, s, v, seed=2, source=ARGS.plant)
 s, v = excitation(ARGS.val_seconds, c0.dt, seed=5)
-val = simulated_log(true, ct, s, v, seed=6)
+val = simulated_log(true, ct, s, v, seed=6, source=ARGS.plant)
 dev = jax.devices()[0]
 print(f"jax {jax.__version__} on {dev.platform}; {ARGS.seconds:g} s of training logs, "
       f"{ARGS.val_seconds:g} s of validation logs at 150 Hz")
@@ -69,10 +80,11 @@ print(f"\nidentify: {wall:.1f} s wall, compilation included (the first fit, comp
       f"{fits[0]['steps']} steps: {first:.1f} s; {len(fits)} fits on the dead-time profile, "
       f"{res['fit']['training_windows']} windows of 0.5 s)")
 
-t0 = time.perf_counter()
-lut = fit_lut("tests/data/forzaeth/NUC2_pacejka_lookup_table.csv", "forzaeth_nuc2_yaml",
-              progress=False)
-print(f"\nlookup-table fit (ForzaETH NUC2, {lut['cells']} cells below 90 % of the car's "
-      f"{lut['lateral_limit']:.2f} m/s^2): max relative error {100 * lut['max_rel_err']:.2f} %, "
-      f"RMS {100 * lut['rms_rel_err']:.2f} %, {time.perf_counter() - t0:.1f} s; fitted "
-      + ", ".join(f"{k} {v:.4g}" for k, v in lut["params"].items()))
+if ARGS.plant == "mf":     # the lookup-table fit is of ForzaETH's car, not of the plant
+    t0 = time.perf_counter()
+    lut = fit_lut("tests/data/forzaeth/NUC2_pacejka_lookup_table.csv", "forzaeth_nuc2_yaml",
+                  progress=False)
+    print(f"\nlookup-table fit (ForzaETH NUC2, {lut['cells']} cells below 90 % of the car's "
+          f"{lut['lateral_limit']:.2f} m/s^2): max relative error {100 * lut['max_rel_err']:.2f} %, "
+          f"RMS {100 * lut['rms_rel_err']:.2f} %, {time.perf_counter() - t0:.1f} s; fitted "
+          + ", ".join(f"{k} {v:.4g}" for k, v in lut["params"].items()))
