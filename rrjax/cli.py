@@ -101,7 +101,9 @@ def _check_common(args) -> None:
 
     if getattr(args, "track", None) is not None:
         _check_track_args(args)
-    if getattr(args, "ggv", None) is not None:
+    if getattr(args, "ggv", None) is not None and not (
+            args.ggv == "reproduce" and
+            getattr(getattr(args, "func", None), "__name__", "") == "_cmd_tune"):
         check_envelope_spec(args.ggv)
     if getattr(args, "preset", None) is not None:
         preset(args.preset)
@@ -273,11 +275,24 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=C._cmd_reproduce)
 
-    tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN by gradient "
-                        "through the closed loop over randomised plants")
-    _add_scenario_args(tn, track_default="B", ggv_default="nominal")
-    tn.add_argument("--params", default="ggv,lookahead",
-                    help="comma list of ggv, lookahead, msnn (default ggv,lookahead)")
+    tn = _sub(sub, "tune", help="tune g-g-v scales, look-ahead, MS-NN and speed preview by "
+                        "gradient through the closed loop over randomised plants, against "
+                        "CMA-ES and dense random search at the same wall clock")
+    _add_scenario_args(tn, track_default="B", ggv_default="reproduce")
+    tn.add_argument("--params", default="ggv,lookahead,msnn,preview",
+                    help="comma list of ggv, lookahead, msnn, preview "
+                         "(default: all four)")
+    tn.add_argument("--steering", default="msnn", choices=["msnn", "kinematic"],
+                    help="the stack is PP + this + FBGA (default msnn)")
+    tn.add_argument("--reference", default="",
+                    help="a rrjax reproduce directory: its extended envelope is the reference "
+                         "(and --ggv reproduce's start); default the recorded full run's")
+    tn.add_argument("--w-risk", dest="w_risk", type=float, default=None,
+                    help="weight of the CVaR risk term (default 1)")
+    tn.add_argument("--risk-alpha", dest="risk_alpha", type=float, default=None,
+                    help="the worst share of the plants the CVaR averages (default 0.25)")
+    tn.add_argument("--baselines", default=None,
+                    help="comma list of cmaes, random_dense, or 'none' (default both)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
     tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
     tn.add_argument("--quiet", action="store_true", help="no progress output")

@@ -294,14 +294,21 @@ def _cmd_tune(args) -> int:
     names = tuple(p.strip() for p in args.params.split(",") if p.strip())
     kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
           "params": names, "ggv": args.ggv, "preset": args.preset, "v_max": args.v_max,
+          "steering": args.steering, "reference": args.reference,
           "track_options": tuple(sorted(_track_options(args).items()))}
-    if args.steps is not None:
-        kw["steps"] = args.steps
+    for k in ("steps", "w_risk", "risk_alpha"):
+        if getattr(args, k) is not None:
+            kw[k] = getattr(args, k)
+    if args.baselines is not None:
+        kw["baselines"] = () if args.baselines == "none" else \
+            tuple(b.strip() for b in args.baselines.split(",") if b.strip())
     st = TuneSettings.make(args.quick, **kw)
+    st.check()
     doc = tune(args.out, st, progress=not args.quiet)
-    print(_show({k: doc[k] for k in ("initial", "final", "held_out", "grid_best",
-                              "random_best")}))
-    print(f"wrote {args.out}/tune.json, learning_curve.png")
+    keys = ("final", "held_out", "reference_extended", "baselines", "grid_best",
+            "held_out_track", "held_out_mjx", "msnn_gain")
+    print(_show({k: doc[k] for k in keys if k in doc}))
+    print(f"wrote {args.out}/tune.json, learning_curve.png, vs_wall_clock.png")
     return 0
 
 

@@ -131,7 +131,8 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
             if (tuned["preset"], tuned["v_max"]) != (preset, v_max):
                 say(f"the tune run tuned the {tuned['preset']} car: exporting for it")
                 preset, v_max = tuned["preset"], tuned["v_max"]
-            env, key = resolve_envelope(tuned["ggv"], v_max=v_max, preset=preset), tuned["ggv"]
+            env, key = resolve_envelope(tuned["envelope"], v_max=v_max, preset=preset), \
+                tuned["ggv"]
             meta.update(envelope=tuned["ggv"], tuned=tuned["final"],
                         tuned_stack=tuned["stack"])
             if tuned["stack"] != stack.name:
@@ -175,6 +176,9 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         track = resolve_track(track, **track_options)
     sc = build(track, stack, env, preset, msnn, dtype=jnp.float64, lookahead=la, v_max=v_max)
     p = sc.params
+    if tuned is not None and "preview" in tuned["final"]:
+        p = p.replace(speed_preview=jnp.asarray(
+            float(tuned["final"]["preview"]["speed_preview"]), jnp.float64))
     if tuned is not None and "ggv" in tuned["final"]:
         t = tuned["final"]["ggv"]
         p = p.replace(ggv=p.ggv.replace(ax_scale=jnp.asarray(float(t["ax_scale"]), jnp.float64),
@@ -195,13 +199,80 @@ def _read_tune(path: Path) -> dict:
     except (KeyError, TypeError) as e:
         raise ValueError(f"{path}: missing field {e} (expected settings.track, settings.ggv, "
                          "settings.params and final from rrjax tune)") from None
-    for name, fields in (("ggv", ("ax_scale", "ay_scale")), ("lookahead", ("l_min", "l_max"))):
+    for name, fields in (("ggv", ("ax_scale", "ay_scale")), ("lookahead", ("l_min", "l_max")),
+                         ("preview", ("speed_preview",))):
         if name in names:
             for f in fields:
                 v = final.get(name, {}).get(f)
                 if not isinstance(v, (int, float)) or not v > 0:
                     raise ValueError(f"{path}: final.{name}.{f} must be a positive number, "
                                      f"got {v!r}")
-    steering = "msnn" if "msnn" in names else "kinematic"
-    return {"track": track, "ggv": ggv, "final": final, "stack": f"pp-{steering}-fbga",
+    steering = str(st.get("steering", "msnn" if "msnn" in names else "kinematic"))
+    envelope = ggv
+    if ggv == "reproduce":              # the reproduce envelope the run resolved, as written
+        from rrjax.fbga_jax import GGV
+
+        try:
+            e = doc["raceline_envelope"]
+            envelope = GGV.ellipse(float(e["ax_max"]), float(e["ax_min"]), float(e["ay_max"]),
+                                   v_max=float(e["v_max"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{path}: raceline_envelope (ax_max, ax_min, ay_max, v_max) is "
+                             f"needed with settings.ggv 'reproduce': {err}") from None
+    return {"track": track, "ggv": ggv, "envelope": envelope, "final": final,
+            "stack": f"pp-{steering}-fbga",
             "preset": str(st.get("preset", "paper")), "v_max": st.get("v_max")}
+
+
+def drive_bundle(bundle, preset: str = "paper", laps: int = 1, seed: int = 0,
+                 margin: float = 1.35) -> dict:
+    """Lap the virtual car (``preset``'s plant, its sensors and actuators) with ``rrdeploy``
+    driving from ``bundle``: the car's runtime, not rrjax's loop. Starts on the line's
+    straightest point at the profile's speed. Returns ``{lap_time_s (None if no lap),
+    laps_done, max_dev_m, crashed, ticks}``; a crash is the car's centre closer to a bound
+    than half its width."""
+    import jax
+    import jax.numpy as jnp
+
+    import rrdeploy
+    from rrjax.dynamics import plant
+    from rrjax.dynamics import preset as vehicle_preset
+
+    ctrl = rrdeploy.load(bundle)
+    line = ctrl.line
+    vp, vc = vehicle_preset(preset)
+    k = np.abs(line.kappa)
+    n = max(1, int(round(1.0 / line.ds)))
+    smooth = np.convolve(np.r_[k[-n:], k, k[:n]], np.ones(2 * n + 1) / (2 * n + 1), "valid")
+    s0 = float(np.argmin(smooth) * line.ds)
+    x, y, psi, _ = line.point(s0)
+    v0 = float(line.v[int(np.argmin(smooth))])
+    ps = plant.init(vp, jnp.array([x, y, psi, v0]), vc)
+    step = jax.jit(lambda ps, c: plant.step(vp, ps, plant.Command(c[0], c[1]), None, vc))
+    observe = jax.jit(lambda ps, k: plant.observe(vp, ps, k, vc))
+    key = jax.random.PRNGKey(seed)
+    ctrl.reset(s0)
+    half = 0.5 * float(vp.width)
+    progress, s_prev, times, max_dev, crashed = 0.0, s0, [], 0.0, False
+    lap_ticks = float(np.sum(line.ds / np.maximum(line.v, 0.1))) / vc.dt
+    ticks = int(laps * lap_ticks * margin) + 1
+    for i in range(ticks):
+        key, kk = jax.random.split(key)
+        cmd = ctrl.step(tuple(float(a) for a in observe(ps, kk)))
+        ps = step(ps, jnp.array([cmd.steer, cmd.speed]))
+        q = np.asarray(ps.q)
+        s, d = line.project_near(float(q[0]), float(q[1]), s_prev)
+        progress += (s - s_prev + 0.5 * line.length) % line.length - 0.5 * line.length
+        s_prev = s
+        wl, wr = line.width(s)
+        max_dev = max(max_dev, abs(d))
+        if d > wl - half or -d > wr - half:
+            crashed = True
+            break
+        if progress >= (len(times) + 1) * line.length:
+            times.append((i + 1) * vc.dt)
+            if len(times) == laps:
+                break
+    laps_t = np.diff([0.0] + times)
+    return {"lap_time_s": float(np.mean(laps_t)) if len(times) else None,
+            "laps_done": len(times), "max_dev_m": max_dev, "crashed": crashed, "ticks": i + 1}

@@ -1,31 +1,37 @@
-"""Gradient-based tuning through the batched, differentiable closed loop.
+"""Gradient-based tuning through the batched, differentiable closed loop, robust to the car.
 
 Tuned parameters (any subset, chosen by name):
 
 * ``ggv``: the envelope's two acceleration scales ``ax_scale``, ``ay_scale`` (FBGA re-plans
   with them every tick, so they set how hard the car is driven);
 * ``lookahead``: the look-ahead schedule's ``l_min`` and ``l_max``;
-* ``msnn``: every MS-NN weight (handling diagram and FIR taps), from the supervised fit.
+* ``msnn``: every MS-NN weight (handling diagram and FIR taps), from the supervised fit;
+* ``preview``: the speed command's preview time (the plan's speed this far ahead).
 
-Positive quantities are optimised in log space. The objective is smooth and averaged over a
-batch of domain-randomised plants (grip, mass, inertia, steering lag, tyres) and start
-states (arc length, lateral offset):
+Positive quantities are optimised in log space. Each randomised plant ``i`` of the training
+batch (grip, mass, inertia, steering lag, tyres: :data:`ROBUST_SPREADS`, wide enough to hold
+the MuJoCo multibody car's identified single-track equivalent) and start state (arc length,
+lateral offset) gives a loss
 
-    J = - mean(progress in T seconds) / L_lap
-        + w_dev  * mean(n^2)                       (path deviation)
-        + w_bar  * mean(sum_t eps softplus(-margin_t / eps)) / (T / dt)  (bounds barrier)
+    l_i = - progress_i(T) / L_lap + w_dev * mean_t(n^2) + w_bar * mean_t(eps softplus(-margin / eps))
 
-with the car kept running after a crash during tuning (``freeze_on_crash=False``) so the
-objective stays differentiable; crash flags are still recorded. Gradients: forward mode
-(``jax.jacfwd``) for up to ``FWD_MAX`` parameters, reverse mode with ``jax.checkpoint``
-over re-planning periods above. optax Adam; progress printed each step; the optimiser state
-is checkpointed to ``DIR/tune_state.npz`` after every step and resumed from there.
+and the objective is the mean plus a risk term, the CVaR of the worst ``risk_alpha`` share of
+the cars (the mean of the ``ceil(risk_alpha B)`` largest losses):
 
-Evaluation (``held_out`` and ``grid_best`` in ``tune.json``): full laps on a held-out set of
-randomised plants (other keys than the training batch), lap time over completed laps and
-crash rate. The comparison baselines: the grid over the same family (envelope scale x
-look-ahead scale) picked on the training plants, and random search with as many rollouts as
-the tuning used.
+    J = mean_i(l_i) + w_risk * CVaR_alpha(l)
+
+with the car kept running after a crash during tuning (``freeze_on_crash=False``) so that J
+stays differentiable; crash flags are still recorded. Gradients: forward mode
+(``jax.jacfwd``) for up to ``FWD_MAX`` parameters, reverse mode with ``jax.checkpoint`` over
+re-planning periods above. optax Adam; progress printed each step; the optimiser state is
+checkpointed to ``DIR/tune_state.npz`` after every step and resumed from there.
+
+Baselines at the same wall clock on the same objective and plants (:mod:`rrjax.train.search`):
+CMA-ES (evosax) and dense batched random search; and the grid over envelope scale x
+look-ahead scale. Held out (``tune.json``): new randomised plants (other keys; checked to
+share no car with the training batch), a track not used for tuning, the MuJoCo multibody car;
+``reference_extended`` is the hand-found extended stack (PP + MS-NN + FBGA on the extended
+envelope, the paper's look-ahead, the supervised MS-NN) on the same held-out plants.
 """
 
 from __future__ import annotations
@@ -51,15 +57,38 @@ from rrjax.scenario import Stack, build
 from rrjax.stack import cast_floats, rollout
 from rrjax.stack.batch import batched_runner, stack_params
 
-FWD_MAX = 16
-KNOWN = ("ggv", "lookahead", "msnn")
+from rrjax.train import search
+
+FWD_MAX = 32
+KNOWN = ("ggv", "lookahead", "msnn", "preview")
+
+# The tuning's domain randomisation (log-normal relative spreads, see
+# :mod:`rrjax.dynamics.randomize`), wide enough to hold the MuJoCo multibody car within about
+# 2 sigma of the preset. The multibody car has no single-track parameters of its own; what it
+# behaves like was measured (``python benchmarks/identify.py --plant mjx``, RESULTS.md): its
+# single-track equivalent has +15 % / +21 % front / rear cornering stiffness (mu B_f, mu B_r),
+# +9.6 % lateral limit (``rrjax plant report --plant mjx``), a steering dead time 3 ticks
+# (20 ms) longer, steering lag +2 %, speed gain +7 %, acceleration lag -10 %. The dead time is
+# a static ring buffer and cannot be randomised under ``vmap``; the spread of the steering lag
+# carries it (20 ms more lag is +22 %, 1.1 sigma at 0.2).
+ROBUST_SPREADS = {"mu": 0.06, "m": 0.05, "Iz": 0.10, "steer_tau": 0.20, "B_f": 0.12,
+                  "B_r": 0.12, "speed_kp": 0.10, "accel_tau": 0.10}
+SPREADS = {"robust": ROBUST_SPREADS, "default": None}
+
+# The extended envelope rrjax reproduce found for the paper car by its search (full run,
+# 2026-12-15, RESULTS.md: scale 2.0 of the base ellipse ay 3.5, ax +1.2/-1.3); a reproduce
+# output directory given as ``reference`` is read instead.
+REPRODUCE_EXTENDED_SCALE = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
     track: str = "B"
-    params: tuple = ("ggv", "lookahead")
-    ggv: str = "nominal"          # the raceline's envelope and the starting FBGA envelope
+    params: tuple = ("ggv", "lookahead", "msnn", "preview")
+    steering: str = "msnn"        # the stack is PP + <steering> + FBGA
+    ggv: str = "reproduce"        # the raceline's envelope and the starting FBGA envelope:
+                                  # a name, a TUM ggv.csv, or "reproduce" (the reference's)
+    reference: str = ""           # a rrjax reproduce directory (its extended envelope) or ""
     steps: int = 40
     lr: float = 0.03
     batch: int = 8                # training plants per step
@@ -67,9 +96,19 @@ class TuneSettings:
     horizon_s: float = 7.0        # T of the objective [s] (longer than a lap: every corner)
     w_dev: float = 20.0
     w_bar: float = 200.0
+    w_risk: float = 1.0           # weight of the CVaR term
+    risk_alpha: float = 0.25      # the worst share of the cars the CVaR averages
+    spreads: str = "robust"       # the plants' randomisation (:data:`SPREADS`)
+    baselines: tuple = search.METHODS
+    baseline_budget_s: float | None = None   # each baseline's wall clock (None: the gradient's)
+    es_std: float = 0.1           # CMA-ES initial step in normalised coordinates
+    search_radius: float = 0.3    # dense random search box in normalised coordinates
     grid_ggv: tuple = (0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
     grid_lookahead: tuple = (0.8, 1.0, 1.2)
     eval_laps: int = 2
+    eval_chunk: int = 32          # full-lap evaluations per compiled batch
+    held_out_track: str = "auto"  # "auto": A when tuned on B, B when on A; "" none
+    mjx_seeds: int = 2            # held-out laps on the MuJoCo car (sensor seeds; 0 none)
     seed: int = 0
     preset: str = "paper"         # the car the stack is tuned on (and its plants around it)
     v_max: float | None = None    # envelope top speed (default 0.96 x the preset car's)
@@ -84,11 +123,36 @@ class TuneSettings:
             return cls(**base)
         return cls(**kw)
 
+    def check(self) -> None:
+        bad = [n for n in self.params if n not in KNOWN]
+        if bad or not self.params:
+            raise ValueError(f"tune: --params must be a comma list of {KNOWN}, got "
+                             f"{','.join(self.params)}")
+        if "msnn" in self.params and self.steering != "msnn":
+            raise ValueError("tune: msnn in --params needs steering 'msnn'")
+        if self.steering not in ("msnn", "kinematic"):
+            raise ValueError(f"tune: steering must be msnn or kinematic, got {self.steering!r}")
+        if self.spreads not in SPREADS:
+            raise ValueError(f"tune: spreads must be one of {tuple(SPREADS)}, got "
+                             f"{self.spreads!r}")
+        if not 0.0 < self.risk_alpha <= 1.0 or self.w_risk < 0:
+            raise ValueError("tune: risk_alpha must be in (0, 1] and w_risk >= 0, got "
+                             f"{self.risk_alpha}, {self.w_risk}")
+        bad = [b for b in self.baselines if b not in search.METHODS]
+        if bad:
+            raise ValueError(f"tune: unknown baseline(s) {bad}, expected {search.METHODS}")
+
+    def stack(self) -> Stack:
+        return Stack("pp", self.steering, "fbga")
+
     def fingerprint(self) -> str:
-        """Identifies the optimisation problem (``steps`` excluded: a longer run resumes a
-        shorter one)."""
+        """Identifies the optimisation problem (``steps``, the baselines and the held-out
+        evaluation excluded: a longer run resumes a shorter one)."""
         d = dataclasses.asdict(self)
-        d.pop("steps")
+        for k in ("steps", "baselines", "baseline_budget_s", "es_std", "search_radius",
+                  "held_out_track", "eval_chunk",
+                  "mjx_seeds", "grid_ggv", "grid_lookahead", "held_out"):
+            d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -98,13 +162,15 @@ class Tunables:
 
     ``ggv``: ``{"ax_scale", "ay_scale"}`` (logs); ``lookahead``: ``{"l_min", "l_max"}`` (logs,
     ``l_min`` clipped to ``l_max`` when applied); ``msnn``: ``{"hd", "taps"}`` (the weights
-    themselves). A field not tuned is ``None``. ``jax.flatten_util.ravel_pytree`` turns it into
-    the flat vector the optimiser and forward-mode gradients work on, and back.
+    themselves); ``preview``: ``{"speed_preview"}`` (log). A field not tuned is ``None``.
+    ``jax.flatten_util.ravel_pytree`` turns it into the flat vector the optimiser and
+    forward-mode gradients work on, and back.
     """
 
     ggv: dict | None = None
     lookahead: dict | None = None
     msnn: dict | None = None
+    preview: dict | None = None
 
     @classmethod
     def of(cls, p, names) -> "Tunables":
@@ -116,7 +182,9 @@ class Tunables:
             lookahead={"l_min": jnp.log(f32(p.lookahead.l_min)),
                        "l_max": jnp.log(f32(p.lookahead.l_max))} if "lookahead" in names
             else None,
-            msnn={"hd": f32(p.msnn.hd), "taps": f32(p.msnn.taps)} if "msnn" in names else None)
+            msnn={"hd": f32(p.msnn.hd), "taps": f32(p.msnn.taps)} if "msnn" in names else None,
+            preview={"speed_preview": jnp.log(f32(p.speed_preview))} if "preview" in names
+            else None)
 
     def apply(self, p):
         """``p`` with these values."""
@@ -128,20 +196,22 @@ class Tunables:
             p = p.replace(lookahead=p.lookahead.replace(l_min=jnp.minimum(lo, hi), l_max=hi))
         if self.msnn is not None:
             p = p.replace(msnn=p.msnn.replace(hd=self.msnn["hd"], taps=self.msnn["taps"]))
+        if self.preview is not None:
+            p = p.replace(speed_preview=jnp.exp(self.preview["speed_preview"]))
         return p
 
     def step_scale(self) -> "Tunables":
         """The optimiser's unit step of each value: 1 in log space; MS-NN weights move at
         5 % of their own size (fine-tuning)."""
+        ones = lambda d: jax.tree_util.tree_map(jnp.ones_like, d)
         return Tunables(
-            ggv=jax.tree_util.tree_map(jnp.ones_like, self.ggv),
-            lookahead=jax.tree_util.tree_map(jnp.ones_like, self.lookahead),
+            ggv=ones(self.ggv), lookahead=ones(self.lookahead), preview=ones(self.preview),
             msnn=jax.tree_util.tree_map(lambda w: 0.05 * (jnp.abs(w) + 0.01), self.msnn))
 
     def names(self) -> list:
         """One name per scalar, in ``ravel_pytree`` order (``ggv.ax_scale``, ``msnn.hd[0]``)."""
         out = []
-        for field in ("ggv", "lookahead", "msnn"):
+        for field in ("ggv", "lookahead", "msnn", "preview"):
             d = getattr(self, field)
             for k in sorted(d or {}):
                 size = int(np.size(d[k]))
@@ -159,7 +229,46 @@ def _describe(p, names) -> dict:
     if "msnn" in names:
         out["msnn"] = {"hd": np.asarray(p.msnn.hd).tolist(),
                        "taps": np.asarray(p.msnn.taps).tolist()}
+    if "preview" in names:
+        out["preview"] = {"speed_preview": float(p.speed_preview)}
     return out
+
+
+def cvar(losses, alpha: float):
+    """The mean of the ``ceil(alpha n)`` largest of ``losses`` (n,): the conditional value at
+    risk of the worst ``alpha`` share (``alpha = 1``: the mean)."""
+    n = losses.shape[0]
+    k = max(1, int(np.ceil(alpha * n)))
+    return jnp.mean(jax.lax.top_k(losses, k)[0])
+
+
+def robust_objective(losses, w_risk: float, alpha: float):
+    """``mean(l) + w_risk CVaR_alpha(l)`` over the cars of a batch."""
+    return jnp.mean(losses) + w_risk * cvar(losses, alpha)
+
+
+def training_and_held_out_plants(vp, st: TuneSettings):
+    """The training batch (the nominal car first) and the held-out plants, from other keys;
+    raises if a held-out car equals a training car in every field."""
+    spreads = SPREADS[st.spreads]
+    train = sample_plants(vp, jax.random.PRNGKey(st.seed + 11), st.batch, spreads)
+    held = sample_plants(vp, jax.random.PRNGKey(st.seed + 97), st.held_out, spreads,
+                         include_nominal=False)
+    check_disjoint(train, held)
+    return cast_floats(train, jnp.float32), cast_floats(held, jnp.float32)
+
+
+def check_disjoint(train, held) -> None:
+    """Raise ``ValueError`` if a held-out car equals a training car in every randomised
+    field (the held-out evaluation must never see a training plant)."""
+    flat = lambda cars: np.concatenate(
+        [np.asarray(a, float).reshape(np.shape(a)[0], -1)
+         for a in jax.tree_util.tree_leaves(cars)], axis=1)
+    a, b = flat(train), flat(held)
+    same = np.all(np.isclose(a[:, None, :], b[None, :, :], rtol=1e-9, atol=0), axis=2)
+    if same.any():
+        i, j = np.argwhere(same)[0]
+        raise ValueError(f"tune: held-out plant {j} equals training plant {i}")
 
 
 class Problem:
@@ -167,11 +276,12 @@ class Problem:
 
     def __init__(self, st: TuneSettings, msnn=None):
         self.st = st
-        steering = "msnn" if msnn is not None else "kinematic"
         from rrjax.scenario import resolve_track
 
-        track = resolve_track(st.track, **dict(st.track_options))
-        sc = build(track, Stack("pp", steering, "fbga"), st.ggv, st.preset, msnn,
+        self.track = resolve_track(st.track, **dict(st.track_options))
+        self.msnn = msnn
+        self.envelope = _envelope(st)
+        sc = build(self.track, st.stack(), self.envelope, st.preset, msnn,
                    laps=st.eval_laps, v_max=st.v_max)
         self.scenario = sc
         self.ref64, self.ref, self.s0 = sc.ref64, sc.ref, sc.s0
@@ -181,15 +291,13 @@ class Problem:
         self.base = sc.params
         self.t0 = Tunables.of(self.base, st.params)
         self.theta0, self.unravel = ravel_pytree(self.t0)
+        self.sigma, _ = ravel_pytree(self.t0.step_scale())
         self.n_ticks = int(round(st.horizon_s / self.cfg_train.dt))
-        self.train_cars = cast_floats(sample_plants(vp, jax.random.PRNGKey(st.seed + 11),
-                                                    st.batch), jnp.float32)
-        self.held_cars = cast_floats(sample_plants(vp, jax.random.PRNGKey(st.seed + 97),
-                                                   st.held_out, include_nominal=False),
-                                     jnp.float32)
+        self.train_cars, self.held_cars = training_and_held_out_plants(vp, st)
 
     # the smooth objective ------------------------------------------------------------
-    def objective(self, theta, key):
+    def losses(self, theta, key):
+        """Per-car losses ``l_i`` (B,) and ``(progress [laps], crashed)`` of the batch."""
         st = self.st
         keys = jax.random.split(key, st.batch)
         L = self.ref.line.length
@@ -201,14 +309,27 @@ class Problem:
             p = self.unravel(theta).apply(self.base.replace(vehicle=car))
             final, _ = rollout(self.ref, p, self.cfg_train, k1, self.n_ticks, s0, None, n0,
                                checkpoint=theta.shape[0] > FWD_MAX)
-            return (final.progress / L, final.dev2 / self.n_ticks,
-                    final.barrier / self.n_ticks, final.crashed)
+            prog = final.progress / L
+            loss = (-prog + st.w_dev * final.dev2 / self.n_ticks
+                    + st.w_bar * final.barrier / self.n_ticks)
+            return loss, prog, final.crashed
 
-        prog, dev2, bar, crashed = jax.vmap(one)(self.train_cars, keys)
-        j = -jnp.mean(prog) + st.w_dev * jnp.mean(dev2) + st.w_bar * jnp.mean(bar)
-        return j, (jnp.mean(prog), jnp.mean(crashed.astype(jnp.float32)))
+        return jax.vmap(one)(self.train_cars, keys)
+
+    def objective(self, theta, key):
+        st = self.st
+        loss, prog, crashed = self.losses(theta, key)
+        j = robust_objective(loss, st.w_risk, st.risk_alpha)
+        return j, (jnp.mean(prog), jnp.mean(crashed.astype(jnp.float32)),
+                   cvar(loss, st.risk_alpha))
 
     def value_and_grad(self):
+        """The jitted ``(theta, key) -> (J, aux, dJ/dtheta)`` (compiled once per problem)."""
+        if getattr(self, "_vg", None) is None:
+            self._vg = self._make_value_and_grad()
+        return self._vg
+
+    def _make_value_and_grad(self):
         f = self.objective
 
         def vg(theta, key):
@@ -220,30 +341,120 @@ class Problem:
             return j, aux, g
         return jax.jit(vg)
 
+    def population_objective(self):
+        """``f(U (P, D), generation) -> J (P,)`` at ``theta0 + sigma U``, with the plants'
+        start states of that step (the derivative-free baselines)."""
+        if getattr(self, "_fp", None) is not None:
+            return self._fp
+        f = jax.jit(jax.vmap(lambda th, k: self.objective(th, k)[0], in_axes=(0, None)))
+        th0, sig = self.theta0, self.sigma
+
+        def fp(U, gen):
+            return f(th0 + sig * jnp.asarray(U, jnp.float32), step_key(self.st, gen))
+        self._fp = fp
+        return fp
+
+    def scenario_envelope(self):
+        """The raceline's envelope in float64, as resolved (what ``rrjax export --from``
+        rebuilds from ``tune.json``: the same values give the same raceline)."""
+        from rrjax.scenario import resolve_envelope
+
+        return resolve_envelope(self.envelope, v_max=self.st.v_max, preset=self.st.preset)
+
+    def theta_of(self, u):
+        return np.asarray(self.theta0 + self.sigma * jnp.asarray(u, jnp.float32))
+
     # evaluation on plants ------------------------------------------------------------
-    def evaluate(self, thetas, cars, seed: int = 12345):
-        """Full laps for every ``theta`` (list) on every car: ``[{lap_time_s, crash_rate}]``."""
-        n_ticks = self.scenario.n_ticks()
+    def evaluate(self, thetas, cars, scenario=None, seed: int = 12345):
+        """Full laps for every ``theta`` (list; None: the scenario's own parameters) on
+        every car of ``scenario`` (default the tuning's): ``[{lap_time_s, crash_rate, ...}]``
+        (lap time over completed laps)."""
+        sc = self.scenario if scenario is None else scenario
+        n_ticks = sc.n_ticks()
         ncar = jax.tree_util.tree_leaves(cars)[0].shape[0]
         params, keys = [], []
         for th in thetas:
             for c in range(ncar):
                 car = jax.tree_util.tree_map(lambda a: a[c], cars)
-                params.append(self.unravel(jnp.asarray(th)).apply(self.base.replace(vehicle=car)))
+                p = sc.params.replace(vehicle=car)
+                params.append(p if th is None else self.unravel(jnp.asarray(th)).apply(p))
                 keys.append(jax.random.PRNGKey(seed + c))
-        m, _ = batched_runner(self.cfg_eval, n_ticks)(self.ref, stack_params(params),
-                                                      jnp.stack(keys), self.s0)
-        m = {k: np.asarray(v) for k, v in m.items()}
+        # in chunks of one size (the last one padded): one compile per scenario, whatever the
+        # number of candidates (the grid, the held-out set and a resumed run share it)
+        run = batched_runner(sc.config, n_ticks)
+        n = len(params)
+        chunk = self.st.eval_chunk if n >= self.st.eval_chunk else 1 << (n - 1).bit_length()
+        parts = []
+        for i in range(0, n, chunk):
+            idx = [min(j, n - 1) for j in range(i, i + chunk)]
+            mi, _ = run(sc.ref, stack_params([params[j] for j in idx]),
+                        jnp.stack([keys[j] for j in idx]), sc.s0)
+            parts.append({k: np.asarray(v)[:min(chunk, n - i)] for k, v in mi.items()})
+        m = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
         out = []
         for i in range(len(thetas)):
             sl = slice(i * ncar, (i + 1) * ncar)
             done = m["completed"][sl]
-            lt = m["lap_time_s"][sl][done]
-            out.append({"lap_time_s": float(np.mean(lt)) if lt.size else None,
+            mean = lambda k: float(np.mean(m[k][sl][done])) if done.any() else None
+            out.append({"lap_time_s": mean("lap_time_s"),
                         "crash_rate": float(np.mean(m["crashed_any"][sl])),
-                        "completed_laps": int(done.sum()),
-                        "max_dev_cm": float(np.max(m["max_dev_cm"][sl]))})
+                        "completed_laps": int(done.sum()), "cars": ncar,
+                        "mean_dev_cm": mean("mean_dev_cm"),
+                        "max_dev_cm": float(np.max(m["max_dev_cm"][sl])),
+                        "rms_steer_rate_5hz": mean("rms_steer_rate_5hz")})
         return out
+
+
+_PROBLEMS: dict = {}
+
+
+def _problem(st: TuneSettings, msnn) -> Problem:
+    """The :class:`Problem` of these settings and MS-NN, reused within a process (a resumed
+    or longer run does not compile its gradient again)."""
+    from rrjax.stack.reference import value_key
+
+    d = dataclasses.asdict(st)
+    for k in ("steps", "baselines", "baseline_budget_s", "es_std", "search_radius",
+              "held_out_track", "mjx_seeds", "grid_ggv", "grid_lookahead", "eval_chunk"):
+        d.pop(k)
+    key = (json.dumps(d, sort_keys=True, default=str),
+           None if msnn is None else (value_key(msnn.params), repr(msnn.config)))
+    if key not in _PROBLEMS:
+        while len(_PROBLEMS) >= 2:
+            _PROBLEMS.pop(next(iter(_PROBLEMS)))
+        _PROBLEMS[key] = Problem(st, msnn)
+    prob = _PROBLEMS[key]
+    prob.st = st            # what differs (steps, baselines, held-out) is read from here
+    return prob
+
+
+def step_key(st: TuneSettings, step: int):
+    """The key of step (or generation) ``step``: the plants' start states and noise."""
+    return jax.random.PRNGKey(st.seed * 1000 + step)
+
+
+def _envelope(st: TuneSettings):
+    """The tuning's raceline and starting FBGA envelope."""
+    if st.ggv == "reproduce":
+        return reference_envelope(st)
+    return st.ggv
+
+
+def reference_envelope(st: TuneSettings):
+    """The hand-found extended envelope of ``rrjax reproduce``: from ``st.reference`` (a
+    reproduce directory) or the full run recorded in :data:`REPRODUCE_EXTENDED_SCALE`."""
+    from rrjax.experiments.reproduce.runs import envelope_at
+
+    scale = REPRODUCE_EXTENDED_SCALE
+    if st.reference:
+        path = Path(st.reference) / "stages" / "envelopes.json"
+        try:
+            scale = float(json.loads(path.read_text())["extended_scale"])
+        except (OSError, KeyError, ValueError) as e:
+            raise ValueError(f"tune: reference {st.reference}: expected a rrjax reproduce "
+                             f"directory with stages/envelopes.json (extended_scale): {e}") \
+                from None
+    return envelope_at(scale)
 
 
 def _point(prob: Problem, ax_scale, ay_scale, lookahead) -> np.ndarray:
@@ -272,39 +483,18 @@ def _better(a, b) -> bool:
     return lb is None or (la is not None and la < lb)
 
 
-def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
-    """Run (or resume) a tuning job; writes ``tune.json`` and ``learning_curve.png``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    bad = [n for n in settings.params if n not in KNOWN]
-    if bad or not settings.params:
-        raise ValueError(f"tune: --params must be a comma list of {KNOWN}, got "
-                         f"{','.join(settings.params)}")
-    say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
-    t_all = time.perf_counter()
-    msnn = None
-    if "msnn" in settings.params:
-        from rrjax.scenario import resolve_msnn
-        from rrjax.train.msnn_fit import FitConfig
-
-        say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
-        msnn = resolve_msnn(None, train_to=out / "msnn", progress=False,
-                            recipe=FitConfig.paper())
-    prob = Problem(settings, msnn)
-    names = settings.params
-    theta0, desc = prob.theta0, prob.t0.names()
-    mode = "forward" if theta0.shape[0] <= FWD_MAX else "reverse"
-    say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "
-        f"{prob.n_ticks} ticks x {settings.batch} randomised plants ...")
+def _gradient(prob: Problem, out: Path, say) -> tuple:
+    """Adam on the robust objective, resumed from ``DIR/tune_state.npz``; returns ``(u,
+    history)`` (each step with its wall time and its point)."""
+    st = prob.st
     # optimised in normalised coordinates u, theta = theta0 + sigma u: log-scales move at the
     # learning rate, MS-NN weights at a fraction of their own size (fine-tuning)
-    sigma, _ = ravel_pytree(prob.t0.step_scale())
-    opt = optax.adam(settings.lr)
-    u = jnp.zeros_like(theta0)
+    opt = optax.adam(st.lr)
+    u = jnp.zeros_like(prob.theta0)
     state = opt.init(u)
     hist: list = []
     ck = out / "tune_state.npz"
-    fp = settings.fingerprint()
+    fp = st.fingerprint()
     if ck.exists():
         z = np.load(ck, allow_pickle=False)
         if str(z["fingerprint"]) == fp:
@@ -314,81 +504,250 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
             hist = json.loads(str(z["history"]))
             say(f"resumed at step {len(hist)}")
     vg = prob.value_and_grad()
-    t_tune = time.perf_counter()
-    for step in range(len(hist), settings.steps):
-        key = jax.random.PRNGKey(settings.seed * 1000 + step)
-        j, (prog, crash), g = vg(theta0 + sigma * u, key)
+    sigma = prob.sigma
+    for step in range(len(hist), st.steps):
+        t = time.perf_counter()
+        j, (prog, crash, risk), g = vg(prob.theta0 + sigma * u, step_key(st, step))
         g = jnp.where(jnp.isfinite(g), g, 0.0) * sigma
         upd, state = opt.update(g, state, u)
         u = optax.apply_updates(u, upd)
+        jax.block_until_ready(u)
         hist.append({"step": step, "objective": float(j), "progress_laps": float(prog),
-                     "crash_rate": float(crash), "grad_norm": float(jnp.linalg.norm(g))})
+                     "crash_rate": float(crash), "cvar": float(risk),
+                     "grad_norm": float(jnp.linalg.norm(g)),
+                     "wall_s": time.perf_counter() - t, "u": np.asarray(u).tolist()})
         leaves = jax.tree_util.tree_leaves(state)
         tmp = out / "tune_state.tmp.npz"
         np.savez(tmp, fingerprint=np.array(fp), u=np.asarray(u),
                  n_opt=np.array(len(leaves)), history=np.array(json.dumps(hist)),
                  **{f"opt{i}": np.asarray(a) for i, a in enumerate(leaves)})
         os.replace(tmp, ck)
-        bar = "#" * int(30 * (step + 1) / settings.steps)
-        say(f"  [{bar:<30}] step {step + 1}/{settings.steps}  J {float(j):+.4f}  progress "
-            f"{float(prog):.3f} laps  crash {float(crash):.2f}")
-    tune_wall = time.perf_counter() - t_tune
-    theta = theta0 + sigma * u
-    rollouts = settings.steps * settings.batch
-    p_final = prob.unravel(theta).apply(prob.base)
+        bar = "#" * int(30 * (step + 1) / st.steps)
+        say(f"  [{bar:<30}] step {step + 1}/{st.steps}  J {float(j):+.4f}  progress "
+            f"{float(prog):.3f} laps  CVaR {float(risk):+.4f}  crash {float(crash):.2f}")
+    return u, hist
 
-    # baselines: the grid of the same family, random search with as many rollouts
+
+def _baselines(prob: Problem, out: Path, budget_s: float, say) -> dict:
+    """CMA-ES and dense random search at the gradient's wall clock; each kept in
+    ``DIR/baselines.json`` when done (a resumed run does not search again)."""
+    st = prob.st
+    path = out / "baselines.json"
+    key = f"{st.fingerprint()}:{budget_s:.3f}:{st.es_std}:{st.search_radius}"
+    done = {}
+    if path.exists():
+        d = json.loads(path.read_text())
+        if d.get("key") == key:
+            done = d["results"]
+    fp = None
+    for method in st.baselines:
+        if method in done:
+            continue
+        if fp is None:
+            fp = prob.population_objective()
+        say(f"{method}: {budget_s:.0f} s of wall clock on the same objective and plants ...")
+        done[method] = search.run(method, fp, int(prob.theta0.shape[0]), budget_s,
+                                  seed=st.seed + 31, es_std=st.es_std,
+                                  radius=st.search_radius, say=say)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"key": key, "results": done}))
+        os.replace(tmp, path)
+    return done
+
+
+def _grid(prob: Problem, say) -> tuple:
+    """The grid over envelope scale x look-ahead scale, picked on the training plants."""
+    st = prob.st
     say("grid search over envelope scale x look-ahead scale on the training plants ...")
     t = time.perf_counter()
     l_nom = np.array([float(prob.base.lookahead.l_min), float(prob.base.lookahead.l_max)])
-    grid = []
-    for gs in settings.grid_ggv:
-        for ls in settings.grid_lookahead:
-            grid.append((gs, ls, _point(prob, gs, gs, ls * l_nom)))
-    grid_res = prob.evaluate([g[2] for g in grid], prob.train_cars, seed=777)
-    best_i = None
-    for i, r in enumerate(grid_res):
-        if best_i is None or _better(r, grid_res[best_i]):
-            best_i = i
-    grid_wall = time.perf_counter() - t
-    say("random search with as many rollouts as the tuning ...")
-    t = time.perf_counter()
-    rng = np.random.default_rng(settings.seed + 5)
-    n_rand = max(1, rollouts // settings.batch)
-    rand = []
-    for _ in range(n_rand):
-        gs = rng.uniform(min(settings.grid_ggv), max(settings.grid_ggv)) \
-            if "ggv" in names else None
-        ls = rng.uniform(min(settings.grid_lookahead), max(settings.grid_lookahead), 2) \
-            if "lookahead" in names else None
-        rand.append(_point(prob, gs, gs, None if ls is None else ls * l_nom))
-    rand_res = prob.evaluate(rand, prob.train_cars, seed=777)
-    rbest = 0
-    for i, r in enumerate(rand_res):
-        if _better(r, rand_res[rbest]):
-            rbest = i
-    rand_wall = time.perf_counter() - t
-    say(f"held-out evaluation on {settings.held_out} new plants ...")
-    held = prob.evaluate([np.asarray(theta), grid[best_i][2], rand[rbest],
-                          np.asarray(theta0)], prob.held_cars)
+    grid = [(gs, ls, _point(prob, gs, gs, ls * l_nom))
+            for gs in st.grid_ggv for ls in st.grid_lookahead]
+    res = prob.evaluate([g[2] for g in grid], prob.train_cars, seed=777)
+    best = 0
+    for i, r in enumerate(res):
+        if _better(r, res[best]):
+            best = i
+    return grid[best], res[best], len(grid), time.perf_counter() - t
+
+
+def _other_track(st: TuneSettings) -> str:
+    if st.held_out_track != "auto":
+        return st.held_out_track
+    return {"A": "B", "B": "A"}.get(str(st.track).upper(), "")
+
+
+def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
+    """Run (or resume) a tuning job; writes ``tune.json``, ``learning_curve.png`` and
+    ``vs_wall_clock.png``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    st = settings
+    st.check()
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    t_all = time.perf_counter()
+    msnn = None
+    if st.steering == "msnn":
+        from rrjax.scenario import resolve_msnn
+        from rrjax.train.msnn_fit import FitConfig
+
+        say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
+        msnn = resolve_msnn(None, train_to=out / "msnn", progress=False,
+                            recipe=FitConfig.paper())
+    prob = _problem(st, msnn)
+    names = st.params
+    theta0, desc = prob.theta0, prob.t0.names()
+    mode = "forward" if theta0.shape[0] <= FWD_MAX else "reverse"
+    say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "
+        f"{prob.n_ticks} ticks x {st.batch} randomised plants (CVaR of the worst "
+        f"{st.risk_alpha:.0%}, weight {st.w_risk:g}) ...")
+    u, hist = _gradient(prob, out, say)
+    tune_wall = float(sum(h["wall_s"] for h in hist))
+    theta = prob.theta_of(u)
+    p_final = prob.unravel(jnp.asarray(theta)).apply(prob.base)
+
+    budget = tune_wall if st.baseline_budget_s is None else float(st.baseline_budget_s)
+    base = _baselines(prob, out, budget, say)
+    gbest, gtrain, n_grid, grid_wall = _grid(prob, say)
+
+    # held-out plants: the tuned stack, the baselines, the start, and each method's best
+    # point at a quarter, a half and all of the wall clock (the figure)
+    say(f"held-out evaluation on {st.held_out} new plants ...")
+    finals = {"gradient": theta, "grid": gbest[2], "initial": np.asarray(theta0)}
+    finals.update({m: prob.theta_of(r["u_best"]) for m, r in base.items()})
+    fracs = (0.25, 0.5)
+    curve_pts = []
+    for f in fracs:
+        w = f * tune_wall
+        done = [h for h in hist if sum(x["wall_s"] for x in hist[:h["step"] + 1]) <= w]
+        curve_pts.append(("gradient", w, prob.theta_of(done[-1]["u"]) if done else
+                          np.asarray(theta0)))
+        for m, r in base.items():
+            ub = search.best_at(r["trace"], w)
+            curve_pts.append((m, w, np.asarray(theta0) if ub is None else prob.theta_of(ub)))
+    names_f = list(finals)
+    ref_sc = _reference_scenario(prob)
+    held = prob.evaluate([finals[k] for k in names_f] + [c[2] for c in curve_pts],
+                         prob.held_cars)
+    res = dict(zip(names_f, held[:len(names_f)]))
+    reference = prob.evaluate([None], prob.held_cars, ref_sc)[0] if ref_sc is not None \
+        else res["initial"]
+    curve = {m: [] for m in ["gradient", *base]}
+    for (m, w, _), r in zip(curve_pts, held[len(names_f):]):
+        curve[m].append({"wall_s": w, **r})
+    curve["gradient"].append({"wall_s": tune_wall, **res["gradient"]})
+    for m, r in base.items():
+        curve[m].append({"wall_s": r["wall_s"], **res[m]})
+
     doc = {
-        "settings": dataclasses.asdict(settings), "gradient_mode": mode,
-        "parameters": desc,
+        "settings": dataclasses.asdict(st), "gradient_mode": mode, "stack": st.stack().name,
+        "parameters": desc, "spreads": SPREADS[st.spreads] or "default",
+        "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
         "initial": _describe(prob.base, names), "final": _describe(p_final, names),
         "history": hist,
-        "held_out": {**held[0], "plants": settings.held_out},
-        "grid_best": {**held[1], "ggv_scale": grid[best_i][0],
-                      "lookahead_scale": grid[best_i][1], "train": grid_res[best_i],
-                      "configurations": len(grid), "wall_s": grid_wall},
-        "random_best": {**held[2], "rollouts": n_rand * settings.batch, "wall_s": rand_wall},
-        "initial_held_out": held[3],
-        "tuning": {"rollouts": rollouts, "wall_s": tune_wall,
-                   "wall_per_step_s": tune_wall / max(1, settings.steps - 0)},
-        "total_wall_s": time.perf_counter() - t_all,
+        "held_out": {**res["gradient"], "plants": st.held_out, "wall_s": tune_wall},
+        "reference_extended": {**reference, "envelope": _ellipse_limits(
+            (ref_sc or prob.scenario).params.ggv)},
+        "baselines": {m: {**res[m], "wall_s": r["wall_s"], "evaluations": r["evaluations"],
+                          "generations": r["generations"], "population": r["population"],
+                          "train_objective": r["objective"],
+                          "final": _describe(prob.unravel(jnp.asarray(finals[m])).apply(
+                              prob.base), names)} for m, r in base.items()},
+        "grid_best": {**res["grid"], "ggv_scale": gbest[0], "lookahead_scale": gbest[1],
+                      "train": gtrain, "configurations": n_grid, "wall_s": grid_wall},
+        "initial_held_out": res["initial"],
+        "vs_wall_clock": curve,
+        "tuning": {"rollouts": st.steps * st.batch, "wall_s": tune_wall,
+                   "wall_per_step_s": tune_wall / max(1, len(hist))},
     }
+    if "msnn" in names:
+        doc["msnn_gain"] = _msnn_gain(prob, theta, res["gradient"], say)
+    track = _other_track(st)
+    if track:
+        doc["held_out_track"] = _held_out_track(prob, track, finals, reference, say)
+    if st.mjx_seeds > 0:
+        doc["held_out_mjx"] = _held_out_mjx(prob, finals, say)
+    doc["total_wall_s"] = time.perf_counter() - t_all
     (out / "tune.json").write_text(json.dumps(doc, indent=2))
     _plot_curve(out / "learning_curve.png", hist)
+    _plot_vs_wall(out / "vs_wall_clock.png", curve, reference)
     return doc
+
+
+def _ellipse_limits(g) -> dict:
+    return {"ax_max": float(g.ax_max[0]), "ax_min": float(g.ax_min[0]),
+            "ay_max": float(g.ay_max[0]), "v_max": float(g.v_max),
+            "ax_scale": float(g.ax_scale), "ay_scale": float(g.ay_scale)}
+
+
+def _reference_scenario(prob: Problem):
+    """The hand-found extended stack (PP + MS-NN + FBGA, the reproduce envelope, the paper's
+    look-ahead, the supervised MS-NN) on the tuning's track; None where it is the start."""
+    st = prob.st
+    if st.ggv == "reproduce" and st.steering == "msnn":
+        return None
+    env = reference_envelope(st)
+    return build(prob.track, Stack("pp", "msnn" if prob.msnn is not None else "kinematic",
+                                   "fbga"), env, st.preset, prob.msnn, laps=st.eval_laps,
+                 v_max=st.v_max)
+
+
+def _msnn_gain(prob: Problem, theta, tuned: dict, say) -> dict:
+    """The tuned stack with its MS-NN weights put back to the supervised fit, on the
+    held-out plants: what the MS-NN tuning itself bought."""
+    say("MS-NN gain: the tuned stack with the supervised MS-NN weights ...")
+    t = prob.unravel(jnp.asarray(theta))
+    t = t.replace(msnn=prob.t0.msnn)
+    sup = prob.evaluate([np.asarray(ravel_pytree(t)[0])], prob.held_cars)[0]
+    return {"tuned_msnn": tuned, "supervised_msnn": sup}
+
+
+def _held_out_track(prob: Problem, track: str, finals: dict, reference: dict, say) -> dict:
+    st = prob.st
+    say(f"held-out track {track}: the tuned stack, the baselines and the reference ...")
+    from rrjax.scenario import resolve_track
+
+    sc = build(resolve_track(track), st.stack(), prob.envelope, st.preset, prob.msnn,
+               laps=st.eval_laps, v_max=st.v_max)
+    keys = [k for k in finals if k != "grid"]
+    res = prob.evaluate([finals[k] for k in keys], prob.held_cars, sc)
+    out = {"track": track, **res[0], "methods": dict(zip(keys, res))}
+    ref_sc = _reference_scenario(prob)
+    if ref_sc is not None:
+        ref_sc = build(resolve_track(track), ref_sc.stacks[0], reference_envelope(st),
+                       st.preset, prob.msnn, laps=st.eval_laps, v_max=st.v_max)
+        out["methods"]["reference_extended"] = prob.evaluate([None], prob.held_cars, ref_sc)[0]
+    else:
+        out["methods"]["reference_extended"] = out["methods"]["initial"]
+    return out
+
+
+def _held_out_mjx(prob: Problem, finals: dict, say) -> dict:
+    """Laps on the MuJoCo multibody car (the preset, ``mjx_seeds`` sensor-noise seeds)."""
+    st = prob.st
+    try:
+        from rrjax.dynamics.mjx_car import require_mjx
+
+        require_mjx()
+    except ImportError as e:
+        say(f"held-out MJX car skipped: {e}")
+        return {"skipped": str(e)}
+    say(f"held-out MuJoCo multibody car ({st.mjx_seeds} sensor seeds) ...")
+    sc = build(prob.track, st.stack(), prob.envelope, st.preset, prob.msnn, plant="mjx",
+               laps=st.eval_laps, v_max=st.v_max)
+    cars = jax.tree_util.tree_map(lambda a: jnp.stack([a] * st.mjx_seeds), sc.params.vehicle)
+    keys = [k for k in finals if k != "grid"]
+    thetas = [finals[k] for k in keys]
+    ref_sc = _reference_scenario(prob)
+    res = prob.evaluate(thetas, cars, sc)
+    out = {**res[0], "methods": dict(zip(keys, res))}
+    if ref_sc is not None:
+        ref_m = build(prob.track, ref_sc.stacks[0], reference_envelope(st), st.preset,
+                      prob.msnn, plant="mjx", laps=st.eval_laps, v_max=st.v_max)
+        out["methods"]["reference_extended"] = prob.evaluate([None], cars, ref_m)[0]
+    else:
+        out["methods"]["reference_extended"] = out["methods"]["initial"]
+    return out
 
 
 def _plot_curve(path, hist):
@@ -407,6 +766,34 @@ def _plot_curve(path, hist):
     ax[1].set_ylabel("progress in T [laps]")
     for a in ax:
         a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def _plot_vs_wall(path, curve: dict, reference: dict):
+    """Held-out lap time and crash rate of each method's best point against wall clock."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    for m, pts in curve.items():
+        w = [p["wall_s"] for p in pts]
+        lt = [np.nan if p["lap_time_s"] is None else p["lap_time_s"] for p in pts]
+        ax[0].plot(w, lt, "o-", ms=4, label=m)
+        ax[1].plot(w, [p["crash_rate"] for p in pts], "o-", ms=4, label=m)
+    if reference.get("lap_time_s") is not None:
+        ax[0].axhline(reference["lap_time_s"], color="k", ls="--", lw=1,
+                      label="hand-found extended")
+    ax[1].axhline(reference["crash_rate"], color="k", ls="--", lw=1)
+    ax[0].set_ylabel("held-out lap time [s]")
+    ax[1].set_ylabel("held-out crash rate")
+    for a in ax:
+        a.set_xlabel("wall clock [s]")
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)
