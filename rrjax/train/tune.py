@@ -81,6 +81,11 @@ SPREADS = {"robust": ROBUST_SPREADS, "default": None}
 REPRODUCE_EXTENDED_SCALE = 2.0
 
 
+# settings that neither the compiled objective nor the plants depend on
+OUTSIDE_PROBLEM = ("steps", "baselines", "baseline_budget_s", "es_std", "search_radius",
+                   "held_out_track", "eval_chunk", "mjx_seeds", "grid_ggv", "grid_lookahead")
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneSettings:
     track: str = "B"
@@ -149,9 +154,7 @@ class TuneSettings:
         """Identifies the optimisation problem (``steps``, the baselines and the held-out
         evaluation excluded: a longer run resumes a shorter one)."""
         d = dataclasses.asdict(self)
-        for k in ("steps", "baselines", "baseline_budget_s", "es_std", "search_radius",
-                  "held_out_track", "eval_chunk",
-                  "mjx_seeds", "grid_ggv", "grid_lookahead", "held_out"):
+        for k in OUTSIDE_PROBLEM + ("held_out",):
             d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
@@ -414,8 +417,7 @@ def _problem(st: TuneSettings, msnn) -> Problem:
     from rrjax.stack.reference import value_key
 
     d = dataclasses.asdict(st)
-    for k in ("steps", "baselines", "baseline_budget_s", "es_std", "search_radius",
-              "held_out_track", "mjx_seeds", "grid_ggv", "grid_lookahead", "eval_chunk"):
+    for k in OUTSIDE_PROBLEM:
         d.pop(k)
     key = (json.dumps(d, sort_keys=True, default=str),
            None if msnn is None else (value_key(msnn.params), repr(msnn.config)))
@@ -664,7 +666,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
         doc["msnn_gain"] = _msnn_gain(prob, theta, res["gradient"], say)
     track = _other_track(st)
     if track:
-        doc["held_out_track"] = _held_out_track(prob, track, finals, reference, say)
+        doc["held_out_track"] = _held_out_track(prob, track, finals, say)
     if st.mjx_seeds > 0:
         doc["held_out_mjx"] = _held_out_mjx(prob, finals, say)
     doc["total_wall_s"] = time.perf_counter() - t_all
@@ -680,16 +682,17 @@ def _ellipse_limits(g) -> dict:
             "ax_scale": float(g.ax_scale), "ay_scale": float(g.ay_scale)}
 
 
-def _reference_scenario(prob: Problem):
+def _reference_scenario(prob: Problem, track=None, plant: str | None = None):
     """The hand-found extended stack (PP + MS-NN + FBGA, the reproduce envelope, the paper's
-    look-ahead, the supervised MS-NN) on the tuning's track; None where it is the start."""
+    look-ahead, the supervised MS-NN) on ``track`` (default the tuning's) with ``plant``;
+    None where it is the start."""
     st = prob.st
     if st.ggv == "reproduce" and st.steering == "msnn":
         return None
-    env = reference_envelope(st)
-    return build(prob.track, Stack("pp", "msnn" if prob.msnn is not None else "kinematic",
-                                   "fbga"), env, st.preset, prob.msnn, laps=st.eval_laps,
-                 v_max=st.v_max)
+    return build(prob.track if track is None else track,
+                 Stack("pp", "msnn" if prob.msnn is not None else "kinematic", "fbga"),
+                 reference_envelope(st), st.preset, prob.msnn, plant=plant,
+                 laps=st.eval_laps, v_max=st.v_max)
 
 
 def _msnn_gain(prob: Problem, theta, tuned: dict, say) -> dict:
@@ -702,24 +705,29 @@ def _msnn_gain(prob: Problem, theta, tuned: dict, say) -> dict:
     return {"tuned_msnn": tuned, "supervised_msnn": sup}
 
 
-def _held_out_track(prob: Problem, track: str, finals: dict, reference: dict, say) -> dict:
+def _held_out(prob: Problem, finals: dict, cars, track=None, plant: str | None = None) -> dict:
+    """Every method's final point (the grid's aside) and the reference on ``track`` (default
+    the tuning's) with ``plant``, on ``cars`` (an int: that many copies of the scenario's
+    nominal car): the first method's figures, and all under ``methods``."""
     st = prob.st
+    sc = build(prob.track if track is None else track, st.stack(), prob.envelope, st.preset,
+               prob.msnn, plant=plant, laps=st.eval_laps, v_max=st.v_max)
+    if isinstance(cars, int):
+        cars = jax.tree_util.tree_map(lambda a: jnp.stack([a] * cars), sc.params.vehicle)
+    keys = [k for k in finals if k != "grid"]
+    res = prob.evaluate([finals[k] for k in keys], cars, sc)
+    out = {**res[0], "methods": dict(zip(keys, res))}
+    ref_sc = _reference_scenario(prob, track, plant)
+    out["methods"]["reference_extended"] = out["methods"]["initial"] if ref_sc is None \
+        else prob.evaluate([None], cars, ref_sc)[0]
+    return out
+
+
+def _held_out_track(prob: Problem, track: str, finals: dict, say) -> dict:
     say(f"held-out track {track}: the tuned stack, the baselines and the reference ...")
     from rrjax.scenario import resolve_track
 
-    sc = build(resolve_track(track), st.stack(), prob.envelope, st.preset, prob.msnn,
-               laps=st.eval_laps, v_max=st.v_max)
-    keys = [k for k in finals if k != "grid"]
-    res = prob.evaluate([finals[k] for k in keys], prob.held_cars, sc)
-    out = {"track": track, **res[0], "methods": dict(zip(keys, res))}
-    ref_sc = _reference_scenario(prob)
-    if ref_sc is not None:
-        ref_sc = build(resolve_track(track), ref_sc.stacks[0], reference_envelope(st),
-                       st.preset, prob.msnn, laps=st.eval_laps, v_max=st.v_max)
-        out["methods"]["reference_extended"] = prob.evaluate([None], prob.held_cars, ref_sc)[0]
-    else:
-        out["methods"]["reference_extended"] = out["methods"]["initial"]
-    return out
+    return {"track": track, **_held_out(prob, finals, prob.held_cars, resolve_track(track))}
 
 
 def _held_out_mjx(prob: Problem, finals: dict, say) -> dict:
@@ -733,21 +741,7 @@ def _held_out_mjx(prob: Problem, finals: dict, say) -> dict:
         say(f"held-out MJX car skipped: {e}")
         return {"skipped": str(e)}
     say(f"held-out MuJoCo multibody car ({st.mjx_seeds} sensor seeds) ...")
-    sc = build(prob.track, st.stack(), prob.envelope, st.preset, prob.msnn, plant="mjx",
-               laps=st.eval_laps, v_max=st.v_max)
-    cars = jax.tree_util.tree_map(lambda a: jnp.stack([a] * st.mjx_seeds), sc.params.vehicle)
-    keys = [k for k in finals if k != "grid"]
-    thetas = [finals[k] for k in keys]
-    ref_sc = _reference_scenario(prob)
-    res = prob.evaluate(thetas, cars, sc)
-    out = {**res[0], "methods": dict(zip(keys, res))}
-    if ref_sc is not None:
-        ref_m = build(prob.track, ref_sc.stacks[0], reference_envelope(st), st.preset,
-                      prob.msnn, plant="mjx", laps=st.eval_laps, v_max=st.v_max)
-        out["methods"]["reference_extended"] = prob.evaluate([None], cars, ref_m)[0]
-    else:
-        out["methods"]["reference_extended"] = out["methods"]["initial"]
-    return out
+    return _held_out(prob, finals, st.mjx_seeds, plant="mjx")
 
 
 def _plot_curve(path, hist):
