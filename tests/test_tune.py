@@ -55,7 +55,8 @@ def test_tune_writes_results_and_resumes(tmp_path):
     assert on_disk["history"] == h
     base_before = json.loads((out / "baselines.json").read_text())
     # a longer run of the same problem resumes: the first two steps are kept, one is added
-    st3 = TuneSettings(**{**st.__dict__, "steps": 3})
+    # (the held-out track is outside the problem: left out here, it was checked above)
+    st3 = TuneSettings(**{**st.__dict__, "steps": 3, "held_out_track": ""})
     doc3 = tune(out, st3, progress=False)
     assert doc3["history"][:2] == h and len(doc3["history"]) == 3
     # the baselines' budget is fixed (1 s): the resumed run keeps their results
