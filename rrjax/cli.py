@@ -101,9 +101,8 @@ def _check_common(args) -> None:
 
     if getattr(args, "track", None) is not None:
         _check_track_args(args)
-    if getattr(args, "ggv", None) is not None and not (
-            args.ggv == "reproduce" and
-            getattr(getattr(args, "func", None), "__name__", "") == "_cmd_tune"):
+    if getattr(args, "ggv", None) is not None and \
+            args.ggv not in getattr(args, "extra_envelopes", ()):
         check_envelope_spec(args.ggv)
     if getattr(args, "preset", None) is not None:
         preset(args.preset)
@@ -297,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
     tn.add_argument("--quiet", action="store_true", help="no progress output")
     tn.add_argument("--out", required=True, help="output directory")
-    tn.set_defaults(func=C._cmd_tune)
+    tn.set_defaults(func=C._cmd_tune, extra_envelopes=("reproduce",))   # tune's own name
 
     ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
     _add_scenario_args(ex, track_default="B", ggv_default="nominal")

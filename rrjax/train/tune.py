@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import os
 import sys
@@ -337,8 +338,9 @@ class Problem:
 
         def vg(theta, key):
             if theta.shape[0] <= FWD_MAX:         # forward mode: one tangent per parameter
-                (j, aux) = f(theta, key)
-                g = jax.jacfwd(lambda t: f(t, key)[0])(theta)
+                # J and aux come out of the same pushforward (no second primal rollout)
+                g, (j, aux) = jax.jacfwd(lambda t: (lambda r: (r[0], r))(f(t, key)),
+                                         has_aux=True)(theta)
                 return j, aux, g
             (j, aux), g = jax.value_and_grad(f, has_aux=True)(theta, key)
             return j, aux, g
@@ -619,9 +621,10 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     finals.update({m: prob.theta_of(r["u_best"]) for m, r in base.items()})
     fracs = (0.25, 0.5)
     curve_pts = []
+    elapsed = list(itertools.accumulate(h["wall_s"] for h in hist))
     for f in fracs:
         w = f * tune_wall
-        done = [h for h in hist if sum(x["wall_s"] for x in hist[:h["step"] + 1]) <= w]
+        done = [h for h, e in zip(hist, elapsed) if e <= w]
         curve_pts.append(("gradient", w, prob.theta_of(done[-1]["u"]) if done else
                           np.asarray(theta0)))
         for m, r in base.items():
