@@ -28,8 +28,12 @@ a = p.parse_args()
 import numpy as np  # noqa: E402
 
 import rrdeploy.controller as controller  # noqa: E402
+from rrdeploy.fbga import Envelope  # noqa: E402
 from rrdeploy.cli import bench  # noqa: E402
 from rrjax.experiments.bundle import export  # noqa: E402
+from rrjax.scenario import offline_precision  # noqa: E402
+
+offline_precision()          # the bundles' racelines are solved in float64
 
 STACKS = ("pp-kinematic-raceline", "pp-msnn-raceline", "pp-msnn-fbga", "cl-kinematic-raceline",
           "cl-msnn-fbga")
@@ -104,9 +108,22 @@ err = max(float(np.max(np.abs(_plan(env, s, k, v0, v_end)[0] - _cpp_speeds(s, k,
 print(f"\nFBGA alone on {len(recorded)} horizons recorded from pp-msnn-fbga "
       f"({len(recorded[0][1])} nodes, nominal envelope); max |v_rrdeploy - v_fbga_py| = "
       f"{err:.2e} m/s\n")
+# the same horizons through a speed table (3 knots, 0 to the top speed, the same limits at
+# each): the Newton path of speed-dependent envelopes, whose profile must be the constant's
+env0 = recorded[0][0]
+table = Envelope([0.0, 0.5 * env0.v_max, env0.v_max], [env0.axp] * 3, [env0.axm] * 3,
+                 [env0.ay] * 3, [2.0, 2.0, 1.0, 1.0, 1.0, env0.v_max])
+t_tab = _times(lambda env, s, k, v0, v_end: _plan(table, s, k, v0, v_end))
+err_tab = max(float(np.max(np.abs(_plan(table, s, k, v0, v_end)[0] - _plan(env, s, k, v0,
+                                                                           v_end)[0])))
+              for env, s, k, v0, v_end in recorded)
+print(f"the same horizons through a 3-knot speed table of the same limits (Newton roots): "
+      f"max |v_table - v_constant| = {err_tab:.2e} m/s\n")
 print("| FBGA | mean [ms] | p99 [ms] | max [ms] | mean vs fbga_py |")
 print("|---|---:|---:|---:|---:|")
 print(f"| rrdeploy numpy (closed-form roots) | {t_np.mean():.4f} | "
       f"{np.percentile(t_np, 99):.4f} | {t_np.max():.4f} | {t_cpp.mean() / t_np.mean():.2f}x |")
+print(f"| rrdeploy numpy, 3-knot speed table (Newton roots) | {t_tab.mean():.4f} | "
+      f"{np.percentile(t_tab, 99):.4f} | {t_tab.max():.4f} | {t_cpp.mean() / t_tab.mean():.2f}x |")
 print(f"| fbga_py (C++ core, Python g-g-v callbacks) | {t_cpp.mean():.4f} | "
       f"{np.percentile(t_cpp, 99):.4f} | {t_cpp.max():.4f} | 1 |")

@@ -100,9 +100,6 @@ for w in [float(x) for x in a.w_risk.split(",")]:
     # virtual car from the bundle
     from rrjax.experiments.bundle import drive_bundle, export
 
-    if "ggv_knots" in s["params"]:
-        print("no export: rrdeploy's FBGA runs speed-independent envelopes only (ggv_knots)")
-        continue
     export(out / "bundle", s["track"], d["stack"], out, progress=False)
     lap = drive_bundle(out / "bundle", s["preset"], laps=2)
     print(f"rrdeploy from the exported bundle ({out / 'bundle'}), nominal car, 2 laps: "

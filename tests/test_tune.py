@@ -153,8 +153,7 @@ def test_robust_objective_gradient_matches_finite_differences():
 def test_speed_knot_envelope_gradient_matches_finite_differences(tmp_path):
     """The ggv_knots group: FBGA's envelope as a 3-knot speed table, the same limits at the
     start (so the objective is the ellipse's), the gradient of every knot's limit against
-    finite differences; its tune output is refused by the export (rrdeploy's FBGA is
-    speed-independent)."""
+    finite differences; its tune output exported and lapped by rrdeploy."""
     st = _small(params=("ggv_knots",))
     prob = _problem(st, None)
     names = prob.t0.names()
@@ -176,15 +175,33 @@ def test_speed_knot_envelope_gradient_matches_finite_differences(tmp_path):
     g = np.asarray(g)
     assert np.all(np.isfinite(g)) and np.abs(g).max() > 1e-3
     np.testing.assert_allclose(g, fd, rtol=0.12, atol=0.03 * np.abs(fd).max())
-    # the tuned table is what the stack runs, and the export says why it cannot take it
+    # the tuned table is what the stack runs ...
     p = prob.unravel(th).apply(prob.base)
     np.testing.assert_allclose(np.asarray(p.ggv.ay_max), np.exp(np.asarray(th[6:9])),
                                rtol=1e-6)
-    (tmp_path / "tune.json").write_text(json.dumps(
-        {"settings": {"track": "B", "ggv": "reproduce", "params": ["ggv_knots"]},
-         "final": {}}))
-    with pytest.raises(ValueError, match="ggv_knots.*speed-independent"):
-        export(tmp_path / "bundle", "B", "pp-kinematic-fbga", from_dir=tmp_path, progress=False)
+    # ... and what rrjax export --from writes for rrdeploy, whose FBGA runs it (with the
+    # Newton steps of a speed table) and laps the virtual car
+    from rrjax.train.tune import _describe, _ellipse_limits
+
+    doc = {"settings": {"track": "B", "ggv": "reproduce", "params": ["ggv_knots"],
+                        "steering": "kinematic"},
+           "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
+           "final": _describe(p, ("ggv_knots",))}
+    (tmp_path / "tune.json").write_text(json.dumps(doc))
+    export(tmp_path / "bundle", "B", "pp-kinematic-fbga", from_dir=tmp_path, progress=False)
+    a, _ = _bundle(tmp_path / "bundle")
+    for k in ("v_grid", "ax_max", "ax_min", "ay_max"):
+        np.testing.assert_allclose(a[f"ggv_{k}"], doc["final"]["ggv_knots"][k], rtol=1e-12)
+    import rrdeploy
+
+    assert rrdeploy.load(tmp_path / "bundle").env.newton_steps == 8
+    lap = drive_bundle(tmp_path / "bundle", laps=1)
+    assert lap["laps_done"] == 1 and not lap["crashed"], lap
+    # a table that is not one is refused with the field named
+    doc["final"]["ggv_knots"]["ay_max"] = doc["final"]["ggv_knots"]["ay_max"][:2]
+    (tmp_path / "tune.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="final.ggv_knots.*lists of one length"):
+        export(tmp_path / "b2", "B", "pp-kinematic-fbga", from_dir=tmp_path, progress=False)
 
 
 def test_held_out_plants_are_never_training_plants():

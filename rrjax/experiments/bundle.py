@@ -183,6 +183,13 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         t = tuned["final"]["ggv"]
         p = p.replace(ggv=p.ggv.replace(ax_scale=jnp.asarray(float(t["ax_scale"]), jnp.float64),
                                         ay_scale=jnp.asarray(float(t["ay_scale"]), jnp.float64)))
+    if tuned is not None and "ggv_knots" in tuned["final"]:
+        # FBGA's tuned speed table (the raceline keeps the envelope it was tuned on); its
+        # scales and exponents are the envelope's, as in the tuned loop
+        t = tuned["final"]["ggv_knots"]
+        f64 = lambda k: jnp.asarray(np.asarray(t[k], dtype=float), jnp.float64)
+        p = p.replace(ggv=p.ggv.replace(v_grid=f64("v_grid"), ax_max=f64("ax_max"),
+                                        ax_min=f64("ax_min"), ay_max=f64("ay_max")))
     return write_bundle(out, sc.ref, p, sc.config, meta)
 
 
@@ -208,9 +215,19 @@ def _read_tune(path: Path) -> dict:
                     raise ValueError(f"{path}: final.{name}.{f} must be a positive number, "
                                      f"got {v!r}")
     if "ggv_knots" in names:
-        raise ValueError(f"{path}: the run tuned ggv_knots (a speed-dependent envelope); "
-                         "rrdeploy's FBGA runs speed-independent envelopes only, so this "
-                         "tune output cannot be exported yet")
+        from rrjax.fbga_jax import GGV
+
+        t = final.get("ggv_knots", {})
+        try:
+            cols = [np.asarray(t[f], dtype=float) for f in ("v_grid", "ax_max", "ax_min",
+                                                            "ay_max")]
+            if len({c.shape for c in cols}) != 1 or cols[0].ndim != 1 or cols[0].size < 2:
+                raise ValueError("v_grid, ax_max, ax_min and ay_max must be lists of one "
+                                 f"length >= 2, got shapes {[c.shape for c in cols]}")
+            GGV.table(cols[0], cols[1], cols[3], ax_min=cols[2])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: final.ggv_knots (v_grid, ax_max, ax_min, ay_max of the "
+                             f"tuned speed table): {e}") from None
     steering = str(st.get("steering", "msnn" if "msnn" in names else "kinematic"))
     envelope = ggv
     if ggv == "reproduce":              # the reproduce envelope the run resolved, as written

@@ -30,7 +30,7 @@ from rrjax.stack import cast_floats, straight_start  # noqa: E402
 from rrjax.stack.reference import cached_reference  # noqa: E402
 
 
-def _stack(steering, velocity="raceline", controller="pp"):
+def _stack(steering, velocity="raceline", controller="pp", fbga_ggv=None):
     ref = cached_reference("A", GGV.cautious(), "cautious").astype(jnp.float64)
     vp, vc = preset("paper")
     # what each tick computes is compared: the simulated computer's overrun hold (which
@@ -41,18 +41,29 @@ def _stack(steering, velocity="raceline", controller="pp"):
                       jnp.asarray(np.random.default_rng(0).normal(0.1, 0.02, (2, 10))),
                       jnp.array([2.0, 3.5]))
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
-                      n_laps=1, log_every=1, msnn=mc, fbga_newton_steps=0)
-    p = cast_floats(make_params(vp, GGV.cautious(), config=cfg, msnn=msnn), jnp.float64)
+                      n_laps=1, log_every=1, msnn=mc,
+                      fbga_newton_steps=0 if fbga_ggv is None else 8)
+    p = cast_floats(make_params(vp, fbga_ggv or GGV.cautious(), config=cfg, msnn=msnn),
+                    jnp.float64)
     return ref, p, cfg
+
+
+# a speed table (as TUM's ggv.csv or a tuned ggv_knots): the cautious limits at 0 m/s,
+# more lateral grip and less traction at speed
+_TABLE = GGV.table([0.0, 1.5, 3.0], [1.0, 0.9, 0.7], [3.0, 3.4, 3.2], ax_min=[-1.0, -1.1, -0.9])
 
 
 @pytest.mark.parametrize("controller,steering,velocity", [
     ("pp", "kinematic", "raceline"), ("pp", "msnn", "raceline"), ("pp", "msnn", "fbga"),
-    ("cl", "kinematic", "raceline"), ("cl", "msnn", "fbga")])
+    ("cl", "kinematic", "raceline"), ("cl", "msnn", "fbga"), ("pp", "kinematic", "fbga-table")])
 def test_commands_match_rrjax_step(tmp_path, controller, steering, velocity):
-    ref, p, cfg = _stack(steering, velocity, controller)
+    table = velocity == "fbga-table"
+    ref, p, cfg = _stack(steering, "fbga" if table else velocity, controller,
+                         _TABLE if table else None)
     write_bundle(tmp_path / "b", ref, p, cfg)
     ctrl = rrdeploy.load(tmp_path / "b")
+    if table:
+        assert type(ctrl.env).__name__ == "SpeedEnvelope" and ctrl.env.newton_steps == 8
     s0 = straight_start(ref)
     _, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0), 300, s0)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
