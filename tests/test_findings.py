@@ -143,3 +143,17 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
             changed = f in sensitivity.FACTORS[factor]
             want = float(getattr(vp, f)) * (level if changed else 1.0)
             assert float(getattr(vehicle, f)) == pytest.approx(want), (factor, f)
+
+
+def test_maxima_are_over_the_laps_after_the_spawn_lap():
+    """Every run starts at the raceline's speed on its straightest point, so the first lap's
+    top speed is that spawn speed for every stack (it made all Table III / IV top speeds
+    equal): the maxima are taken over the later laps, the first only when none was driven."""
+    import numpy as np
+
+    from rrjax.experiments.reproduce.runs import _flying_max
+
+    assert _flying_max(np.array([4.4392, 4.3297, 4.3372])) == 4.3372
+    assert _flying_max(np.array([[4.44, 4.20], [4.44, 4.31]])) == 4.31   # seeds x laps
+    assert _flying_max(np.array([3.10, 0.0, 0.0])) == 3.10              # crashed in lap 1
+    assert _flying_max(np.array([2.5])) == 2.5                          # a one-lap run

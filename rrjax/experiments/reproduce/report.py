@@ -191,6 +191,9 @@ def write_report(ctx: Context, res: dict) -> None:
     w("\nFigures: `figures/table3_boxplots.png` (path and velocity deviation), "
       "`figures/table3_steering.png` (steering traces).\n")
     w("## Table IV: Track B, online velocity replanning\n")
+    w("Maxima (speed, abs(ax), abs(ay); also Table III's top speed) are over the laps after "
+      "the first: the first lap starts at the raceline's own speed on its straightest point, "
+      "which would otherwise be every stack's top speed.\n")
     w("| controller | replanning | g-g-v | max v [m/s] | paper | max abs ax | paper | "
       "max abs ay | paper | lap time [s] | paper |")
     w("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")

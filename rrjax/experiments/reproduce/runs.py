@@ -206,6 +206,16 @@ def search(ctx: Context, scales, stacks, label: str):
     return best, rows
 
 
+def _flying_max(per_lap) -> float:
+    """The largest value over the laps after the first (``per_lap``: laps on the last axis).
+    The first lap begins at the spawn, at the raceline's speed on its straightest point, so
+    its top speed is that spawn speed for every stack alike; the first lap counts only when
+    no later one was driven (a crash in it, or a one-lap run)."""
+    x = np.asarray(per_lap)
+    later = x[..., 1:]
+    return float(np.max(later if later.size and np.any(later > 0) else x))
+
+
 def _lap_summary(m, log=None) -> dict:
     done = m["completed"]
     lt = m["lap_time_s"][done]
@@ -218,8 +228,8 @@ def _lap_summary(m, log=None) -> dict:
             if done.any() else float(m["rms_steer_rate"][0]),
             "rms_steer_rate_5hz": float(np.sqrt(np.mean(m["rms_steer_rate_5hz"][done] ** 2)))
             if done.any() else float(m["rms_steer_rate_5hz"][0]),
-            "max_v": float(np.max(m["max_v"])), "max_ax": float(np.max(m["max_ax"])),
-            "max_ay": float(np.max(m["max_ay"])),
+            "max_v": _flying_max(m["max_v"]), "max_ax": _flying_max(m["max_ax"]),
+            "max_ay": _flying_max(m["max_ay"]),
             "rms_v_err": float(np.sqrt(np.mean(m["rms_v_err"][done] ** 2))) if done.any()
             else float(m["rms_v_err"][0]),
             "crashed": bool(m["crashed_any"]),
