@@ -10,6 +10,7 @@ from rrjax.experiments.reproduce import envelope_at
 from rrjax.msnn.io import load
 from rrjax.scenario import build
 from rrjax.stack.batch import batched_runner, stack_params
+from rrjax.experiments.reproduce.runs import _flying_max  # laps after the spawn lap
 src = sys.argv[1]
 env_doc = json.load(open(f"{src}/stages/envelopes.json"))
 env = envelope_at(env_doc["nominal_scale"])
@@ -28,7 +29,7 @@ for ctrl in ("pp", "cl"):
         K = jnp.stack([jax.random.PRNGKey(1000 + k) for k in range(seeds)])
         m, _ = batched_runner(sc.config, sc.n_ticks())(sc.ref, P, K, sc.s0)
         lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
-        return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), float(np.max(np.asarray(m["max_v"])))
+        return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"])
     t0, c0, v0 = laps(base)
     for name, kw in variants.items():
         sc = build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400, **kw)
