@@ -210,25 +210,23 @@ class SpeedEnvelope(Envelope):
     def ay_limit(self, v):
         return self._at(v)[0]
 
-    def bounds(self, ay, v):
-        lim, up, lo, _ = self._at(v)
+    def _shaped(self, ay, lim, up, lo):
+        """``(ax_upper, ax_lower)`` at ``ay`` from the limits at zero ``ay`` and ``ay_lim``."""
         r = abs(ay) / (lim if lim > 0 else 1.0)
         r = r if r != r else (1.0 if r > 1.0 else r)
         b = 1.0 - r * r
         e = math.sqrt(b) if b > 0 else 0.0
         return (up if self.acc == "box" else up * e), (lo if self.brk == "box" else lo * e)
 
+    def bounds(self, ay, v):
+        lim, up, lo, _ = self._at(v)
+        return self._shaped(ay, lim, up, lo)
+
     def signed_distance(self, ax, ay, v):
         if ax != ax or ay != ay:
             return math.nan
         lim, up, lo, _ = self._at(v)
-        ay_c = -lim if ay < -lim else (lim if ay > lim else ay)
-        r = abs(ay_c) / (lim if lim > 0 else 1.0)
-        r = 1.0 if r > 1.0 else r
-        b = 1.0 - r * r
-        e = math.sqrt(b) if b > 0 else 0.0
-        hi = up if self.acc == "box" else up * e
-        lo = lo if self.brk == "box" else lo * e
+        hi, lo = self._shaped(-lim if ay < -lim else (lim if ay > lim else ay), lim, up, lo)
         return _distance(ax, ay, lo, hi, lim)
 
     def lateral_speed(self, abs_k, offset, factor):
@@ -245,8 +243,7 @@ class SpeedEnvelope(Envelope):
                     best = root
         return best
 
-    def solver_start(self, k, v):
-        return self._solver_start(k, v)
+    solver_start = Envelope._solver_start      # at the node's speed, not precomputed
 
     def boundary_root(self, w_ref, two_l, k, forward):
         w_b = self._w_lateral(k)

@@ -36,6 +36,13 @@ def _peer(g, s, k, v0, v_end):
     return np.array([fb.evalV(x) for x in s])
 
 
+def _horizon(rng, n=41):
+    s = np.linspace(0.0, rng.uniform(3.0, 12.0), n)
+    k = 0.8 * np.sin(s * rng.uniform(0.2, 1.5) + rng.uniform(0, 6)) * rng.uniform(0, 1.5)
+    k[rng.uniform(size=n) < 0.1] = 0.0
+    return s, k
+
+
 @pytest.mark.parametrize("kind", ["ellipse", "box"])
 def test_horizon_speeds_match_fbga_py(kind):
     rng = np.random.default_rng(zlib.crc32(kind.encode()))
@@ -43,10 +50,7 @@ def test_horizon_speeds_match_fbga_py(kind):
     for case in range(40):
         ax, axm, ay = rng.uniform(1, 5), -rng.uniform(1, 8), rng.uniform(2, 10)
         g = (GGV.ellipse if kind == "ellipse" else GGV.box)(ax, axm, ay)
-        n = 41
-        s = np.linspace(0.0, rng.uniform(3.0, 12.0), n)
-        k = 0.8 * np.sin(s * rng.uniform(0.2, 1.5) + rng.uniform(0, 6)) * rng.uniform(0, 1.5)
-        k[rng.uniform(size=n) < 0.1] = 0.0
+        s, k = _horizon(rng)
         v0 = rng.uniform(0.0, 9.0)
         v_end = 130.0 if case % 2 else rng.uniform(0.5, 6.0)
         v, a, t = plan(_numpy_envelope(g), s, k, v0, v_end)
@@ -60,20 +64,13 @@ def test_horizon_speeds_match_fbga_py(kind):
         err = np.abs(v - v_cpp)
         worst = max(worst, float(np.max(err / np.maximum(v_cpp, 0.1))))
         close += int(np.sum(err <= 1e-6))
-        total += n
+        total += len(s)
         assert np.all(np.isfinite(v)) and np.all(np.isfinite(a))
         types |= set(t.tolist())
     if kind == "box":                  # closed-form roots, no root finder: every node agrees
         assert close == total, (close / total, worst)
     assert close / total > 0.95 and worst < 0.01, (close / total, worst)
     assert {1, 2, 3} <= types          # forward, backward and transition segments all met
-
-
-def _horizon(rng, n=41):
-    s = np.linspace(0.0, rng.uniform(3.0, 12.0), n)
-    k = 0.8 * np.sin(s * rng.uniform(0.2, 1.5) + rng.uniform(0, 6)) * rng.uniform(0, 1.5)
-    k[rng.uniform(size=n) < 0.1] = 0.0
-    return s, k
 
 
 def _speed_table(rng, kind):
