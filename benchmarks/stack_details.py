@@ -3,6 +3,10 @@ without FBGA on Track B at the nominal envelope of rrjax reproduce, per switch v
 ``StackConfig`` (3 sensor-noise seeds, 3 laps each).
 
     python benchmarks/stack_details.py REPRODUCE_DIR     # a finished rrjax reproduce output
+    python benchmarks/stack_details.py REPRODUCE_DIR --side raceline
+
+``--side raceline`` switches the details of the stack *without* replanning instead (its speed
+read, ``raceline_speed``) against the default FBGA stack.
 """
 import jax; jax.config.update("jax_enable_x64", True)
 import json, sys, numpy as np, jax.numpy as jnp
@@ -12,6 +16,9 @@ from rrjax.scenario import build
 from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.experiments.reproduce.runs import _flying_max  # laps after the spawn lap
 src = sys.argv[1]
+side = sys.argv[sys.argv.index("--side") + 1] if "--side" in sys.argv else "fbga"
+if side not in ("fbga", "raceline"):
+    raise SystemExit(f"--side must be fbga or raceline, got {side!r}")
 env_doc = json.load(open(f"{src}/stages/envelopes.json"))
 env = envelope_at(env_doc["nominal_scale"])
 msnn = load(f"{src}/msnn/extended_n1_w9")
@@ -20,6 +27,8 @@ variants = {"default": {}, "start=plan": {"fbga_start": "plan"},
             "end=raceline": {"fbga_end": "raceline"},
             "command=preview+ff": {"speed_command": "preview+ff"},
             "tracker+plan": {"fbga_curvature": "tracker", "fbga_start": "plan"}}
+if side == "raceline":
+    variants = {"default": {}, "speed read at the car": {"raceline_speed": "position"}}
 seeds = 3
 rows = []
 for ctrl in ("pp", "cl"):
@@ -31,12 +40,20 @@ for ctrl in ("pp", "cl"):
         lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
         return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"])
     t0, c0, v0 = laps(base)
+    if side == "raceline":
+        t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400))
     for name, kw in variants.items():
-        sc = build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400, **kw)
-        t, c, v = laps(sc)
-        rows.append((ctrl.upper(), name, t0, t, None if t is None else 100 * (t / t0 - 1), c, v0, v))
+        if side == "fbga":
+            t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400,
+                                 **kw))
+        else:
+            t0, c0, v0 = laps(build("B", f"{ctrl}-msnn-raceline", env, msnn=msnn, laps=3,
+                                    n_knots=400, **kw))
+        rows.append((ctrl.upper(), name, t0, t,
+                     None if t is None or t0 is None else 100 * (t / t0 - 1),
+                     c if side == "fbga" else c0, v0, v))   # the crash rate of the varied stack
         print(rows[-1], flush=True)
-print("\n| stack | FBGA variant | lap, no replanning [s] | lap, FBGA [s] | FBGA vs none | crash rate | max v none / FBGA |")
+print(f"\n| stack | {'FBGA' if side == 'fbga' else 'no-replanning'} variant | lap, no replanning [s] | lap, FBGA [s] | FBGA vs none | crash rate | max v none / FBGA |")
 print("|---|---|---:|---:|---:|---:|---:|")
 for r in rows:
-    print(f"| {r[0]} + MS-NN | {r[1]} | {r[2]:.3f} | {'-' if r[3] is None else f'{r[3]:.3f}'} | {'-' if r[4] is None else f'{r[4]:+.1f} %'} | {r[5]:.2f} | {r[6]:.2f} / {r[7]:.2f} |")
+    print(f"| {r[0]} + MS-NN | {r[1]} | {'-' if r[2] is None else f'{r[2]:.3f}'} | {'-' if r[3] is None else f'{r[3]:.3f}'} | {'-' if r[4] is None else f'{r[4]:+.1f} %'} | {r[5]:.2f} | {r[6]:.2f} / {r[7]:.2f} |")

@@ -267,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "fbga_curvature=tracker+raceline|tracker, msnn_curvature=(the same), "
                          "fbga_start=measured|plan, "
                          "fbga_end=free|raceline, speed_command=preview|preview+ff, "
+                         "raceline_speed=preview|position, "
                          "horizon_m=M, horizon_nodes=N")
     rp.add_argument("--msnn-target", default="commanded", choices=["commanded", "measured"],
                     help="what the MS-NN learns: the commanded steering angle or the angle the "

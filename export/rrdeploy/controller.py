@@ -25,7 +25,7 @@ SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
 # the details of the stack this runtime implements (absent from older bundles: these)
 DETAILS = {"fbga_curvature": ("tracker+raceline",), "fbga_start": ("measured",),
            "fbga_end": ("free",), "speed_command": ("preview",),
-           "msnn_curvature": ("tracker+raceline",)}
+           "msnn_curvature": ("tracker+raceline",), "raceline_speed": ("preview",)}
 
 
 @dataclass

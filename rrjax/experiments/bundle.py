@@ -61,7 +61,8 @@ def stack_description(cfg) -> dict:
          "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt,
          "cl_preview_share": cfg.cl_preview_share, "fbga_curvature": cfg.fbga_curvature,
          "fbga_start": cfg.fbga_start, "fbga_end": cfg.fbga_end,
-         "speed_command": cfg.speed_command, "msnn_curvature": cfg.msnn_curvature}
+         "speed_command": cfg.speed_command, "msnn_curvature": cfg.msnn_curvature,
+         "raceline_speed": cfg.raceline_speed}
     if cfg.steering == "msnn":
         m = cfg.msnn
         d["msnn"] = {"kind": m.kind, "n": m.n, "w": m.w, "ts": m.ts, "wheelbase": m.wheelbase}

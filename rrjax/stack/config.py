@@ -84,6 +84,7 @@ FBGA_CURVATURES = ("tracker+raceline", "tracker")
 FBGA_STARTS = ("measured", "plan")
 FBGA_ENDS = ("free", "raceline")
 SPEED_COMMANDS = ("preview", "preview+ff")
+RACELINE_SPEEDS = ("preview", "position")
 CONTROLLERS = CHOICES["controller"] + ("switch",)
 STEERINGS = CHOICES["steering"] + ("switch",)
 VELOCITIES = CHOICES["velocity"] + ("switch",)
@@ -131,6 +132,12 @@ class StackConfig:
     #   plan's acceleration there times StackParams.speed_ff ("preview+ff": feed-forward
     #   through the speed loop's lag)
     speed_command: str = "preview"
+    # - where a stack without replanning reads the offline speed it commands: as the FBGA
+    #   stacks do, speed_preview seconds ahead along the plan ("preview"), or at the car's
+    #   own position ("position": the paper's footnote 1, "tracks the velocity profile of the
+    #   offline-generated raceline without real-time changes", read literally, so the speed
+    #   loop's lag is not led)
+    raceline_speed: str = "preview"
     # - the curvature the MS-NN's windows read: the tracking curve continued by the raceline
     #   ("tracker+raceline") or the tracking curve alone, its last curvature held
     #   ("tracker"), as FBGA's fbga_curvature
@@ -144,7 +151,8 @@ class StackConfig:
                                    ("msnn_curvature", self.msnn_curvature, FBGA_CURVATURES),
                                    ("fbga_start", self.fbga_start, FBGA_STARTS),
                                    ("fbga_end", self.fbga_end, FBGA_ENDS),
-                                   ("speed_command", self.speed_command, SPEED_COMMANDS)):
+                                   ("speed_command", self.speed_command, SPEED_COMMANDS),
+                                   ("raceline_speed", self.raceline_speed, RACELINE_SPEEDS)):
             if val not in allowed:
                 raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
         if self.horizon_nodes < 3 or not self.horizon_m > 0:
@@ -217,7 +225,8 @@ def cast_floats(tree, dtype):
 # the details a reproduction may set for every stack (``rrjax reproduce --detail``)
 DETAIL_FIELDS = {"fbga_curvature": str, "msnn_curvature": str, "fbga_start": str,
                  "fbga_end": str,
-                 "speed_command": str, "horizon_m": float, "horizon_nodes": int}
+                 "speed_command": str, "raceline_speed": str, "horizon_m": float,
+                 "horizon_nodes": int}
 
 
 def parse_details(items) -> tuple:

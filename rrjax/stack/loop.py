@@ -14,7 +14,8 @@ One tick (docs/ARCHITECTURE.md, "The closed loop"):
 6. steering: kinematic ``atan(rho(s_p) L)`` at the preview distance ``s_p = v steer_preview``
    (the paper's ``delta(s)`` along the curve, read where the actuator's dead time and lag put
    the car; for PP ``rho`` is constant on the arc) or the MS-NN;
-7. speed command: the planned speed ``speed_preview`` seconds ahead;
+7. speed command: the planned speed ``speed_preview`` seconds ahead (without replanning,
+   ``raceline_speed = "position"`` reads the offline speed at the car instead);
 8. delivery: with the car's computer modelled (``VehicleConfig.overruns``), a tick whose
    compute time passes ``dt`` holds the last commands and its own reach the car one tick
    late; past ``compute_timeout`` they are dropped and the next tick is skipped too (see
@@ -306,7 +307,7 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("steer"):
         steer = _steer(p, cfg, plan, hor, t0, v_est)
     with jax.named_scope("speed_command"):
-        s_cmd = _s_at_time(t0 + p.speed_preview, plan.t, plan.s)
+        s_cmd = _s_at_time(t0 + _speed_lead(p, cfg), plan.t, plan.s)
         h_grid = cfg.horizon_m / (cfg.horizon_nodes - 1)
         v_cmd = _on_grid(s_cmd, h_grid, plan.v)
         if cfg.speed_command == "preview+ff":
@@ -322,6 +323,16 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("account"):
         new, log = _account(ref, p, cfg, st, new_plant, fe, key, plan, age, steer, v_cmd, est)
     return new.replace(late=late, pending=pending), log
+
+
+def _speed_lead(p: StackParams, cfg: StackConfig):
+    """How far ahead along the plan the speed command reads [s]: ``speed_preview``, except
+    for the offline speed with ``raceline_speed = "position"`` (read at the car: 0)."""
+    if cfg.raceline_speed == "preview" or cfg.velocity == "fbga":
+        return p.speed_preview
+    if cfg.velocity == "raceline":
+        return jnp.zeros_like(p.speed_preview)
+    return jnp.where(p.velocity_id == 1, p.speed_preview, 0.0)
 
 
 def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):

@@ -153,3 +153,36 @@ def test_msnn_target_measured_learns_the_servo_angle():
     np.testing.assert_allclose(meas.target - cmd.target, 0.1, atol=1e-12)
     with pytest.raises(ValueError, match="target must be one of"):
         make_windows(log, 9, target="desired")
+
+
+def test_raceline_speed_position_reads_the_offline_speed_at_the_car():
+    """Without replanning, ``raceline_speed="position"`` commands the offline speed where the
+    car is, ``"preview"`` the speed ``speed_preview`` seconds on; the FBGA stacks ignore it,
+    and rrdeploy (which runs ``preview``) refuses a bundle that asks for it."""
+    jax.config.update("jax_enable_x64", True)
+    from rrjax.stack import rollout
+
+    base = build("A", "pp-kinematic-raceline", "cautious", laps=1, dtype=jnp.float64)
+    def run(s, n=3):
+        s0 = s.s0
+        return jax.jit(lambda p: rollout(s.ref, p, s.config, jax.random.PRNGKey(0), n,
+                                         s0)[1])(s.params)
+    a = run(base.with_config(log_every=1))
+    b = run(base.with_config(log_every=1, raceline_speed="position"))
+    s0 = float(base.s0)
+    v_here = float(base.ref.speed(s0))
+    v_ahead = float(base.ref.speed(s0 + float(a.v[0]) * float(base.params.speed_preview)))
+    assert abs(v_ahead - v_here) > 0.05                 # the profile changes over the preview
+    assert float(b.v_cmd[0]) == pytest.approx(v_here, abs=0.01)
+    assert float(a.v_cmd[0]) == pytest.approx(v_ahead, abs=0.01)
+    fb = build("A", "pp-kinematic-fbga", "cautious", laps=1, dtype=jnp.float64)
+    c = run(fb.with_config(log_every=1), 20)
+    d = run(fb.with_config(log_every=1, raceline_speed="position"), 20)
+    np.testing.assert_array_equal(np.asarray(c.v_cmd), np.asarray(d.v_cmd))
+    with pytest.raises(ValueError, match="raceline_speed must be one of"):
+        StackConfig(raceline_speed="ahead")
+    from rrjax.experiments.bundle import write_bundle
+
+    pos = base.with_config(raceline_speed="position")
+    with pytest.raises(ValueError, match="rrdeploy runs raceline_speed = 'preview' only"):
+        write_bundle("/nonexistent/never-written", pos.ref, pos.params, pos.config)
