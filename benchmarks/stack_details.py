@@ -4,12 +4,14 @@ without FBGA on Track B at the nominal envelope of rrjax reproduce, per switch v
 
     python benchmarks/stack_details.py REPRODUCE_DIR     # a finished rrjax reproduce output
     python benchmarks/stack_details.py REPRODUCE_DIR --side raceline
+    python benchmarks/stack_details.py REPRODUCE_DIR --side gain
 
 ``--side raceline`` switches the details of the stack *without* replanning instead (its speed
-read, ``raceline_speed``) against the default FBGA stack.
+read, ``raceline_speed``) against the default FBGA stack; ``--side gain`` scales the car's
+speed-loop gain (``speed_kp`` and ``speed_ki``, 0.5x-4x) under both stacks.
 """
 import jax; jax.config.update("jax_enable_x64", True)
-import json, sys, numpy as np, jax.numpy as jnp
+import dataclasses, json, sys, numpy as np, jax.numpy as jnp
 from rrjax.experiments.reproduce import envelope_at
 from rrjax.msnn.io import load
 from rrjax.scenario import build
@@ -17,8 +19,8 @@ from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.experiments.reproduce.runs import _flying_max  # laps after the spawn lap
 src = sys.argv[1]
 side = sys.argv[sys.argv.index("--side") + 1] if "--side" in sys.argv else "fbga"
-if side not in ("fbga", "raceline"):
-    raise SystemExit(f"--side must be fbga or raceline, got {side!r}")
+if side not in ("fbga", "raceline", "gain"):
+    raise SystemExit(f"--side must be fbga, raceline or gain, got {side!r}")
 env_doc = json.load(open(f"{src}/stages/envelopes.json"))
 env = envelope_at(env_doc["nominal_scale"])
 msnn = load(f"{src}/msnn/extended_n1_w9")
@@ -29,6 +31,16 @@ variants = {"default": {}, "start=plan": {"fbga_start": "plan"},
             "tracker+plan": {"fbga_curvature": "tracker", "fbga_start": "plan"}}
 if side == "raceline":
     variants = {"default": {}, "speed read at the car": {"raceline_speed": "position"}}
+GAINS = (0.5, 1.0, 2.0, 4.0)
+if side == "gain":
+    variants = {f"speed-loop gain x{g:g}": g for g in GAINS}
+
+
+def with_gain(sc, g):
+    """The scenario on a car whose speed loop's kp and ki are g times the preset's."""
+    v = sc.params.vehicle
+    return dataclasses.replace(sc, params=sc.params.replace(
+        vehicle=v.replace(speed_kp=v.speed_kp * g, speed_ki=v.speed_ki * g)))
 seeds = 3
 rows = []
 for ctrl in ("pp", "cl"):
@@ -43,7 +55,11 @@ for ctrl in ("pp", "cl"):
     if side == "raceline":
         t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400))
     for name, kw in variants.items():
-        if side == "fbga":
+        if side == "gain":
+            t0, c0, v0 = laps(with_gain(base, kw))
+            t, c, v = laps(with_gain(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3,
+                                           n_knots=400), kw))
+        elif side == "fbga":
             t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400,
                                  **kw))
         else:
@@ -51,9 +67,10 @@ for ctrl in ("pp", "cl"):
                                     n_knots=400, **kw))
         rows.append((ctrl.upper(), name, t0, t,
                      None if t is None or t0 is None else 100 * (t / t0 - 1),
-                     c if side == "fbga" else c0, v0, v))   # the crash rate of the varied stack
+                     c, c0, v0, v))
         print(rows[-1], flush=True)
-print(f"\n| stack | {'FBGA' if side == 'fbga' else 'no-replanning'} variant | lap, no replanning [s] | lap, FBGA [s] | FBGA vs none | crash rate | max v none / FBGA |")
+kind = {"fbga": "FBGA variant", "raceline": "no-replanning variant", "gain": "car"}[side]
+print(f"\n| stack | {kind} | lap, no replanning [s] | lap, FBGA [s] | FBGA vs none | crash rate FBGA / none | max v none / FBGA |")
 print("|---|---|---:|---:|---:|---:|---:|")
 for r in rows:
-    print(f"| {r[0]} + MS-NN | {r[1]} | {'-' if r[2] is None else f'{r[2]:.3f}'} | {'-' if r[3] is None else f'{r[3]:.3f}'} | {'-' if r[4] is None else f'{r[4]:+.1f} %'} | {r[5]:.2f} | {r[6]:.2f} / {r[7]:.2f} |")
+    print(f"| {r[0]} + MS-NN | {r[1]} | {'-' if r[2] is None else f'{r[2]:.3f}'} | {'-' if r[3] is None else f'{r[3]:.3f}'} | {'-' if r[4] is None else f'{r[4]:+.1f} %'} | {r[5]:.2f} / {r[6]:.2f} | {r[7]:.2f} / {r[8]:.2f} |")

@@ -132,14 +132,16 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
     vp, vc = preset("paper")
     full = SimpleNamespace(sensitivity_factors=None)
     vs = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc, settings=full))
-    assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + 2 * len(sensitivity.FACTORS)
+    n_levels = sum(len(sensitivity.levels_of(f)) - 1 for f in sensitivity.FACTORS)
+    assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + n_levels
+    assert {lv for f, lv, *_ in vs if f == "speed-loop gain"} == {0.5, 2.0, 4.0}
     for factor, level, vehicle, ticks in vs[1:]:
         if factor == "steering dead time":
             assert vehicle is None and ticks == int(level * vc.steer_delay_ticks)
             continue
         assert ticks == vc.steer_delay_ticks
         for f in ("pos_noise", "gyro_noise", "steer_tau", "accel_tau", "compute_msnn",
-                  "compute_fbga_cl"):
+                  "compute_fbga_cl", "speed_kp", "speed_ki"):
             changed = f in sensitivity.FACTORS[factor]
             want = float(getattr(vp, f)) * (level if changed else 1.0)
             assert float(getattr(vehicle, f)) == pytest.approx(want), (factor, f)

@@ -55,9 +55,11 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     assert {"t4_cl_msnn_fbga_extended_outcome", "t3_rms_steer_rate_5hz_pp_msnn_vs_pp",
             "aic_best"} <= {f["id"] for f in found}
     assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
-    # the sensitivity study: the preset car and each imperfection at 0 and 2x
+    # the sensitivity study: the preset car, each imperfection at 0 and 2x, the speed loop's
+    # gain at 0.5x, 2x and 4x
     sens = res["sensitivity"]["variants"]
-    assert len(sens) == 9 and sens[0]["factor"] == "preset"       # quick: no dead-time rows
+    assert len(sens) == 12 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
+    assert [v["level"] for v in sens if v["factor"] == "speed-loop gain"] == [0.5, 2.0, 4.0]
     assert all(len(v["table3"]) == 4 and len(v["table4"]) == 8 for v in sens)
     assert "## Sensitivity" in report and (out / "figures" / "sensitivity.png").exists()
     for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",

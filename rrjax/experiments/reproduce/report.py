@@ -53,7 +53,9 @@ def _write_sensitivity(w, res) -> None:
     w("## Sensitivity: which imperfection of the car makes which finding appear or vanish\n")
     w("Tables III and IV run again with one imperfection of the virtual car at 0 or twice its "
       "preset value (sensor noise: all mocap and IMU channels; steering dead time; steering "
-      "lag; speed-loop lag; the onboard computer's module times), the stacks, envelopes and MS-NN unchanged; every finding of "
+      "lag; speed-loop lag; the onboard computer's module times; and the speed loop's gain, "
+      "which no published figure fixes, at 0.5x, 2x and 4x), the stacks, envelopes and "
+      "MS-NN unchanged; every finding of "
       f"Tables III and IV read again on each. {tab['unchanged']} findings hold or fail on "
       f"every variant alike; the {len(tab['rows'])} that change (yes: holds):\n")
     if res.get("settings", {}).get("quick"):
@@ -68,7 +70,7 @@ def _write_sensitivity(w, res) -> None:
         w(f"| `{r['id']}` | " + " | ".join(cells) + " |")
     never = tab.get("fails_on_every_variant", [])
     w(f"\nFailing on every variant ({len(never)}; no single imperfection of the car, at 0 or "
-      "2x, makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
+      "2x, nor the speed loop's gain, makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
       "the car does not model): " + (", ".join(f"`{i}`" for i in never) or "none") + ".")
     w("\nFigure: `figures/sensitivity.png`.\n")
 
@@ -94,7 +96,8 @@ def write_report(ctx: Context, res: dict) -> None:
       f"FBGA plans over `{sc.fbga_curvature}` curvature on a {sc.horizon_m:g} m, "
       f"{sc.horizon_nodes}-node horizon, from the `{sc.fbga_start}` speed to a "
       f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "
-      f"speed 0.2 s ahead); the MS-NN reads `{sc.msnn_curvature}` curvature and learns the "
+      f"speed 0.2 s ahead), and the stacks without replanning read the offline speed at "
+      f"`{sc.raceline_speed}`; the MS-NN reads `{sc.msnn_curvature}` curvature and learns the "
       f"`{ctx.settings.msnn_target}` steering angle. The evidence for these defaults: "
       "`benchmarks/RESULTS.md`, \"The FBGA curvature default, with evidence\".\n")
     if ctx.settings.preset == "paper":
@@ -107,7 +110,8 @@ def write_report(ctx: Context, res: dict) -> None:
             w(f"| {fields} | {src} |")
         w("\nNo log of the paper's car is public here, so no number is identified from its "
           "data; `rrjax identify` fits a preset to logs where they exist. The sensitivity "
-          "section below varies each imperfection at 0 and 2x.\n")
+          "section below varies each imperfection at 0 and 2x, and the speed loop's gain at "
+          "0.5x, 2x and 4x.\n")
         if ctx.vc.overruns:
             w("What these compute times make of the 6.7 ms tick (share of re-planning ticks, "
               "100000 draws): " + "; ".join(

@@ -55,7 +55,8 @@ class Settings:
         if not quick:
             return cls(**common)
         return cls(quick=True, sensitivity_factors=("sensor noise", "steering lag",
-                                                    "speed-loop lag", "compute time"),
+                                                    "speed-loop lag", "compute time",
+                                                    "speed-loop gain"),
                    nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,

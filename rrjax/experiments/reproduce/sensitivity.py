@@ -3,6 +3,10 @@ virtual car at 0, its preset value ("measured") and twice that, one at a time, c
 the Table III and Table IV stacks; the findings are read again from every variant, so the
 table says which imperfection makes which finding appear or vanish.
 
+The speed loop's gain (``speed_kp`` and ``speed_ki`` together; no published figure backs
+the preset's) is varied too, at 0.5x, 2x and 4x: a gain of 0 is no speed loop at all, and
+4x (kp 20 1/s) stands for the stiff loop of a VESC tracking the motor's speed.
+
 The imperfections are those the plant has: the mocap and IMU noise (all channels together),
 the steering dead time (a static tick count: one compiled rollout per value), the steering
 lag, the speed loop's acceleration lag and the onboard computer's module times (at 0 no tick
@@ -27,7 +31,14 @@ NOISE = ("pos_noise", "yaw_noise", "speed_noise", "gyro_noise", "accel_noise")
 COMPUTE = ("compute_track", "compute_fbga_pp", "compute_fbga_cl", "compute_msnn")
 FACTORS = {"sensor noise": NOISE, "steering dead time": "steer_delay_ticks",
            "steering lag": ("steer_tau",), "speed-loop lag": ("accel_tau",),
-           "compute time": COMPUTE}
+           "compute time": COMPUTE, "speed-loop gain": ("speed_kp", "speed_ki")}
+# the factors not varied at LEVELS (the preset, 1.0, is always among them)
+FACTOR_LEVELS = {"speed-loop gain": (0.5, 1.0, 2.0, 4.0)}
+
+
+def levels_of(name: str) -> tuple:
+    """The levels a factor is run at (multiples of its preset value)."""
+    return FACTOR_LEVELS.get(name, LEVELS)
 
 
 def _vehicle(vp, fields, level):
@@ -36,13 +47,13 @@ def _vehicle(vp, fields, level):
 
 def _variants(ctx: Context):
     """``[(factor, level, vehicle or None, dead-time ticks)]``: the preset car first, then
-    each factor at 0 and 2x."""
+    each factor at its levels (0 and 2x; the speed loop's gain 0.5x, 2x, 4x)."""
     out = [("preset", 1.0, None, ctx.vc.steer_delay_ticks)]
     chosen = ctx.settings.sensitivity_factors
     for name, fields in FACTORS.items():
         if chosen is not None and name not in chosen:
             continue
-        for level in LEVELS:
+        for level in levels_of(name):
             if level == 1.0:
                 continue
             if fields == "steer_delay_ticks":
@@ -77,6 +88,7 @@ def run(ctx: Context, env_doc: dict) -> dict:
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
+            "factor_levels": {k: list(v) for k, v in FACTOR_LEVELS.items()},
             "variants": [{"factor": v[0], "level": v[1], "steer_delay_ticks": v[3],
                           **rows[i]} for i, v in enumerate(variants)]}
 

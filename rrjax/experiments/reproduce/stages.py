@@ -213,8 +213,8 @@ def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
     if done is not None:
         return done
     names = ctx.settings.sensitivity_factors or tuple(sensitivity.FACTORS)
-    ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x "
-            f"({', '.join(names)}) ...")
+    ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x, "
+            f"the speed loop's gain at 0.5x, 2x and 4x ({', '.join(names)}) ...")
     return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
 
 
