@@ -210,7 +210,6 @@ def test_step_never_nan_or_out_of_limits(which, request):
     from hypothesis import given, settings, strategies as st
 
     ctrl = rrdeploy.load(request.getfixturevalue(which))
-    line = ctrl.line
     anyf = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
                      st.floats(-50, 50))
 
