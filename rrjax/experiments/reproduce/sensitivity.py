@@ -4,8 +4,8 @@ the Table III and Table IV stacks; the findings are read again from every varian
 table says which imperfection makes which finding appear or vanish.
 
 The speed loop's gain (``speed_kp`` and ``speed_ki`` together; no published figure backs
-the preset's) is varied too, at 0.5x, 2x and 4x: a gain of 0 is no speed loop at all, and
-4x (kp 20 1/s) stands for the stiff loop of a VESC tracking the motor's speed.
+the preset's) is varied too, at 0.5x, 2x and 4x (kp 2.5 to 20 1/s): a gain of 0 would be
+no speed loop at all.
 
 The imperfections are those the plant has: the mocap and IMU noise (all channels together),
 the steering dead time (a static tick count: one compiled rollout per value), the steering
