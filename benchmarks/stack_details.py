@@ -42,29 +42,35 @@ def with_gain(sc, g):
     return dataclasses.replace(sc, params=sc.params.replace(
         vehicle=v.replace(speed_kp=v.speed_kp * g, speed_ki=v.speed_ki * g)))
 seeds = 3
+
+
+def laps(sc):
+    """(mean lap time of the finished laps or None, crash rate, top speed after lap 1)."""
+    P = stack_params([sc.params] * seeds)
+    K = jnp.stack([jax.random.PRNGKey(1000 + k) for k in range(seeds)])
+    m, _ = batched_runner(sc.config, sc.n_ticks())(sc.ref, P, K, sc.s0)
+    lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
+    return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"])
+
+
 rows = []
 for ctrl in ("pp", "cl"):
-    base = build("B", f"{ctrl}-msnn-raceline", env, msnn=msnn, laps=3, n_knots=400)
-    def laps(sc):
-        P = stack_params([sc.params] * seeds)
-        K = jnp.stack([jax.random.PRNGKey(1000 + k) for k in range(seeds)])
-        m, _ = batched_runner(sc.config, sc.n_ticks())(sc.ref, P, K, sc.s0)
-        lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
-        return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"])
-    t0, c0, v0 = laps(base)
-    if side == "raceline":
-        t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400))
+    def scenario(velocity, **kw):
+        return build("B", f"{ctrl}-msnn-{velocity}", env, msnn=msnn, laps=3, n_knots=400, **kw)
+    # the side that no variant changes is run once
+    if side == "fbga":
+        none = laps(scenario("raceline"))
+    elif side == "raceline":
+        fb = laps(scenario("fbga"))
     for name, kw in variants.items():
         if side == "gain":
-            t0, c0, v0 = laps(with_gain(base, kw))
-            t, c, v = laps(with_gain(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3,
-                                           n_knots=400), kw))
+            none = laps(with_gain(scenario("raceline"), kw))
+            fb = laps(with_gain(scenario("fbga"), kw))
         elif side == "fbga":
-            t, c, v = laps(build("B", f"{ctrl}-msnn-fbga", env, msnn=msnn, laps=3, n_knots=400,
-                                 **kw))
+            fb = laps(scenario("fbga", **kw))
         else:
-            t0, c0, v0 = laps(build("B", f"{ctrl}-msnn-raceline", env, msnn=msnn, laps=3,
-                                    n_knots=400, **kw))
+            none = laps(scenario("raceline", **kw))
+        (t0, c0, v0), (t, c, v) = none, fb
         rows.append((ctrl.upper(), name, t0, t,
                      None if t is None or t0 is None else 100 * (t / t0 - 1),
                      c, c0, v0, v))

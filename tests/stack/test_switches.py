@@ -21,6 +21,15 @@ def sc():
     return build("A", "pp-kinematic-fbga", "cautious", laps=1, dtype=jnp.float64)
 
 
+def _log(sc, n):
+    """The tick log of an ``n``-tick rollout of scenario ``sc`` (seed 0, from its start)."""
+    from rrjax.stack import rollout
+
+    s0 = sc.s0
+    return jax.jit(lambda p: rollout(sc.ref, p, sc.config, jax.random.PRNGKey(0), n,
+                                     s0)[1])(sc.params)
+
+
 def _est(v):
     from rrjax.dynamics.plant import Estimate
 
@@ -120,12 +129,7 @@ def test_speed_command_feed_forward_adds_the_plans_acceleration():
     jax.config.update("jax_enable_x64", True)
     base = build("A", "pp-kinematic-raceline", "cautious", laps=1, dtype=jnp.float64)
     ff = base.with_config(speed_command="preview+ff")
-    n = 300
-    from rrjax.stack import rollout
-
-    s0 = base.s0
-    run = lambda s: jax.jit(lambda p: rollout(s.ref, p, s.config, jax.random.PRNGKey(0), n,
-                                              s0)[1])(s.params)
+    run = lambda s: _log(s, 300)
     a, b = run(base.with_config(log_every=1)), run(ff.with_config(log_every=1))
     d = np.asarray(b.v_cmd) - np.asarray(a.v_cmd)
     # the first tick, same state: the difference is speed_ff times the plan's acceleration at
@@ -160,13 +164,8 @@ def test_raceline_speed_position_reads_the_offline_speed_at_the_car():
     car is, ``"preview"`` the speed ``speed_preview`` seconds on; the FBGA stacks ignore it,
     and rrdeploy (which runs ``preview``) refuses a bundle that asks for it."""
     jax.config.update("jax_enable_x64", True)
-    from rrjax.stack import rollout
-
     base = build("A", "pp-kinematic-raceline", "cautious", laps=1, dtype=jnp.float64)
-    def run(s, n=3):
-        s0 = s.s0
-        return jax.jit(lambda p: rollout(s.ref, p, s.config, jax.random.PRNGKey(0), n,
-                                         s0)[1])(s.params)
+    run = lambda s, n=3: _log(s, n)
     a = run(base.with_config(log_every=1))
     b = run(base.with_config(log_every=1, raceline_speed="position"))
     s0 = float(base.s0)
