@@ -264,7 +264,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the virtual car: a preset name or a preset.json (rrjax identify)")
     rp.add_argument("--detail", action="append", default=[], metavar="NAME=VALUE",
                     help="a detail the paper leaves open, for every stack (repeatable): "
-                         "fbga_curvature=tracker+raceline|tracker, msnn_curvature=(the same), "
+                         "fbga_curvature=tracker+raceline|tracker|raceline, "
+                         "msnn_curvature=tracker+raceline|tracker, "
                          "fbga_start=measured|plan, "
                          "fbga_end=free|raceline, speed_command=preview|preview+ff, "
                          "raceline_speed=preview|position, "

@@ -80,7 +80,8 @@ class Stack:
 STACK_NAMES = tuple(f"{c}-{s}-{v}" for c in CHOICES["controller"] for s in CHOICES["steering"]
                     for v in CHOICES["velocity"])
 
-FBGA_CURVATURES = ("tracker+raceline", "tracker")
+FBGA_CURVATURES = ("tracker+raceline", "tracker", "raceline")
+MSNN_CURVATURES = ("tracker+raceline", "tracker")
 FBGA_STARTS = ("measured", "plan")
 FBGA_ENDS = ("free", "raceline")
 SPEED_COMMANDS = ("preview", "preview+ff")
@@ -120,7 +121,9 @@ class StackConfig:
     # - the curvature FBGA plans over: the tracking curve continued by the raceline's beyond
     #   the look-ahead point ("tracker+raceline"), or the tracking curve alone, its last
     #   curvature held to the horizon ("tracker": the paper's Fig. 1 feeds FBGA the
-    #   controller's own curvatures)
+    #   controller's own curvatures), or the raceline's own from the car's foot point on
+    #   ("raceline": no tracking curve; the controlled experiment that separates what FBGA
+    #   does from the curvature the tracker feeds it)
     fbga_curvature: str = "tracker+raceline"
     # - FBGA's start speed: the measured speed ("measured") or the previous plan's speed where
     #   the car is now ("plan"; the first plan starts from the measured one)
@@ -148,7 +151,7 @@ class StackConfig:
                                    ("steering", self.steering, STEERINGS),
                                    ("velocity", self.velocity, VELOCITIES),
                                    ("fbga_curvature", self.fbga_curvature, FBGA_CURVATURES),
-                                   ("msnn_curvature", self.msnn_curvature, FBGA_CURVATURES),
+                                   ("msnn_curvature", self.msnn_curvature, MSNN_CURVATURES),
                                    ("fbga_start", self.fbga_start, FBGA_STARTS),
                                    ("fbga_end", self.fbga_end, FBGA_ENDS),
                                    ("speed_command", self.speed_command, SPEED_COMMANDS),

@@ -47,7 +47,8 @@ from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
 from rrjax.stack.config import CHOICES, StackConfig, StackParams
-from rrjax.stack.metrics import STEER_LP_HZ, LapStats, lowpass_init, lowpass_step
+from rrjax.stack.metrics import (SPAWN_SETTLE_S, STEER_LP_HZ, LapStats, lowpass_init,
+                                 lowpass_step)
 from rrjax.stack.reference import Reference
 
 
@@ -164,7 +165,9 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
         plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
     if cfg.velocity in ("fbga", "switch"):
         steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-        k_f = _tracker_only(hor, cfg) if cfg.fbga_curvature == "tracker" else hor.kappa
+        k_f = (_tracker_only(hor, cfg) if cfg.fbga_curvature == "tracker" else
+               ref.line.curvature(s_est + s_grid) if cfg.fbga_curvature == "raceline" else
+               hor.kappa)
         v0 = jnp.maximum(est.v, 0.0) if v_start is None else v_start
         v_end = p.ggv.v_max
         if cfg.fbga_end == "raceline":
@@ -442,12 +445,14 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
     hot = (bins == idx).astype(dtype) * w
     add = lambda acc, x: acc + hot * x
     mx = lambda acc, x: jnp.maximum(acc, hot * x)
+    hot_settled = hot * (t_new > SPAWN_SETTLE_S).astype(dtype)
+    mx_settled = lambda acc, x: jnp.maximum(acc, hot_settled * x)
     laps = LapStats(
         ticks=add(L.ticks, 1.0), sum_dev=add(L.sum_dev, jnp.abs(ft.n)),
         max_dev=mx(L.max_dev, jnp.abs(ft.n)), sum_rate2=add(L.sum_rate2, rate * rate),
         sum_rate2_lp=add(L.sum_rate2_lp, rate_lp * rate_lp),
-        max_v=mx(L.max_v, v_true), max_ax=mx(L.max_ax, jnp.abs(ax_t)),
-        max_ay=mx(L.max_ay, jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
+        max_v=mx_settled(L.max_v, v_true), max_ax=mx_settled(L.max_ax, jnp.abs(ax_t)),
+        max_ay=mx_settled(L.max_ay, jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
         sum_verr2=add(L.sum_verr2, verr * verr), max_verr=mx(L.max_verr, jnp.abs(verr)),
         t_cross=L.t_cross + (bins == jnp.clip(lap_new, 0, nl).astype(jnp.int32)) * t_cross,
     )

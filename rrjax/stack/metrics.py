@@ -25,6 +25,11 @@ LAP_METRICS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate",
 # differentiated; below 5 Hz is the steering the car's motion needs (and its oscillations).
 STEER_LP_HZ = 5.0
 
+# The maxima (speed, |ax|, |ay|) skip the run's first half second: a run spawns at the
+# raceline's speed with its loops at rest, the same state for every stack, so the spawn
+# instant's speed is no stack's own (2.5 time constants of the preset's speed loop).
+SPAWN_SETTLE_S = 0.5
+
 
 def butterworth2(fc: float, dt: float):
     """``(b0, b1, b2, a1, a2)`` of a second-order Butterworth low-pass at ``fc`` [Hz] for the
@@ -60,7 +65,7 @@ class LapStats(NamedTuple):
     max_dev: jax.Array
     sum_rate2: jax.Array
     sum_rate2_lp: jax.Array     # the squared rate of the 5 Hz low-passed command
-    max_v: jax.Array
+    max_v: jax.Array            # the maxima skip the run's first SPAWN_SETTLE_S
     max_ax: jax.Array
     max_ay: jax.Array
     sum_verr: jax.Array

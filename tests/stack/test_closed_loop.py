@@ -42,6 +42,10 @@ def test_pp_kinematic_cautious_track_a_laps(ref_a):
     second = (t > t_laps[0]) & (t <= t_laps[1])
     assert abs(100 * np.abs(dev[second]).mean() - m["mean_dev_cm"][1]) < 0.2
     assert abs(v[second].max() - m["max_v"][1]) < 1e-3
+    # the first lap's maxima skip the spawn (the raceline's speed, the same for every stack)
+    from rrjax.stack.metrics import SPAWN_SETTLE_S
+
+    assert abs(v[first & (t > SPAWN_SETTLE_S)].max() - m["max_v"][0]) < 1e-3
     steer = np.asarray(log.steer)
     rate = np.diff(steer) / cfg.dt
     rms = np.sqrt(np.mean(rate[second[1:]] ** 2))

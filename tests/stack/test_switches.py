@@ -39,7 +39,9 @@ def _est(v):
 
 def test_bad_switch_values_are_refused():
     with pytest.raises(ValueError, match="fbga_curvature must be one of"):
-        StackConfig(fbga_curvature="raceline")
+        StackConfig(fbga_curvature="clothoid")
+    with pytest.raises(ValueError, match="msnn_curvature must be one of"):
+        StackConfig(msnn_curvature="raceline")       # FBGA's choice only: no feedback
     with pytest.raises(ValueError, match="speed_command must be one of"):
         StackConfig(speed_command="bangbang")
 
@@ -58,6 +60,27 @@ def test_fbga_curvature_tracker_holds_the_curve_beyond_its_end(sc):
     assert float(both.v[-1]) <= v_corner + 1e-6
     assert float(alone.v[-1]) > 1.2 * v_corner
     assert np.allclose(np.asarray(both.kappa), np.asarray(alone.kappa))   # the steering's input
+
+
+def test_fbga_curvature_raceline_plans_over_the_raceline_from_the_foot_point(sc):
+    """``raceline``: FBGA ignores the tracking curve (here a tight 1.5 1/m one) and plans over
+    the raceline's curvature from the car's foot point on, exactly as if the tracker had fed
+    it that curvature; the steering's input stays the tracker's."""
+    cfg = sc.config
+    s = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes)
+    tight = CurvatureHorizon(s, jnp.full_like(s, 1.5), jnp.asarray(1.5), jnp.asarray(2.0))
+    p = sc.params
+    s_est = float(sc.s0)
+    line_k = sc.ref.line.curvature(s_est + s)
+    as_fed = _plan(sc.ref, p, cfg, _est(2.5), s_est, tight._replace(kappa=line_k))
+    own = _plan(sc.ref, p, dataclasses.replace(cfg, fbga_curvature="raceline"), _est(2.5),
+                s_est, tight)
+    default = _plan(sc.ref, p, cfg, _est(2.5), s_est, tight)
+    assert np.allclose(np.asarray(own.v), np.asarray(as_fed.v), rtol=0, atol=1e-12)
+    assert np.allclose(np.asarray(own.kappa), 1.5)                        # the steering's input
+    v_tight = np.sqrt(float(p.ggv.ay_max[0] * p.ggv.ay_scale) / 1.5)
+    assert float(default.v.max()) <= v_tight + 1e-6
+    assert float(own.v.max()) > 1.3 * v_tight
 
 
 def test_msnn_curvature_tracker_feeds_the_msnn_the_curve_alone(sc):
