@@ -50,7 +50,7 @@ def laps(sc):
     K = jnp.stack([jax.random.PRNGKey(1000 + k) for k in range(seeds)])
     m, _ = batched_runner(sc.config, sc.n_ticks())(sc.ref, P, K, sc.s0)
     lt = np.asarray(m["lap_time_s"]); done = np.asarray(m["completed"])
-    return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"])
+    return float(np.mean(lt[done])) if done.any() else None, float(np.mean(np.asarray(m["crashed_any"]))), _flying_max(m["max_v"], m["completed"])
 
 
 rows = []

@@ -130,12 +130,28 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
     from rrjax.experiments.reproduce import sensitivity
 
     vp, vc = preset("paper")
-    full = SimpleNamespace(sensitivity_factors=None)
+    full = SimpleNamespace(sensitivity_factors=None, details=())
     vs = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc, settings=full))
     n_levels = sum(len(sensitivity.levels_of(f)) - 1 for f in sensitivity.FACTORS)
-    assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + n_levels
+    n_details = sum(len(v) for v in sensitivity.DETAILS.values())
+    assert vs[0][:2] == ("preset", 1.0) and len(vs) == 1 + n_levels + n_details
     assert {lv for f, lv, *_ in vs if f == "speed-loop gain"} == {0.5, 2.0, 4.0}
-    for factor, level, vehicle, ticks in vs[1:]:
+    # the stack details: the preset car, the dead time of the preset, one field set each
+    got = [(f, lv, d) for f, lv, veh, ticks, d in vs
+           if f in sensitivity.DETAILS and veh is None and ticks == vc.steer_delay_ticks]
+    assert got == [(f, v, ((f, v),)) for f, vals in sensitivity.DETAILS.items() for v in vals]
+    assert ("fbga_curvature", "raceline", (("fbga_curvature", "raceline"),)) in got
+    assert sensitivity.column_label("fbga_curvature", "raceline") == "fbga_curvature=raceline"
+    assert sensitivity.column_label("sensor noise", 2.0) == "sensor noise x2"
+    # a value the run's own --detail sets is no variant
+    own = SimpleNamespace(sensitivity_factors=None, details=(("fbga_curvature", "tracker"),))
+    vs_own = sensitivity._variants(SimpleNamespace(vp=vp, vc=vc, settings=own))
+    assert len(vs_own) == len(vs) - 1
+    assert ("fbga_curvature", "tracker") not in [v[:2] for v in vs_own]
+    for factor, level, vehicle, ticks, details in vs[1:]:
+        if factor in sensitivity.DETAILS:
+            continue
+        assert details == ()
         if factor == "steering dead time":
             assert vehicle is None and ticks == int(level * vc.steer_delay_ticks)
             continue
@@ -150,12 +166,21 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
 def test_maxima_are_over_the_laps_after_the_spawn_lap():
     """Every run starts at the raceline's speed on its straightest point, so the first lap's
     top speed is that spawn speed for every stack (it made all Table III / IV top speeds
-    equal): the maxima are taken over the later laps, the first only when none was driven."""
+    equal): the maxima are taken over the later laps, the first only when no later one was
+    finished, so a crash early in lap 2 does not report the maxima of its last few ticks."""
     import numpy as np
 
     from rrjax.experiments.reproduce.runs import _flying_max
 
-    assert _flying_max(np.array([4.4392, 4.3297, 4.3372])) == 4.3372
-    assert _flying_max(np.array([[4.44, 4.20], [4.44, 4.31]])) == 4.31   # seeds x laps
-    assert _flying_max(np.array([3.10, 0.0, 0.0])) == 3.10              # crashed in lap 1
-    assert _flying_max(np.array([2.5])) == 2.5                          # a one-lap run
+    yes = np.ones(3, bool)
+    assert _flying_max(np.array([4.4392, 4.3297, 4.3372]), yes) == 4.3372
+    assert _flying_max(np.array([[4.44, 4.20], [4.44, 4.31]]), np.ones((2, 2), bool)) == 4.31
+    assert _flying_max(np.array([3.10, 0.0, 0.0]), [False] * 3) == 3.10   # crashed in lap 1
+    assert _flying_max(np.array([2.5]), [True]) == 2.5                    # a one-lap run
+    # lapped once, crashed early in lap 2 (what read +5298 % in a sensitivity cell): all laps
+    assert _flying_max(np.array([6.9, 0.13, 0.0]), [True, False, False]) == 6.9
+    # crashed in lap 3: the flying lap 2 and the partial lap 3 count, the spawn lap does not
+    assert _flying_max(np.array([6.9, 6.1, 6.4]), [True, True, False]) == 6.4
+    # seeds apart: one seed crashed early in lap 2, the other drove flying laps
+    assert _flying_max(np.array([[7.0, 0.1], [6.0, 5.0]]),
+                       np.array([[True, False], [True, True]])) == 7.0

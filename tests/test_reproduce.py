@@ -56,9 +56,12 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
             "aic_best"} <= {f["id"] for f in found}
     assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
     # the sensitivity study: the preset car, each imperfection at 0 and 2x, the speed loop's
-    # gain at 0.5x, 2x and 4x
+    # gain at 0.5x, 2x and 4x, and (quick) one stack detail, the MS-NN's curvature
     sens = res["sensitivity"]["variants"]
-    assert len(sens) == 12 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
+    assert len(sens) == 13 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
+    assert [(v["factor"], v["level"], v["details"]) for v in sens if v["details"]] == [
+        ("msnn_curvature", "tracker", {"msnn_curvature": "tracker"})]
+    assert "msnn_curvature=tracker" in report.split("## Sensitivity")[1]
     assert [v["level"] for v in sens if v["factor"] == "speed-loop gain"] == [0.5, 2.0, 4.0]
     assert all(len(v["table3"]) == 4 and len(v["table4"]) == 8 for v in sens)
     assert "## Sensitivity" in report and (out / "figures" / "sensitivity.png").exists()

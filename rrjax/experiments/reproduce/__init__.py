@@ -24,8 +24,10 @@ interrupted reproduction loses at most the stage in flight):
 4. ``table4``: Track B: {CL, PP} + MS-NN x {no replanning, FBGA} x {nominal, extended}.
 5. ``sim_to_real``: the Table IV stacks on the MuJoCo multibody car.
 6. ``sensitivity``: Tables III and IV on the car with each imperfection (sensor noise,
-   steering dead time, steering lag, speed-loop lag, compute time) at 0 and 2x, and the speed
-   loop's gain at 0.5x, 2x and 4x, the findings read again on every variant.
+   steering dead time, steering lag, speed-loop lag, compute time) at 0 and 2x, the speed
+   loop's gain at 0.5x, 2x and 4x, and some of the stack's open details at another value
+   (FBGA's curvature, the MS-NN's, FBGA's start speed), the findings read again on every
+   variant.
 7. ``compute``: per-module compute time of a stack step on this machine.
 8. ``report.md``, ``results.json`` and the figures.
 """

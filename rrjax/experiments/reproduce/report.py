@@ -50,6 +50,9 @@ def _write_sensitivity(w, res) -> None:
     tab = res.get("sensitivity_table")
     if not tab:
         return
+    from rrjax.experiments.reproduce.sensitivity import column_label
+
+    details = res.get("sensitivity", {}).get("details", {})
     w("## Sensitivity: which imperfection of the car makes which finding appear or vanish\n")
     w("Tables III and IV run again with one imperfection of the virtual car at 0 or twice its "
       "preset value (sensor noise: all mocap and IMU channels; steering dead time; steering "
@@ -58,10 +61,19 @@ def _write_sensitivity(w, res) -> None:
       "MS-NN unchanged; every finding of "
       f"Tables III and IV read again on each. {tab['unchanged']} findings hold or fail on "
       f"every variant alike; the {len(tab['rows'])} that change (yes: holds):\n")
+    if details:
+        w("On the preset car, the stack's open details run at another value too, the "
+          "controlled experiments of findings no imperfection explains: " + "; ".join(
+              f"`{k}` = {', '.join(f'`{v}`' for v in vs)}" for k, vs in details.items())
+          + " (`fbga_curvature=raceline`: FBGA plans over the raceline's own curvature, not "
+          "the tracker's curve; `tracker`: over the tracker's curve alone; "
+          "`msnn_curvature=tracker`: the MS-NN's windows read the tracker's curve alone; "
+          "`fbga_start=plan`: FBGA starts from its previous plan, not the measured speed).\n")
     if res.get("settings", {}).get("quick"):
         w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
-          "count); the full run varies it.\n")
-    head = ["preset" if f == "preset" else f"{f} x{lv:g}" for f, lv in tab["columns"]]
+          "count), and of the stack details only `msnn_curvature`; the full run varies "
+          "all.\n")
+    head = [column_label(f, lv) for f, lv in tab["columns"]]
     w("| finding | " + " | ".join(head) + " |")
     w("|---|" + "---|" * len(head))
     for r in tab["rows"]:
@@ -70,7 +82,8 @@ def _write_sensitivity(w, res) -> None:
         w(f"| `{r['id']}` | " + " | ".join(cells) + " |")
     never = tab.get("fails_on_every_variant", [])
     w(f"\nFailing on every variant ({len(never)}; no single imperfection of the car, at 0 or "
-      "2x, nor the speed loop's gain, makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
+      "2x, nor the speed loop's gain" + (", nor a stack detail" if details else "")
+      + ", makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
       "the car does not model): " + (", ".join(f"`{i}`" for i in never) or "none") + ".")
     w("\nFigure: `figures/sensitivity.png`.\n")
 

@@ -43,9 +43,9 @@ class Settings:
     preset: str = "paper"         # the virtual car (a preset name or an identified preset.json)
     msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
     details: tuple = ()           # ((StackConfig field, value), ...) for every stack
-    # the sensitivity study's factors (rrjax.experiments.reproduce.sensitivity.FACTORS);
-    # None: all. The quick run leaves out the dead time (a static tick count: one compiled
-    # rollout per value)
+    # the sensitivity study's factors (rrjax.experiments.reproduce.sensitivity.FACTORS and
+    # DETAILS); None: all. The quick run leaves out the dead time and all details but
+    # msnn_curvature (each a static config: one compiled rollout per value)
     sensitivity_factors: tuple | None = None
 
     @classmethod
@@ -56,7 +56,7 @@ class Settings:
             return cls(**common)
         return cls(quick=True, sensitivity_factors=("sensor noise", "steering lag",
                                                     "speed-loop lag", "compute time",
-                                                    "speed-loop gain"),
+                                                    "speed-loop gain", "msnn_curvature"),
                    nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
@@ -207,14 +207,20 @@ def search(ctx: Context, scales, stacks, label: str):
     return best, rows
 
 
-def _flying_max(per_lap) -> float:
-    """The largest value over the laps after the first (``per_lap``: laps on the last axis).
-    The first lap begins at the spawn, at the raceline's speed on its straightest point, so
-    its top speed is that spawn speed for every stack alike; the first lap counts only when
-    no later one was driven (a crash in it, or a one-lap run)."""
-    x = np.asarray(per_lap)
-    later = x[..., 1:]
-    return float(np.max(later if later.size and np.any(later > 0) else x))
+def _flying_max(per_lap, completed) -> float:
+    """The largest value over the laps after the first (``per_lap``: laps on the last axis,
+    ``completed`` the same shape, whether each lap was finished). The first lap begins at the
+    spawn, at the raceline's speed on its straightest point, so its top speed is that spawn
+    speed for every stack alike. It counts only when no later lap was finished (a crash in
+    the first or second lap, or a one-lap run): a run that crashed shortly after its first
+    lap then reports the maxima of all it drove, as the paper's crashed rows do, not those
+    of the few ticks before the crash; the first lap's maxima skip the spawn itself
+    (:data:`rrjax.stack.metrics.SPAWN_SETTLE_S`). Each run (leading index) is read apart."""
+    x = np.asarray(per_lap, dtype=float)
+    x = x.reshape(-1, x.shape[-1])
+    done = np.asarray(completed, dtype=bool).reshape(x.shape)
+    best = [float(np.max(row[1:] if done_[1:].any() else row)) for row, done_ in zip(x, done)]
+    return max(best)
 
 
 def _lap_summary(m, log=None) -> dict:
@@ -229,8 +235,7 @@ def _lap_summary(m, log=None) -> dict:
             if done.any() else float(m["rms_steer_rate"][0]),
             "rms_steer_rate_5hz": float(np.sqrt(np.mean(m["rms_steer_rate_5hz"][done] ** 2)))
             if done.any() else float(m["rms_steer_rate_5hz"][0]),
-            "max_v": _flying_max(m["max_v"]), "max_ax": _flying_max(m["max_ax"]),
-            "max_ay": _flying_max(m["max_ay"]),
+            **{k: _flying_max(m[k], done) for k in ("max_v", "max_ax", "max_ay")},
             "rms_v_err": float(np.sqrt(np.mean(m["rms_v_err"][done] ** 2))) if done.any()
             else float(m["rms_v_err"][0]),
             "crashed": bool(m["crashed_any"]),

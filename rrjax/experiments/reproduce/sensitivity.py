@@ -12,6 +12,11 @@ the steering dead time (a static tick count: one compiled rollout per value), th
 lag, the speed loop's acceleration lag and the onboard computer's module times (at 0 no tick
 overruns; at 2x a computer half as fast). The controllers, the envelopes and the MS-NN stay
 the ones the reproduction found on the preset car: only the plant changes.
+
+Beside the car, some of the stack's open details (:data:`DETAILS`, ``StackConfig`` fields)
+run at another value on the preset car: the controlled experiments of the findings no
+imperfection explains (FBGA over the raceline's own curvature tells FBGA's effect from that
+of the tracker's curve; the MS-NN reading the tracking curve alone, its steering rate).
 """
 
 from __future__ import annotations
@@ -34,11 +39,22 @@ FACTORS = {"sensor noise": NOISE, "steering dead time": "steer_delay_ticks",
            "compute time": COMPUTE, "speed-loop gain": ("speed_kp", "speed_ki")}
 # the factors not varied at LEVELS (the preset, 1.0, is always among them)
 FACTOR_LEVELS = {"speed-loop gain": (0.5, 1.0, 2.0, 4.0)}
+# the stack's open details run at another value (each a static config: one compiled rollout)
+DETAILS = {"fbga_curvature": ("raceline", "tracker"), "msnn_curvature": ("tracker",),
+           "fbga_start": ("plan",)}
 
 
 def levels_of(name: str) -> tuple:
-    """The levels a factor is run at (multiples of its preset value)."""
-    return FACTOR_LEVELS.get(name, LEVELS)
+    """The levels a factor is run at (multiples of its preset value; for a stack detail,
+    the values it is set to)."""
+    return DETAILS.get(name) or FACTOR_LEVELS.get(name, LEVELS)
+
+
+def column_label(factor: str, level) -> str:
+    """``"preset"``, ``"sensor noise x2"`` or ``"fbga_curvature=raceline"``."""
+    if factor == "preset":
+        return "preset"
+    return f"{factor}={level}" if factor in DETAILS else f"{factor} x{level:g}"
 
 
 def _vehicle(vp, fields, level):
@@ -46,9 +62,13 @@ def _vehicle(vp, fields, level):
 
 
 def _variants(ctx: Context):
-    """``[(factor, level, vehicle or None, dead-time ticks)]``: the preset car first, then
-    each factor at its levels (0 and 2x; the speed loop's gain 0.5x, 2x, 4x)."""
-    out = [("preset", 1.0, None, ctx.vc.steer_delay_ticks)]
+    """``[(factor, level, vehicle or None, dead-time ticks, details)]``: the preset car
+    first, then each factor at its levels (0 and 2x; the speed loop's gain 0.5x, 2x, 4x),
+    then each stack detail of :data:`DETAILS` at its other values (``details``: the
+    ``((StackConfig field, value),)`` a variant sets; a value the run's own ``--detail``
+    already sets is left out)."""
+    ticks0 = ctx.vc.steer_delay_ticks
+    out = [("preset", 1.0, None, ticks0, ())]
     chosen = ctx.settings.sensitivity_factors
     for name, fields in FACTORS.items():
         if chosen is not None and name not in chosen:
@@ -57,10 +77,16 @@ def _variants(ctx: Context):
             if level == 1.0:
                 continue
             if fields == "steer_delay_ticks":
-                out.append((name, level, None, int(round(level * ctx.vc.steer_delay_ticks))))
+                out.append((name, level, None, int(round(level * ticks0)), ()))
             else:
-                out.append((name, level, _vehicle(ctx.vp, fields, level),
-                            ctx.vc.steer_delay_ticks))
+                out.append((name, level, _vehicle(ctx.vp, fields, level), ticks0, ()))
+    base = dict(ctx.settings.details)
+    for name, values in DETAILS.items():
+        if chosen is not None and name not in chosen:
+            continue
+        for value in values:
+            if base.get(name) != value:
+                out.append((name, value, None, ticks0, ((name, value),)))
     return out
 
 
@@ -71,14 +97,19 @@ def run(ctx: Context, env_doc: dict) -> dict:
     sc3 = table3_scenario(ctx)
     sc4 = table4_scenarios(ctx, env_doc)
     rows = {i: {"table3": {}, "table4": []} for i in range(len(variants))}
-    # one batch per dead time (a static config), every traced variant of it in the batch
-    for ticks in sorted({v[3] for v in variants}):
-        idx = [i for i, v in enumerate(variants) if v[3] == ticks]
+    # one batch per static config (dead time, stack details), its traced variants in it
+    groups = sorted({v[3:5] for v in variants})
+    for g, (ticks, details) in enumerate(groups):
+        idx = [i for i, v in enumerate(variants) if v[3:5] == (ticks, details)]
         veh = tuple(variants[i][2] for i in idx)
+        what = ", ".join(f"{k}={v}" for k, v in details) or f"steering dead time {ticks} ticks"
+        ctx.say(f"sensitivity: batch {g + 1} of {len(groups)} ({what}, {len(idx)} "
+                "variant(s)): Tables III and IV ...")
 
         def cfg(sc):
             return sc.with_config(vehicle=dataclasses.replace(sc.config.vehicle,
-                                                              steer_delay_ticks=ticks))
+                                                              steer_delay_ticks=ticks),
+                                  **dict(details))
         for job in run_batch(ctx, [cfg(sc3)], vehicles=veh):
             name = T3_STACKS[job["stack"]][0]
             rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
@@ -89,8 +120,10 @@ def run(ctx: Context, env_doc: dict) -> dict:
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
             "factor_levels": {k: list(v) for k, v in FACTOR_LEVELS.items()},
+            "details": {k: list(v) for k, v in DETAILS.items()
+                        if any(x[0] == k for x in variants)},
             "variants": [{"factor": v[0], "level": v[1], "steer_delay_ticks": v[3],
-                          **rows[i]} for i, v in enumerate(variants)]}
+                          "details": dict(v[4]), **rows[i]} for i, v in enumerate(variants)]}
 
 
 def table(res: dict) -> dict:
@@ -133,11 +166,12 @@ def plot(tab: dict, path) -> None:
     fig, ax = plt.subplots(figsize=(1.2 + 0.55 * m.shape[1], 1.0 + 0.22 * m.shape[0]))
     ax.imshow(m, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
     ax.set_xticks(range(m.shape[1]))
-    ax.set_xticklabels([f"{f}\nx{lv:g}" if f != "preset" else "preset" for f, lv in
-                        tab["columns"]], fontsize=6, rotation=90)
+    ax.set_xticklabels([column_label(f, lv).replace(" x", "\nx").replace("=", "\n=")
+                        for f, lv in tab["columns"]], fontsize=6, rotation=90)
     ax.set_yticks(range(m.shape[0]))
     ax.set_yticklabels([r["id"] for r in rows], fontsize=6)
-    ax.set_title("findings that an imperfection changes (green: holds)", fontsize=8)
+    ax.set_title("findings that an imperfection or a stack detail changes (green: holds)",
+                 fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
     plt.close(fig)

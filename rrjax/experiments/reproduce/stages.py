@@ -212,9 +212,11 @@ def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
     done = ctx.stage("sensitivity")
     if done is not None:
         return done
-    names = ctx.settings.sensitivity_factors or tuple(sensitivity.FACTORS)
+    names = ctx.settings.sensitivity_factors or (tuple(sensitivity.FACTORS)
+                                                 + tuple(sensitivity.DETAILS))
     ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x, "
-            f"the speed loop's gain at 0.5x, 2x and 4x ({', '.join(names)}) ...")
+            f"the speed loop's gain at 0.5x, 2x and 4x, stack details at other values "
+            f"({', '.join(names)}) ...")
     return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
 
 
