@@ -120,7 +120,7 @@ PAPER_PROVENANCE = (
      "centre of gravity are rrjax's (the 1:10 class)"),
     ("speed_kp, speed_ki, accel_tau", "rrjax: a PI speed loop with an 80 ms lag (the paper's "
      "VESC tracks the speed; no gains published; the sensitivity study runs the gain at "
-     "0.5x-4x, and FBGA's lap and top-speed findings turn on it). A current-limited VESC as ForzaETH's NUC2 "
+     "0.5x-4x, and PP + FBGA's lap and top-speed findings turn on it). A current-limited VESC as ForzaETH's NUC2 "
      "configures it (race_stack vesc.yaml: 65 A / 50 A, current = 8.938 a + 3.693 v, a 50 ms "
      "current time constant) allows 5.3-7.3 m/s^2 of drive and 8.4 of braking below 4.8 m/s: "
      "above a_max / a_min, so its limit would not bind on this car"),
