@@ -81,6 +81,12 @@ def test_fbga_curvature_raceline_plans_over_the_raceline_from_the_foot_point(sc)
     v_tight = np.sqrt(float(p.ggv.ay_max[0] * p.ggv.ay_scale) / 1.5)
     assert float(default.v.max()) <= v_tight + 1e-6
     assert float(own.v.max()) > 1.3 * v_tight
+    # rrdeploy runs the default: the export refuses the experiment
+    from rrjax.experiments.bundle import write_bundle
+
+    rl = sc.with_config(fbga_curvature="raceline")
+    with pytest.raises(ValueError, match="rrdeploy runs fbga_curvature = 'tracker.raceline'"):
+        write_bundle("/nonexistent/never-written", rl.ref, rl.params, rl.config)
 
 
 def test_msnn_curvature_tracker_feeds_the_msnn_the_curve_alone(sc):
