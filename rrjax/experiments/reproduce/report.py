@@ -53,14 +53,15 @@ def _write_sensitivity(w, res) -> None:
     from rrjax.experiments.reproduce.sensitivity import column_label
 
     details = res.get("sensitivity", {}).get("details", {})
-    w("## Sensitivity: which imperfection of the car makes which finding appear or vanish\n")
+    w("## Sensitivity: which imperfection of the car or stack detail makes which finding "
+      "appear or vanish\n")
     w("Tables III and IV run again with one imperfection of the virtual car at 0 or twice its "
       "preset value (sensor noise: all mocap and IMU channels; steering dead time; steering "
       "lag; speed-loop lag; the onboard computer's module times; and the speed loop's gain, "
       "which no published figure fixes, at 0.5x, 2x and 4x), the stacks, envelopes and "
       "MS-NN unchanged; every finding of "
       f"Tables III and IV read again on each. {tab['unchanged']} findings hold or fail on "
-      f"every variant alike; the {len(tab['rows'])} that change (yes: holds):\n")
+      "every variant alike.\n")
     if details:
         w("On the preset car, the stack's open details run at another value too, the "
           "controlled experiments of findings no imperfection explains: " + "; ".join(
@@ -73,6 +74,7 @@ def _write_sensitivity(w, res) -> None:
         w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
           "count), and of the stack details only `msnn_curvature`; the full run varies "
           "all.\n")
+    w(f"The {len(tab['rows'])} findings that change (yes: holds):\n")
     head = [column_label(f, lv) for f, lv in tab["columns"]]
     w("| finding | " + " | ".join(head) + " |")
     w("|---|" + "---|" * len(head))
