@@ -445,14 +445,13 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
     hot = (bins == idx).astype(dtype) * w
     add = lambda acc, x: acc + hot * x
     mx = lambda acc, x: jnp.maximum(acc, hot * x)
-    hot_settled = hot * (t_new > SPAWN_SETTLE_S).astype(dtype)
-    mx_settled = lambda acc, x: jnp.maximum(acc, hot_settled * x)
+    settled = (t_new > SPAWN_SETTLE_S).astype(dtype)
     laps = LapStats(
         ticks=add(L.ticks, 1.0), sum_dev=add(L.sum_dev, jnp.abs(ft.n)),
         max_dev=mx(L.max_dev, jnp.abs(ft.n)), sum_rate2=add(L.sum_rate2, rate * rate),
         sum_rate2_lp=add(L.sum_rate2_lp, rate_lp * rate_lp),
-        max_v=mx_settled(L.max_v, v_true), max_ax=mx_settled(L.max_ax, jnp.abs(ax_t)),
-        max_ay=mx_settled(L.max_ay, jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
+        max_v=mx(L.max_v, settled * v_true), max_ax=mx(L.max_ax, settled * jnp.abs(ax_t)),
+        max_ay=mx(L.max_ay, settled * jnp.abs(ay_t)), sum_verr=add(L.sum_verr, verr),
         sum_verr2=add(L.sum_verr2, verr * verr), max_verr=mx(L.max_verr, jnp.abs(verr)),
         t_cross=L.t_cross + (bins == jnp.clip(lap_new, 0, nl).astype(jnp.int32)) * t_cross,
     )
