@@ -141,6 +141,7 @@ def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
            if f in sensitivity.DETAILS and veh is None and ticks == vc.steer_delay_ticks]
     assert got == [(f, v, ((f, v),)) for f, vals in sensitivity.DETAILS.items() for v in vals]
     assert ("fbga_curvature", "raceline", (("fbga_curvature", "raceline"),)) in got
+    assert set(sensitivity.DETAIL_MEANING) == {(f, v) for f, v, _ in got}   # the report's text
     assert sensitivity.column_label("fbga_curvature", "raceline") == "fbga_curvature=raceline"
     assert sensitivity.column_label("sensor noise", 2.0) == "sensor noise x2"
     # a value the run's own --detail sets is no variant

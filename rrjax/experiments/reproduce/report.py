@@ -50,7 +50,7 @@ def _write_sensitivity(w, res) -> None:
     tab = res.get("sensitivity_table")
     if not tab:
         return
-    from rrjax.experiments.reproduce.sensitivity import column_label
+    from rrjax.experiments.reproduce.sensitivity import DETAIL_MEANING, column_label
 
     details = res.get("sensitivity", {}).get("details", {})
     w("## Sensitivity: which imperfection of the car or stack detail makes which finding "
@@ -65,11 +65,8 @@ def _write_sensitivity(w, res) -> None:
     if details:
         w("On the preset car, the stack's open details run at another value too, the "
           "controlled experiments of findings no imperfection explains: " + "; ".join(
-              f"`{k}` = {', '.join(f'`{v}`' for v in vs)}" for k, vs in details.items())
-          + " (`fbga_curvature=raceline`: FBGA plans over the raceline's own curvature, not "
-          "the tracker's curve; `tracker`: over the tracker's curve alone; "
-          "`msnn_curvature=tracker`: the MS-NN's windows read the tracker's curve alone; "
-          "`fbga_start=plan`: FBGA starts from its previous plan, not the measured speed).\n")
+              f"`{k}={v}`" + (f": {DETAIL_MEANING[k, v]}" if (k, v) in DETAIL_MEANING else "")
+              for k, vs in details.items() for v in vs) + ".\n")
     if res.get("settings", {}).get("quick"):
         w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
           "count), and of the stack details only `msnn_curvature`; the full run varies "

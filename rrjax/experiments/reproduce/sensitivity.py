@@ -42,6 +42,13 @@ FACTOR_LEVELS = {"speed-loop gain": (0.5, 1.0, 2.0, 4.0)}
 # the stack's open details run at another value (each a static config: one compiled rollout)
 DETAILS = {"fbga_curvature": ("raceline", "tracker"), "msnn_curvature": ("tracker",),
            "fbga_start": ("plan",)}
+# what each of them does, for the report
+DETAIL_MEANING = {
+    ("fbga_curvature", "raceline"): "FBGA plans over the raceline's own curvature, not the "
+                                    "tracker's curve",
+    ("fbga_curvature", "tracker"): "FBGA plans over the tracker's curve alone",
+    ("msnn_curvature", "tracker"): "the MS-NN's windows read the tracker's curve alone",
+    ("fbga_start", "plan"): "FBGA starts from its previous plan, not the measured speed"}
 
 
 def levels_of(name: str) -> tuple:
