@@ -123,6 +123,35 @@ def test_the_sensitivity_table_lists_what_each_variant_changes():
         f["table"] in ("III", "IV") for f in findings(res))
 
 
+def test_a_finding_no_variant_makes_hold_is_shown_where_it_comes_nearest_the_paper():
+    from rrjax.experiments.reproduce import sensitivity
+    from rrjax.experiments.reproduce.report import _write_sensitivity
+
+    res = _paper_as_results()
+    pp = res["table3"]["PP"]["rms_steer_rate"]
+    variants = [("preset", 1.0, 1.20), ("sensor noise", 0.0, 1.05), ("sensor noise", 2.0, 1.40)]
+    res["sensitivity"] = {"variants": []}
+    for factor, level, ratio in variants:     # PP + MS-NN above PP on all three (paper -36 %)
+        t3 = copy.deepcopy(res["table3"])
+        t3["PP + MS-NN"]["rms_steer_rate"] = t3["PP + MS-NN"]["rms_steer_rate_5hz"] = pp * ratio
+        res["sensitivity"]["variants"].append(
+            {"factor": factor, "level": level, "table3": t3, "table4": res["table4"]})
+    tab = sensitivity.table(res)
+    fid = "t3_rms_steer_rate_pp_msnn_vs_pp"
+    assert fid in tab["fails_on_every_variant"]
+    row = next(r for r in tab["fails_on_every_variant_rows"] if r["id"] == fid)
+    assert row["rrjax"] == pytest.approx([20.0, 5.0, 40.0], abs=0.01)
+    assert row["nearest"] == 1                       # +5 % is the nearest to -36.4 %
+    lines = []
+    _write_sensitivity(lines.append, {"sensitivity_table": tab, "sensitivity": {}})
+    text = "\n".join(lines)
+    assert f"| `{fid}` | -36.4 % | +20.0 % | +5.0 % | sensor noise x0 |" in text
+    # a variant within the report's rounding of the preset does not count as nearer
+    assert sensitivity.nearest_to_paper(-1.7, [0.6, 0.58, 2.0]) == 0
+    # an outcome finding has no nearest value
+    assert sensitivity.nearest_to_paper("crash", ["lap 5.0 s", "crash"]) is None
+
+
 def test_each_imperfection_is_varied_alone_at_zero_and_twice_the_preset():
     from types import SimpleNamespace
 

@@ -56,12 +56,18 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
             "aic_best"} <= {f["id"] for f in found}
     assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
     # the sensitivity study: the preset car, each imperfection at 0 and 2x, the speed loop's
-    # gain at 0.5x, 2x and 4x, and (quick) one stack detail, the MS-NN's curvature
+    # gain at 0.5x, 2x and 4x, and each of the stack's open details at its other values
     sens = res["sensitivity"]["variants"]
-    assert len(sens) == 13 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
+    assert len(sens) == 16 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
     assert [(v["factor"], v["level"], v["details"]) for v in sens if v["details"]] == [
-        ("msnn_curvature", "tracker", {"msnn_curvature": "tracker"})]
-    assert "msnn_curvature=tracker" in report.split("## Sensitivity")[1]
+        ("fbga_curvature", "raceline", {"fbga_curvature": "raceline"}),
+        ("fbga_curvature", "tracker", {"fbga_curvature": "tracker"}),
+        ("msnn_curvature", "tracker", {"msnn_curvature": "tracker"}),
+        ("fbga_start", "plan", {"fbga_start": "plan"})]
+    sens_text = report.split("## Sensitivity")[1]
+    assert "msnn_curvature=tracker" in sens_text and "fbga_start=plan" in sens_text
+    if res["sensitivity_table"]["fails_on_every_variant"]:     # each shown where it comes nearest
+        assert "| finding | paper | preset | nearest the paper | variant |" in sens_text
     assert [v["level"] for v in sens if v["factor"] == "speed-loop gain"] == [0.5, 2.0, 4.0]
     assert all(len(v["table3"]) == 4 and len(v["table4"]) == 8 for v in sens)
     assert "## Sensitivity" in report and (out / "figures" / "sensitivity.png").exists()

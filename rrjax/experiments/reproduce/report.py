@@ -69,8 +69,7 @@ def _write_sensitivity(w, res) -> None:
               for k, vs in details.items() for v in vs) + ".\n")
     if res.get("settings", {}).get("quick"):
         w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
-          "count), and of the stack details only `msnn_curvature`; the full run varies "
-          "all.\n")
+          "count); the full run varies it too.\n")
     w(f"The {len(tab['rows'])} findings that change (yes: holds):\n")
     head = [column_label(f, lv) for f, lv in tab["columns"]]
     w("| finding | " + " | ".join(head) + " |")
@@ -83,7 +82,21 @@ def _write_sensitivity(w, res) -> None:
     w(f"\nFailing on every variant ({len(never)}; no single imperfection of the car, at 0 or "
       "2x, nor the speed loop's gain" + (", nor a stack detail" if details else "")
       + ", makes them hold: their cause lies elsewhere, in the stack, the envelopes or what "
-      "the car does not model): " + (", ".join(f"`{i}`" for i in never) or "none") + ".")
+      "the car does not model, or in several of these at once): "
+      + (", ".join(f"`{i}`" for i in never) or "none") + ".")
+    near = tab.get("fails_on_every_variant_rows", [])
+    if near:
+        w("\nWhere each of them comes nearest the paper (the variant whose change is closest "
+          "to the paper's; a finding holds when both exceed 1 % with the same sign, or both "
+          "are below 1 %):\n")
+        w("| finding | paper | preset | nearest the paper | variant |")
+        w("|---|---:|---:|---:|---|")
+        for r in near:
+            k = r["nearest"]
+            unit = "%" if isinstance(r["paper"], (int, float)) else ""
+            w(f"| `{r['id']}` | {_cell(r['paper'], unit)} | {_cell(r['rrjax'][0], unit)} | "
+              + ("- | - |" if k is None else
+                 f"{_cell(r['rrjax'][k], unit)} | {column_label(*tab['columns'][k])} |"))
     w("\nFigure: `figures/sensitivity.png`.\n")
 
 

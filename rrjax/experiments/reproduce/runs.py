@@ -44,9 +44,8 @@ class Settings:
     msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
     details: tuple = ()           # ((StackConfig field, value), ...) for every stack
     # the sensitivity study's factors (rrjax.experiments.reproduce.sensitivity.FACTORS and
-    # DETAILS); None: all. The quick run leaves out the dead time and all details but
-    # msnn_curvature (a dead time is a static config: one compiled rollout per value; the
-    # details share the preset's rollout but lengthen it)
+    # DETAILS); None: all. The quick run leaves out the dead time (a static config: one
+    # compiled rollout per value); the stack details share the preset's rollout
     sensitivity_factors: tuple | None = None
 
     @classmethod
@@ -57,7 +56,8 @@ class Settings:
             return cls(**common)
         return cls(quick=True, sensitivity_factors=("sensor noise", "steering lag",
                                                     "speed-loop lag", "compute time",
-                                                    "speed-loop gain", "msnn_curvature"),
+                                                    "speed-loop gain", "fbga_curvature",
+                                                    "msnn_curvature", "fbga_start"),
                    nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,

@@ -157,17 +157,38 @@ def table(res: dict) -> dict:
         cols.append((v["factor"], v["level"]))
         verdicts.append(got)
     ids = list(verdicts[0])
-    rows, same, never = [], 0, []
+    rows, same, never, never_rows = [], 0, [], []
     for i in ids:
         holds = [bool(vd[i]["holds"]) for vd in verdicts]
+        vals = [vd[i]["rrjax"] for vd in verdicts]
         if len(set(holds)) == 1:
             same += 1
             if not holds[0]:
                 never.append(i)
+                never_rows.append({"id": i, "finding": verdicts[0][i]["finding"],
+                                   "paper": verdicts[0][i]["paper"], "rrjax": vals,
+                                   "nearest": nearest_to_paper(verdicts[0][i]["paper"], vals)})
             continue
         rows.append({"id": i, "finding": verdicts[0][i]["finding"], "holds": holds,
-                     "rrjax": [vd[i]["rrjax"] for vd in verdicts]})
-    return {"columns": cols, "rows": rows, "unchanged": same, "fails_on_every_variant": never}
+                     "rrjax": vals})
+    return {"columns": cols, "rows": rows, "unchanged": same, "fails_on_every_variant": never,
+            "fails_on_every_variant_rows": never_rows}
+
+
+def nearest_to_paper(paper, values, tol=0.05):
+    """The index of the variant whose change (a percentage; ``values[0]`` the preset's) comes
+    nearest the paper's: 0 unless another comes nearer by more than ``tol`` points (the
+    report's rounding). None where the finding is not a percentage (an outcome, a name) or
+    no variant has one."""
+    if not isinstance(paper, (int, float)):
+        return None
+    gap = [abs(v - paper) if isinstance(v, (int, float)) else None for v in values]
+    best = min(((g, k) for k, g in enumerate(gap) if g is not None), default=None)
+    if best is None:
+        return None
+    if gap[0] is not None and best[0] > gap[0] - tol:
+        return 0
+    return best[1]
 
 
 def plot(tab: dict, path) -> None:
