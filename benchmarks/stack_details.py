@@ -28,7 +28,9 @@ variants = {"default": {}, "start=plan": {"fbga_start": "plan"},
             "curvature=tracker": {"fbga_curvature": "tracker"},
             "end=raceline": {"fbga_end": "raceline"},
             "command=preview+ff": {"speed_command": "preview+ff"},
-            "tracker+plan": {"fbga_curvature": "tracker", "fbga_start": "plan"}}
+            "tracker+plan": {"fbga_curvature": "tracker", "fbga_start": "plan"},
+            "curvature=raceline": {"fbga_curvature": "raceline"},
+            "raceline+plan": {"fbga_curvature": "raceline", "fbga_start": "plan"}}
 if side == "raceline":
     variants = {"default": {}, "speed read at the car": {"raceline_speed": "position"}}
 GAINS = (0.5, 1.0, 2.0, 4.0)
