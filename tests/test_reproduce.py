@@ -58,7 +58,8 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     # the sensitivity study: the preset car, each imperfection at 0 and 2x, the speed loop's
     # gain at 0.5x, 2x and 4x, and each of the stack's open details at its other values
     sens = res["sensitivity"]["variants"]
-    assert len(sens) == 16 and sens[0]["factor"] == "preset"      # quick: no dead-time rows
+    assert len(sens) == 18 and sens[0]["factor"] == "preset"      # the full run's variants
+    assert [v["steer_delay_ticks"] for v in sens if v["factor"] == "steering dead time"] == [0, 16]
     assert [(v["factor"], v["level"], v["details"]) for v in sens if v["details"]] == [
         ("fbga_curvature", "raceline", {"fbga_curvature": "raceline"}),
         ("fbga_curvature", "tracker", {"fbga_curvature": "tracker"}),

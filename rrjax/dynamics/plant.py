@@ -7,7 +7,9 @@ cars):
     state = step(params, state, command, key, config)    # command = Command(steer, speed)
     est   = observe(params, state, key, config)          # Estimate(x, y, psi, v, r, ax, ay)
 
-Steering: the command enters a ring buffer of ``config.steer_delay_ticks`` (dead time), then
+Steering: the command enters a ring buffer of ``config.steer_delay_ticks`` (dead time; with
+``config.steer_delay_traced`` the buffer's length and each car's own dead time
+``params.steer_delay``, traced), then
 an exact first-order lag ``delta += (1 - exp(-dt / steer_tau)) (delta_cmd - delta)`` whose
 step is rate limited (``delta_rate_max dt``), then the angle limit. Speed loop (VESC-like):
 ``a_cmd = kp e + ki int(e)`` on the speed error, limited to ``[a_min, a_max]`` and to the power
@@ -109,6 +111,18 @@ def _push(buffer, value):
     return buffer[0], jnp.concatenate([buffer[1:], value[None]], axis=0)
 
 
+def _push_delayed(buffer, value, delay):
+    """Ring buffer of the largest dead time ``D = len(buffer)`` (oldest first) read at a
+    traced dead time ``delay`` [ticks] (rounded, clipped to ``[0, D]``; < 0: ``D``): returns
+    (the value pushed ``delay`` ticks ago, new buffer). The read is a select, so at
+    ``delay = D`` it returns exactly what :func:`_push` does."""
+    D = buffer.shape[0]
+    full = jnp.concatenate([buffer, value[None]], axis=0)
+    d = jnp.where(delay < 0, D, jnp.clip(jnp.round(delay), 0, D))
+    pick = jnp.arange(D + 1, dtype=full.dtype) == (D - d).astype(full.dtype)
+    return jnp.sum(jnp.where(pick, full, 0.0)), full[1:]
+
+
 def steering_actuator(params: VehicleParams, delta, delta_cmd, dt):
     """Exact first-order lag step, rate limit, angle limit."""
     alpha = 1.0 - jnp.exp(-dt / jnp.maximum(params.steer_tau, 1e-6))
@@ -147,7 +161,11 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
     noise enters in :func:`observe`); it is accepted for a uniform interface."""
     del key
     dt = config.dt
-    delayed, steer_buffer = _push(state.steer_buffer, jnp.asarray(command.steer, state.q.dtype))
+    steer = jnp.asarray(command.steer, state.q.dtype)
+    if config.steer_delay_traced:
+        delayed, steer_buffer = _push_delayed(state.steer_buffer, steer, params.steer_delay)
+    else:
+        delayed, steer_buffer = _push(state.steer_buffer, steer)
     accel, integral = speed_loop(params, state.q[3], state.accel, state.speed_integral,
                                  command.speed, dt)
     mj = state.mj

@@ -78,6 +78,10 @@ class VehicleConfig:
     substeps: int = 2  # RK4 sub-steps per control tick (300 Hz RK4: stable to ~1000 1/s)
     dt: float = 1.0 / 150.0  # control tick [s]
     steer_delay_ticks: int = 8  # steering dead time (ring buffer) [ticks]
+    # True: steer_delay_ticks is the buffer's length, the largest dead time, and each car's
+    # own dead time is VehicleParams.steer_delay (traced: cars of different dead times share
+    # one compiled rollout). False: the dead time is steer_delay_ticks, static.
+    steer_delay_traced: bool = False
     sensor_delay_ticks: int = 1  # estimate delay [ticks]
     # the onboard computer's overruns (VehicleParams.compute_*): a tick whose compute time
     # passes dt holds the last commands and sends its own one tick late; past
@@ -124,6 +128,9 @@ class VehicleParams:
     delta_max: jnp.ndarray  # [rad]
     delta_rate_max: jnp.ndarray  # [rad/s]
     steer_tau: jnp.ndarray  # first-order lag [s]
+    # dead time [ticks] where VehicleConfig.steer_delay_traced is on (rounded, at most the
+    # buffer's length); < 0: the buffer's length, VehicleConfig.steer_delay_ticks
+    steer_delay: jnp.ndarray
     # drive (VESC-like speed loop)
     speed_kp: jnp.ndarray  # [1/s]
     speed_ki: jnp.ndarray  # [1/s^2]
@@ -161,7 +168,7 @@ class VehicleParams:
 _DEFAULTS = dict(
     h=0.074, mu=1.0, C_Sf=4.718, C_Sr=5.4562,
     B_f=7.4, C_f=1.2, D_f=1.0, E_f=0.0, B_r=7.4, C_r=1.2, D_r=1.0, E_r=0.0,
-    width=0.31, length=0.58, delta_max=0.4189, delta_rate_max=3.2, steer_tau=0.05,
+    width=0.31, length=0.58, delta_max=0.4189, delta_rate_max=3.2, steer_tau=0.05, steer_delay=-1.0,
     speed_kp=4.0, speed_ki=0.0, accel_tau=0.05, a_max=9.51, a_min=-9.51, v_switch=7.319,
     v_max=20.0, pos_noise=0.0, yaw_noise=0.0, speed_noise=0.0, gyro_noise=0.0, gyro_bias=0.0,
     accel_noise=0.0, accel_bias=0.0, compute_track=0.0, compute_fbga_pp=0.0,
@@ -200,6 +207,9 @@ def _validate(v):
             raise ValueError(f"vehicle parameter {k} must be >= 0 m, got {v[k]}")
     if not v["lf"] + v["lr"] > 0:
         raise ValueError(f"wheelbase lf + lr must be > 0 m, got {v['lf'] + v['lr']}")
+    if not np.isfinite(v["steer_delay"]):
+        raise ValueError(f"vehicle parameter steer_delay must be finite [ticks] (< 0: the "
+                         f"config's steer_delay_ticks), got {v['steer_delay']}")
     for k in ("steer_tau", "accel_tau", "h", "speed_kp", "speed_ki", "v_switch", "v_blend_low",
               "pos_noise", "yaw_noise", "speed_noise", "gyro_noise", "accel_noise",
               "compute_track", "compute_fbga_pp", "compute_fbga_cl", "compute_msnn",

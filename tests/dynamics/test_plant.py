@@ -24,6 +24,29 @@ def test_steering_dead_time_is_exactly_the_buffer_length_then_an_exact_first_ord
     np.testing.assert_allclose(d[5:], expected, rtol=1e-10)
 
 
+def test_traced_dead_times_in_one_batch_equal_each_static_buffer():
+    """steer_delay_traced: cars of dead times 0-6 ticks share a buffer of 6, each reading its
+    own, and each equals the static buffer of its length bit for bit (the read is a
+    select); a negative steer_delay means the buffer's length, a larger one is clipped."""
+    p, _ = preset("paper")
+    traced = VehicleConfig(steer_delay_ticks=6, steer_delay_traced=True)
+    st = init(p, jnp.array([0.0, 0.0, 0.0, 2.0]), traced)
+    t = jnp.arange(60) / 150.0
+    cmd = Command(0.1 + 0.2 * jnp.sin(9.0 * t), 2.0 + jnp.sin(3.0 * t))
+    delays = jnp.array([0.0, 1.0, 3.0, 6.0, -1.0, 9.0])
+    cars = jax.vmap(lambda d: p.replace(steer_delay=d))(delays)
+    q_b, d_b = jax.vmap(lambda c: rollout(c, st, cmd, traced)[1:3])(cars)
+    for i, ticks in enumerate([0, 1, 3, 6, 6, 6]):
+        cfg = VehicleConfig(steer_delay_ticks=ticks)
+        _, q, d, _ = rollout(p, init(p, jnp.array([0.0, 0.0, 0.0, 2.0]), cfg), cmd, cfg)
+        np.testing.assert_array_equal(np.asarray(d_b[i]), np.asarray(d), err_msg=str(ticks))
+        np.testing.assert_allclose(np.asarray(q_b[i]), np.asarray(q), rtol=1e-6, atol=1e-7)
+    assert np.all(np.asarray(d_b[2])[:3] == 0.0) and np.asarray(d_b[2])[3] != 0.0
+    with pytest.raises(ValueError, match="steer_delay"):
+        from rrjax.dynamics.vehicle import make_params
+        make_params(m=3.5, Iz=0.05, lf=0.16, lr=0.17, steer_delay=float("nan"))
+
+
 def test_steering_rate_and_angle_limits():
     p, cfg = preset("paper")
     p = p.replace(steer_tau=jnp.asarray(1e-6))

@@ -67,9 +67,6 @@ def _write_sensitivity(w, res) -> None:
           "controlled experiments of findings no imperfection explains: " + "; ".join(
               f"`{k}={v}`" + (f": {DETAIL_MEANING[k, v]}" if (k, v) in DETAIL_MEANING else "")
               for k, vs in details.items() for v in vs) + ".\n")
-    if res.get("settings", {}).get("quick"):
-        w("Quick run: the steering dead time is not varied (one compiled rollout per tick "
-          "count); the full run varies it too.\n")
     w(f"The {len(tab['rows'])} findings that change (yes: holds):\n")
     head = [column_label(f, lv) for f, lv in tab["columns"]]
     w("| finding | " + " | ".join(head) + " |")

@@ -44,8 +44,7 @@ class Settings:
     msnn_target: str = "commanded"  # the MS-NN learns the commanded (or measured) steering
     details: tuple = ()           # ((StackConfig field, value), ...) for every stack
     # the sensitivity study's factors (rrjax.experiments.reproduce.sensitivity.FACTORS and
-    # DETAILS); None: all. The quick run leaves out the dead time (a static config: one
-    # compiled rollout per value); the stack details share the preset's rollout
+    # DETAILS); None: all (the quick run too: they share one compiled batch)
     sensitivity_factors: tuple | None = None
 
     @classmethod
@@ -54,11 +53,7 @@ class Settings:
         common = {"preset": preset, "details": tuple(details), "msnn_target": msnn_target}
         if not quick:
             return cls(**common)
-        return cls(quick=True, sensitivity_factors=("sensor noise", "steering lag",
-                                                    "speed-loop lag", "compute time",
-                                                    "speed-loop gain", "fbga_curvature",
-                                                    "msnn_curvature", "fbga_start"),
-                   nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
+        return cls(quick=True, nominal_scales=tuple(np.round(np.arange(1.0, 2.41, 0.2), 3)),
                    extended_factors=tuple(np.round(np.arange(1.0, 1.61, 0.1), 3)),
                    search_laps=2, search_seeds=2, laps=2, msnn_epochs=6000, grid_epochs=2000,
                    timing_calls=100, sim_seeds=1, **common)

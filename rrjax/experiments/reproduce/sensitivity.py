@@ -8,11 +8,11 @@ the preset's) is varied too, at 0.5x, 2x and 4x (kp 2.5 to 20 1/s): a gain of 0 
 no speed loop at all.
 
 The imperfections are those the plant has: the mocap and IMU noise (all channels together),
-the steering dead time (a static tick count: one compiled rollout per value), the steering
-lag, the speed loop's acceleration lag and the onboard computer's module times (at 0 no tick
-overruns; at 2x a computer half as fast). The controllers, the envelopes and the MS-NN stay
-the ones the reproduction found on the preset car: only the plant changes. All variants of
-one dead time run as one compiled batch (the car's numbers and the stack details traced).
+the steering dead time (a ring buffer of the largest, each car reading its own: traced), the
+steering lag, the speed loop's acceleration lag and the onboard computer's module times (at 0
+no tick overruns; at 2x a computer half as fast). The controllers, the envelopes and the MS-NN stay
+the ones the reproduction found on the preset car: only the plant changes. All variants run
+as one compiled batch (the car's numbers, its dead time and the stack details traced).
 
 Beside the car, some of the stack's open details (:data:`DETAILS`, ``StackConfig`` fields)
 run at another value on the preset car: the controlled experiments of the findings no
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 from rrjax.experiments.reproduce.findings import findings
@@ -106,32 +107,36 @@ def run(ctx: Context, env_doc: dict) -> dict:
     sc3 = table3_scenario(ctx)
     sc4 = table4_scenarios(ctx, env_doc)
     rows = {i: {"table3": {}, "table4": []} for i in range(len(variants))}
-    # one batch per steering dead time (a static ring-buffer length); the car's variants and
-    # the stack details are traced in it (a detail some variant sets runs as "switch")
-    groups = sorted({v[3] for v in variants})
-    for g, ticks in enumerate(groups):
-        idx = [i for i, v in enumerate(variants) if v[3] == ticks]
-        veh = tuple(variants[i][2] for i in idx)
-        switched = sorted({k for i in idx for k, _ in variants[i][4]})
-        what = f"steering dead time {ticks} ticks" + "".join(f", {k} switched"
-                                                             for k in switched)
-        ctx.say(f"sensitivity: batch {g + 1} of {len(groups)} ({what}, {len(idx)} "
-                "variant(s)): Tables III and IV ...")
+    # one batch: the car's variants and the stack details are traced in it (a detail some
+    # variant sets runs as "switch"); where the variants' steering dead times differ, the
+    # ring buffer takes the largest and each car reads its own (steer_delay_traced)
+    ticks_all = sorted({v[3] for v in variants})
+    traced = len(ticks_all) > 1
+    idx = list(range(len(variants)))
+    veh = tuple(variants[i][2] for i in idx)
+    if traced:
+        veh = tuple((ctx.vp if v is None else v).replace(
+            steer_delay=jnp.asarray(float(variants[i][3]), ctx.vp.steer_tau.dtype))
+            for i, v in zip(idx, veh))
+    switched = sorted({k for i in idx for k, _ in variants[i][4]})
+    what = ("steering dead times " + " / ".join(str(t) for t in ticks_all) + " ticks"
+            + "".join(f", {k} switched" for k in switched))
+    ctx.say(f"sensitivity: one batch ({what}, {len(idx)} variants): Tables III and IV ...")
 
-        def cfg(sc):
-            return sc.with_config(vehicle=dataclasses.replace(sc.config.vehicle,
-                                                              steer_delay_ticks=ticks),
-                                  **{k: "switch" for k in switched})
+    def cfg(sc):
+        vc = dataclasses.replace(sc.config.vehicle, steer_delay_ticks=ticks_all[-1],
+                                 steer_delay_traced=traced)
+        return sc.with_config(vehicle=vc, **{k: "switch" for k in switched})
 
-        def values(sc):      # each variant's value of the switched details
-            return [{k: dict(variants[i][4]).get(k, getattr(sc.config, k)) for k in switched}
-                    for i in idx]
-        for job in run_batch(ctx, [cfg(sc3)], vehicles=veh, details=values(sc3)):
-            name = T3_STACKS[job["stack"]][0]
-            rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
-        for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh, details=values(sc4[0])):
-            rows[idx[job["vehicle"]]]["table4"].append(
-                table4_row(job, **_lap_summary(job["metrics"])))
+    def values(sc):      # each variant's value of the switched details
+        return [{k: dict(variants[i][4]).get(k, getattr(sc.config, k)) for k in switched}
+                for i in idx]
+    for job in run_batch(ctx, [cfg(sc3)], vehicles=veh, details=values(sc3)):
+        name = T3_STACKS[job["stack"]][0]
+        rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
+    for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh, details=values(sc4[0])):
+        rows[idx[job["vehicle"]]]["table4"].append(
+            table4_row(job, **_lap_summary(job["metrics"])))
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
