@@ -3,8 +3,9 @@
 Between test modules, once the process holds more than :data:`RSS_LIMIT` bytes, the compiled
 programs are dropped (JAX's caches and rrjax's runner and predictor caches): the suite
 otherwise keeps every program it ever compiled, and the 2-core CI machine crashed in XLA's
-compiler near the end. Below the limit they stay, so later modules reuse them. Solved
-references and loaded tracks (values, cheap to keep, slow to recompute) always stay.
+compiler near the end. Below the limit they stay, so later modules reuse them; the modules
+of :data:`HEAVY_MODULES` start with them dropped. Solved references and loaded tracks
+(values, cheap to keep, slow to recompute) always stay.
 """
 
 import gc
@@ -27,11 +28,12 @@ def _rss() -> float:
         return 0.0
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _drop_compiled_programs():
-    yield
-    if _rss() < RSS_LIMIT:
-        return
+# modules that compile much of their own (a whole quick reproduction, the tuning): they
+# start from an empty cache, so their peak is theirs, not theirs on top of what came before
+HEAVY_MODULES = ("test_reproduce", "test_tune")
+
+
+def _drop() -> None:
     from rrjax.dynamics import identify
     from rrjax.stack import batch
     from rrjax.train import msnn_fit
@@ -41,3 +43,12 @@ def _drop_compiled_programs():
     msnn_fit._CHUNKS.clear()
     jax.clear_caches()
     gc.collect()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _drop_compiled_programs(request):
+    if request.module.__name__.rsplit(".", 1)[-1] in HEAVY_MODULES:
+        _drop()
+    yield
+    if _rss() >= RSS_LIMIT:
+        _drop()
