@@ -10,9 +10,10 @@ no speed loop at all.
 The imperfections are those the plant has: the mocap and IMU noise (all channels together),
 the steering dead time (a ring buffer of the largest, each car reading its own: traced), the
 steering lag, the speed loop's acceleration lag and the onboard computer's module times (at 0
-no tick overruns; at 2x a computer half as fast). The controllers, the envelopes and the MS-NN stay
-the ones the reproduction found on the preset car: only the plant changes. All variants run
-as one compiled batch (the car's numbers, its dead time and the stack details traced).
+no tick overruns; at 2x a computer half as fast). The controllers, the envelopes and the
+MS-NN stay the ones the reproduction found on the preset car: only the plant changes. All
+variants run as one compiled batch (the car's numbers, its dead time and the stack details
+traced).
 
 Beside the car, some of the stack's open details (:data:`DETAILS`, ``StackConfig`` fields)
 run at another value on the preset car: the controlled experiments of the findings no
