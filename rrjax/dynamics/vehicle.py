@@ -168,8 +168,8 @@ class VehicleParams:
 _DEFAULTS = dict(
     h=0.074, mu=1.0, C_Sf=4.718, C_Sr=5.4562,
     B_f=7.4, C_f=1.2, D_f=1.0, E_f=0.0, B_r=7.4, C_r=1.2, D_r=1.0, E_r=0.0,
-    width=0.31, length=0.58, delta_max=0.4189, delta_rate_max=3.2, steer_tau=0.05, steer_delay=-1.0,
-    speed_kp=4.0, speed_ki=0.0, accel_tau=0.05, a_max=9.51, a_min=-9.51, v_switch=7.319,
+    width=0.31, length=0.58, delta_max=0.4189, delta_rate_max=3.2, steer_tau=0.05,
+    steer_delay=-1.0, speed_kp=4.0, speed_ki=0.0, accel_tau=0.05, a_max=9.51, a_min=-9.51, v_switch=7.319,
     v_max=20.0, pos_noise=0.0, yaw_noise=0.0, speed_noise=0.0, gyro_noise=0.0, gyro_bias=0.0,
     accel_noise=0.0, accel_bias=0.0, compute_track=0.0, compute_fbga_pp=0.0,
     compute_fbga_cl=0.0, compute_msnn=0.0, compute_spread=0.0, v_blend_low=0.5,

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rrjax.dynamics import Command, VehicleConfig, init, observe, preset, rollout, step
+from rrjax.dynamics.vehicle import make_params
 
 
 def test_steering_dead_time_is_exactly_the_buffer_length_then_an_exact_first_order_lag():
@@ -43,7 +44,6 @@ def test_traced_dead_times_in_one_batch_equal_each_static_buffer():
         np.testing.assert_allclose(np.asarray(q_b[i]), np.asarray(q), rtol=1e-6, atol=1e-7)
     assert np.all(np.asarray(d_b[2])[:3] == 0.0) and np.asarray(d_b[2])[3] != 0.0
     with pytest.raises(ValueError, match="steer_delay"):
-        from rrjax.dynamics.vehicle import make_params
         make_params(m=3.5, Iz=0.05, lf=0.16, lr=0.17, steer_delay=float("nan"))
 
 

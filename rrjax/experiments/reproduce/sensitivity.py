@@ -113,16 +113,14 @@ def run(ctx: Context, env_doc: dict) -> dict:
     # ring buffer takes the largest and each car reads its own (steer_delay_traced)
     ticks_all = sorted({v[3] for v in variants})
     traced = len(ticks_all) > 1
-    idx = list(range(len(variants)))
-    veh = tuple(variants[i][2] for i in idx)
+    veh = tuple(v[2] for v in variants)
     if traced:
-        veh = tuple((ctx.vp if v is None else v).replace(
-            steer_delay=jnp.asarray(float(variants[i][3]), ctx.vp.steer_tau.dtype))
-            for i, v in zip(idx, veh))
-    switched = sorted({k for i in idx for k, _ in variants[i][4]})
+        veh = tuple((ctx.vp if v[2] is None else v[2]).replace(
+            steer_delay=jnp.asarray(float(v[3]), ctx.vp.steer_tau.dtype)) for v in variants)
+    switched = sorted({k for v in variants for k, _ in v[4]})
     what = ("steering dead times " + " / ".join(str(t) for t in ticks_all) + " ticks"
             + "".join(f", {k} switched" for k in switched))
-    ctx.say(f"sensitivity: one batch ({what}, {len(idx)} variants): Tables III and IV ...")
+    ctx.say(f"sensitivity: one batch ({what}, {len(variants)} variants): Tables III and IV ...")
 
     def cfg(sc):
         vc = dataclasses.replace(sc.config.vehicle, steer_delay_ticks=ticks_all[-1],
@@ -130,14 +128,13 @@ def run(ctx: Context, env_doc: dict) -> dict:
         return sc.with_config(vehicle=vc, **{k: "switch" for k in switched})
 
     def values(sc):      # each variant's value of the switched details
-        return [{k: dict(variants[i][4]).get(k, getattr(sc.config, k)) for k in switched}
-                for i in idx]
+        return [{k: dict(v[4]).get(k, getattr(sc.config, k)) for k in switched}
+                for v in variants]
     for job in run_batch(ctx, [cfg(sc3)], vehicles=veh, details=values(sc3)):
         name = T3_STACKS[job["stack"]][0]
-        rows[idx[job["vehicle"]]]["table3"][name] = _lap_summary(job["metrics"])
+        rows[job["vehicle"]]["table3"][name] = _lap_summary(job["metrics"])
     for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh, details=values(sc4[0])):
-        rows[idx[job["vehicle"]]]["table4"].append(
-            table4_row(job, **_lap_summary(job["metrics"])))
+        rows[job["vehicle"]]["table4"].append(table4_row(job, **_lap_summary(job["metrics"])))
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
