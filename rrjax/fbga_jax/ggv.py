@@ -234,6 +234,36 @@ class GGV:
         r = jnp.clip(jnp.abs(ay) / jnp.where(lim > 0, lim, 1.0), 0.0, 1.0)
         return self.grip * self.ax_scale * _interp(v, self.v_grid, self.ax_min) * _shape_static(r, self.p_brk, self.shape[1])
 
+    def hoisted(self, dtype=None) -> "GGV | ConstantGGV":
+        """The envelope as FBGA's scans read it: a speed-independent envelope (one knot) as a
+        :class:`ConstantGGV`, whose limits are computed here, once, instead of at every
+        evaluation inside the scans; any other envelope as it is. The limits are the same
+        numbers (the same products, in the same order), promoted to ``dtype`` (the speeds'
+        type, as the envelope's reads promote them when they interpolate)."""
+        if self.v_grid.shape[-1] != 1:
+            return self
+        up = (lambda a: a) if dtype is None else (lambda a: a.astype(jnp.result_type(a, dtype)))
+        lim = self.grip * self.ay_scale * up(self.ay_max[..., 0])
+        ax_gain = self.grip * self.ax_scale
+        view = ConstantGGV(lim=lim, lim_safe=jnp.where(lim > 0, lim, 1.0),
+                           ax_up=ax_gain * up(self.ax_max[..., 0]),
+                           ax_lo=ax_gain * up(self.ax_min[..., 0]), at_zero_ay=None,
+                           at_lateral_limit=None, p_acc=self.p_acc, p_brk=self.p_brk,
+                           v_max=self.v_max, shape=self.shape)
+        zero = jnp.zeros_like(lim)
+        return view.replace(at_zero_ay=(view.ax_upper(zero, None), view.ax_lower(zero, None)),
+                            at_lateral_limit=(view.ax_upper(lim, None), view.ax_lower(lim, None)))
+
+    def ax_range_at_zero_ay(self, v):
+        """``(ax_upper(0, v), ax_lower(0, v))``."""
+        zero = 0.0 * v
+        return self.ax_upper(zero, v), self.ax_lower(zero, v)
+
+    def ax_range_at_lateral_limit(self, v, k):
+        """``(ax_upper(ay, v), ax_lower(ay, v))`` at ``ay = +-ay_lim(v)``, the sign of ``k``."""
+        lim = jnp.where(k >= 0, self.ay_limit(v), -self.ay_limit(v))
+        return self.ax_upper(lim, v), self.ax_lower(lim, v)
+
     def contains(self, ax, ay, v, rtol: float = 0.0):
         """Whether ``(ax, ay)`` lies inside the envelope at speed ``v`` (with relative slack)."""
         lim = self.ay_limit(v) * (1 + rtol)
@@ -267,6 +297,63 @@ class GGV:
             return g * sx * ip(v, axm) * shape(min(abs(ay) / lim(v), 1.0), pb)
 
         return upper, lower, (lambda v: -lim(v)), lim
+
+
+
+@struct.dataclass
+class ConstantGGV:
+    """A speed-independent envelope with its limits read once (:meth:`GGV.hoisted`): the
+    methods FBGA's passes call, with the same values as the :class:`GGV`'s, but no
+    speed-interpolation, scale products or guards left to repeat at every evaluation.
+
+    Attributes (leaves; gradients flow back to the :class:`GGV` they were read from):
+      lim: the lateral limit ``grip * ay_scale * ay_max`` [m/s^2]; lim_safe: the same,
+        1 where it is not > 0 (the divisor of ``|ay| / lim``).
+      ax_up, ax_lo: the traction and braking limits at zero ay, scales applied [m/s^2].
+      at_zero_ay, at_lateral_limit: ``(ax_upper, ax_lower)`` at ``ay = 0`` and at
+        ``|ay| = lim``, as :meth:`GGV.ax_range_at_zero_ay` and
+        :meth:`GGV.ax_range_at_lateral_limit` compute them.
+      p_acc, p_brk, v_max, shape: as in :class:`GGV`.
+    """
+
+    lim: jnp.ndarray
+    lim_safe: jnp.ndarray
+    ax_up: jnp.ndarray
+    ax_lo: jnp.ndarray
+    at_zero_ay: tuple
+    at_lateral_limit: tuple
+    p_acc: jnp.ndarray
+    p_brk: jnp.ndarray
+    v_max: jnp.ndarray
+    shape: tuple = struct.field(pytree_node=False, default=("general", "general"))
+
+    def hoisted(self, dtype=None) -> "ConstantGGV":
+        return self
+
+    def ax_range_at_zero_ay(self, v):
+        return self.at_zero_ay
+
+    def ax_range_at_lateral_limit(self, v, k):
+        return self.at_lateral_limit      # |ay| / lim = 1 on either side
+
+    # ``+ 0 * x`` gives a limit the shape of its argument. A divisor XLA sees as a
+    # broadcast scalar becomes a multiplication by its reciprocal, which rounds otherwise
+    # than the envelope's own division (whose divisor is already per element).
+    def ay_limit(self, v):
+        return self.lim + 0.0 * v
+
+    def ay_limit_pieces(self):
+        a = jnp.reshape(self.lim, jnp.shape(self.lim) + (1,))
+        return a, jnp.zeros_like(a), jnp.zeros_like(a), jnp.full_like(a, jnp.inf)
+
+    def _ratio(self, ay):
+        return jnp.clip(jnp.abs(ay) / (self.lim_safe + 0.0 * ay), 0.0, 1.0)
+
+    def ax_upper(self, ay, v):
+        return self.ax_up * _shape_static(self._ratio(ay), self.p_acc, self.shape[0])
+
+    def ax_lower(self, ay, v):
+        return self.ax_lo * _shape_static(self._ratio(ay), self.p_brk, self.shape[1])
 
 
 def _validate(v, ax_max, ax_min, ay_max, p_acc, p_brk, v_max):

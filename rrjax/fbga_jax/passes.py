@@ -41,8 +41,8 @@ def _bracket_end(f, a_solver, lo, hi, active):
 
 def _solver_start(ggv: GGV, v, k):
     """C++ ``a_solver``: mid-point of the ax range at the lateral limit on the side of ``k``."""
-    lim = jnp.where(k >= 0, ggv.ay_limit(v), -ggv.ay_limit(v))
-    return 0.5 * (ggv.ax_lower(lim, v) + ggv.ax_upper(lim, v))
+    up, lo = ggv.ax_range_at_lateral_limit(v, k)
+    return 0.5 * (lo + up)
 
 
 # ---------------------------------------------------------------------- passes
@@ -164,6 +164,8 @@ def solve_profile(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps
     (the closed loop); :func:`fbga` is the checked entry point."""
     if solver not in ("cpp", "exact"):
         raise ValueError(f"solver must be 'cpp' or 'exact', got {solver!r}")
+    # a one-knot envelope's limits read once, outside the scans
+    ggv = ggv.hoisted(jnp.result_type(s, kappa, v_start))
     L = jnp.diff(s)
     vmax = compute_vmax(ggv, kappa, v_end, solver)
     v0s, a_fw, t_fw, vmax_fw = _forward_pass(ggv, L, kappa, vmax, v_start, solver, newton_steps)

@@ -153,7 +153,7 @@ def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
 
     v_ref = _sqrt0(w_ref)
     lim = ggv.ay_limit(v_ref)
-    up0, lo0 = ggv.ax_upper(0.0 * v_ref, v_ref), ggv.ax_lower(0.0 * v_ref, v_ref)
+    up0, lo0 = ggv.ax_range_at_zero_ay(v_ref)
     c = jnp.abs(up0 - 0.5 * TOL * (up0 - lo0) if forward else lo0 + 0.5 * TOL * (up0 - lo0))
     q = 1.0 / two_l
     # Ellipse: (q (w - w_ref))^2 = c^2 (1 - (k w / lim)^2), the larger root.

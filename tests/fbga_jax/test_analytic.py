@@ -129,3 +129,32 @@ def test_float32_matches_float64():
         np.testing.assert_allclose(float(c32.lap_time), float(c64.lap_time), rtol=1e-4)
     with pytest.raises(ValueError, match="float64 only"):
         fbga(s32, k32, np.float32(1.0), g32, solver="cpp")
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_the_hoisted_envelope_reads_the_same_numbers_as_the_envelope(dtype):
+    """FBGA reads a one-knot envelope through :meth:`GGV.hoisted` (its limits computed once,
+    outside the scans): every read must equal the envelope's own, bit for bit."""
+    jax.config.update("jax_enable_x64", True)
+    ay = jnp.asarray(np.linspace(-9.0, 9.0, 37), dtype)
+    v = jnp.asarray(np.linspace(0.0, 12.0, 37), dtype)
+    envelopes = [GGV.ellipse(2.0, -3.0, 6.0), GGV.box(2.0, -3.0, 6.0, v_max=8.0),
+                 GGV.superellipse(2.0, -3.0, 6.0, 1.5, 2.5),
+                 GGV.ellipse(2.0, -3.0, 6.0).scaled(grip=0.8, ax_scale=1.1, ay_scale=0.9),
+                 GGV.ellipse(2.0, -3.0, 6.0).scaled(grip=0.0)]     # lim 0: the guarded divisor
+    for g in envelopes:
+        g = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), g)
+        h = g.hoisted(dtype)
+        assert type(h).__name__ == "ConstantGGV" and h.hoisted() is h
+        same = lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        same(jnp.broadcast_to(h.ay_limit(v), v.shape), g.ay_limit(v))
+        same(h.ax_upper(ay, v), g.ax_upper(ay, v))
+        same(h.ax_lower(ay, v), g.ax_lower(ay, v))
+        for a, b in zip(h.ay_limit_pieces(), g.ay_limit_pieces()):
+            same(a, b)
+        k = jnp.asarray(np.linspace(-2.0, 2.0, 37), dtype)
+        for a, b in zip(h.ax_range_at_zero_ay(v) + h.ax_range_at_lateral_limit(v, k),
+                        g.ax_range_at_zero_ay(v) + g.ax_range_at_lateral_limit(v, k)):
+            same(jnp.broadcast_to(a, v.shape), b)
+    table = GGV.table([0.0, 5.0], [2.0, 1.5], [6.0, 5.0])
+    assert table.hoisted() is table            # speed-dependent: read as it is
