@@ -299,7 +299,6 @@ class GGV:
         return upper, lower, (lambda v: -lim(v)), lim
 
 
-
 @struct.dataclass
 class ConstantGGV:
     """A speed-independent envelope with its limits read once (:meth:`GGV.hoisted`): the
