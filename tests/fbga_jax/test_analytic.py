@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rrjax.fbga_jax import GGV, fbga, fbga_cyclic
+from rrjax.fbga_jax.ggv import ConstantGGV
 
 SOLVERS = ["cpp", "exact"]
 
@@ -135,7 +136,6 @@ def test_float32_matches_float64():
 def test_the_hoisted_envelope_reads_the_same_numbers_as_the_envelope(dtype):
     """FBGA reads a one-knot envelope through :meth:`GGV.hoisted` (its limits computed once,
     outside the scans): every read must equal the envelope's own, bit for bit."""
-    jax.config.update("jax_enable_x64", True)
     ay = jnp.asarray(np.linspace(-9.0, 9.0, 37), dtype)
     v = jnp.asarray(np.linspace(0.0, 12.0, 37), dtype)
     envelopes = [GGV.ellipse(2.0, -3.0, 6.0), GGV.box(2.0, -3.0, 6.0, v_max=8.0),
@@ -145,7 +145,7 @@ def test_the_hoisted_envelope_reads_the_same_numbers_as_the_envelope(dtype):
     for g in envelopes:
         g = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), g)
         h = g.hoisted(dtype)
-        assert type(h).__name__ == "ConstantGGV" and h.hoisted() is h
+        assert isinstance(h, ConstantGGV) and h.hoisted() is h
         same = lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         same(jnp.broadcast_to(h.ay_limit(v), v.shape), g.ay_limit(v))
         same(h.ax_upper(ay, v), g.ax_upper(ay, v))
