@@ -100,6 +100,27 @@ def dense_jacobian(resid):
     return wrapped
 
 
+def once(x):
+    """``x``, computed once for all its readers (the same value bit for bit, infinities and NaN
+    included, and the same gradient).
+
+    XLA's CPU fusion copies cheap elementwise work into every kernel that reads it; a value
+    read by several kernels, and the chain behind it, is then computed once per reader. A
+    division with several readers is kept as one kernel output instead, so ``x`` goes through
+    ``x / 1`` with a per-element ``1`` XLA cannot fold. (``optimization_barrier`` would say
+    this directly, but the CPU pipeline removes barriers before fusion.)"""
+    one = jax.lax.stop_gradient((x == x).astype(x.dtype) * 0 + 1)
+    return x / one
+
+
+def wrap_angle(x):
+    """``x`` wrapped into ``[-pi, pi]``: ``x - 2 pi round(x / 2 pi)``, ``x`` itself (to the bit)
+    where it is already there, and gradient 1. (``atan2(sin x, cos x)`` moves every angle by
+    its rounding, and costs three library calls per element on the CPU.)"""
+    two_pi = 2.0 * jnp.pi
+    return x - jax.lax.stop_gradient(jnp.round(x / two_pi)) * two_pi
+
+
 # ---------------------------------------------------------------------- sine and cosine
 # XLA's CPU backend computes sin and cos by a scalar library call per element (~11 ns each
 # in float64, ~5 ns in float32 on the 2-core CI machine, against ~0.3 ns for a multiply-add),
@@ -154,3 +175,62 @@ def _sincos_jvp(primals, tangents):
     (x,), (dx,) = primals, tangents
     s, c = sincos(x)
     return (s, c), (c * dx, -s * dx)
+
+
+def sin(x):
+    """``sin x`` by :func:`sincos` (XLA drops the unused cosine)."""
+    return sincos(x)[0]
+
+
+def cos(x):
+    """``cos x`` by :func:`sincos` (XLA drops the unused sine)."""
+    return sincos(x)[1]
+
+
+# ---------------------------------------------------------------------- arctangent
+# XLA's CPU arctangent is a scalar library call too (~15 ns per float32 element on the CI
+# machine), and it rounds otherwise for arrays of fewer than 64 elements than for longer
+# ones, so a car's numbers depended on the size of the batch it ran in. ``atan`` is Cephes'
+# (Stephen L. Moshier, freely redistributable): the argument reduced by tan(3 pi / 8) and
+# tan(pi / 8) (float32: a degree-4 polynomial in x^2) or by tan(3 pi / 8) and 0.66 (float64:
+# a rational function of degree 4 / 5 and the low part of pi / 4). Tested against numpy.
+_T3P8 = 2.41421356237309504880
+_ATAN_F32 = (-3.33329491539e-1, 1.99777106478e-1, -1.38776856032e-1, 8.05374449538e-2)
+_ATAN_P64 = (-6.485021904942025371773e1, -1.228866684490136173410e2,
+             -7.500855792314704667340e1, -1.615753718733365076637e1,
+             -8.750608600031904122785e-1)
+_ATAN_Q64 = (1.945506571482613964425e2, 4.853903996359136964868e2,
+             4.328810604912902668951e2, 1.650270098316988542046e2,
+             2.485846490142306297962e1, 1.0)
+_MOREBITS = 6.123233995736765886130e-17
+_PIO2_LO_F32 = -4.371139006309477e-08  # pi / 2 - float32(pi / 2)
+
+
+@jax.custom_jvp
+def atan(x):
+    """``arctan x`` for a float array, vectorised (see the note above); the gradient is
+    ``1 / (1 + x^2)``, which needs no guard."""
+    f64 = jnp.result_type(x) == jnp.float64
+    a = jnp.abs(x)
+    big = a > _T3P8
+    mid = jnp.logical_and(~big, a > (0.66 if f64 else 0.4142135623730950))
+    # Both reductions read a safe operand: -1/a only where a is large, (a-1)/(a+1) always
+    # finite for a >= 0.
+    r = jnp.where(big, -1.0 / jnp.where(big, a, 1.0), jnp.where(mid, (a - 1.0) / (a + 1.0), a))
+    z = r * r
+    if f64:
+        p = r * (z * _horner(z, _ATAN_P64) / _horner(z, _ATAN_Q64)) + r
+        y0 = jnp.where(big, jnp.pi / 2, jnp.where(mid, jnp.pi / 4, 0.0))
+        p = p + jnp.where(big, _MOREBITS, jnp.where(mid, 0.5 * _MOREBITS, 0.0))
+    else:
+        lo = jnp.where(big, _PIO2_LO_F32, jnp.where(mid, 0.5 * _PIO2_LO_F32, 0.0))
+        p = (r * z * _horner(z, _ATAN_F32) + lo) + r
+        y0 = jnp.where(big, jnp.float32(jnp.pi / 2), jnp.where(mid, jnp.float32(jnp.pi / 4), 0.0))
+    y = (y0 + p).astype(jnp.result_type(x))
+    return jnp.copysign(y, x)
+
+
+@atan.defjvp
+def _atan_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return atan(x), dx / (1.0 + x * x)

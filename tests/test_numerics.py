@@ -112,3 +112,61 @@ def test_sincos_against_numpy(dtype, hi):
     np.testing.assert_allclose(c, np.cos(zeros.astype(np.float64)), rtol=0, atol=1e-4 * eps)
     g = jax.grad(lambda a: sincos(a)[0] + 2.0 * sincos(a)[1])(jnp.asarray(1.3, dtype))
     np.testing.assert_allclose(float(g), np.cos(1.3) - 2 * np.sin(1.3), rtol=4 * eps)
+
+
+@pytest.mark.parametrize("dtype,ulps", [(jnp.float32, 2.0), (jnp.float64, 1.0)])
+def test_atan_against_numpy(dtype, ulps):
+    """The vectorised arctangent (Cephes) against numpy's float64 arctan: within 1 ulp
+    (float64) or 2 ulps (float32) over random arguments in [-3, 3] and magnitudes 1e-17 ...
+    1e17, with the reduction thresholds, signed zeros, infinities and NaN; the gradient is
+    ``1 / (1 + x^2)``."""
+    from rrjax.numerics import atan
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-3, 3, 100_000),
+                        np.exp(rng.uniform(-40, 40, 50_000)) * rng.choice([-1, 1], 50_000),
+                        [0.4142135623730950, 0.66, 2.414213562373095, -2.414213562373095,
+                         1e-30, 1.0, -1.0]]).astype(dtype)
+    got = np.asarray(jax.jit(atan)(jnp.asarray(x)), np.float64)
+    want = np.arctan(x.astype(np.float64))
+    ulp = np.spacing(np.maximum(np.abs(want), np.finfo(dtype).tiny).astype(dtype))
+    assert np.max(np.abs(got - want) / ulp.astype(np.float64)) <= ulps
+    special = jnp.asarray([0.0, -0.0, np.inf, -np.inf, np.nan], dtype)
+    s = np.asarray(jax.jit(atan)(special))
+    assert s[0] == 0 and not np.signbit(s[0]) and s[1] == 0 and np.signbit(s[1])
+    np.testing.assert_array_equal(s[2:4], np.asarray([np.pi / 2, -np.pi / 2], dtype))
+    assert np.isnan(s[4])
+    g = jax.vmap(jax.grad(atan))(jnp.asarray([0.7, -3.0, np.inf], dtype))
+    np.testing.assert_allclose(np.asarray(g), [1 / 1.49, 1 / 10.0, 0.0], rtol=2 * float(jnp.finfo(dtype).eps))
+
+
+def test_once_is_the_identity_and_keeps_the_gradient():
+    """``once`` (x / a 1 XLA cannot fold) returns every float unchanged, infinities, NaN and
+    -0 included, and has gradient 1."""
+    from rrjax.numerics import once
+
+    for dtype in (jnp.float32, jnp.float64):
+        x = jnp.asarray([1.5, -2.25e-3, 3e30, 0.0, -0.0, np.inf, -np.inf, np.nan], dtype)
+        y = np.asarray(jax.jit(once)(x))
+        np.testing.assert_array_equal(y, np.asarray(x))
+        assert np.array_equal(np.signbit(y), np.signbit(np.asarray(x)))
+    assert float(jax.grad(lambda a: once(a) ** 2)(3.0)) == 6.0
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_wrap_angle_keeps_angles_in_range_to_the_bit_and_wraps_the_rest(dtype):
+    """``wrap_angle`` returns angles already in [-pi, pi] unchanged to the bit (where
+    ``atan2(sin, cos)`` moves them by its rounding), brings the rest into [-pi, pi] at the
+    angle ``atan2`` gives, and has gradient 1."""
+    from rrjax.numerics import wrap_angle
+
+    rng = np.random.default_rng(5)
+    inside = rng.uniform(-np.pi, np.pi, 10_000).astype(dtype)
+    np.testing.assert_array_equal(np.asarray(jax.jit(wrap_angle)(jnp.asarray(inside))), inside)
+    x = rng.uniform(-20, 20, 10_000).astype(dtype)
+    w = np.asarray(jax.jit(wrap_angle)(jnp.asarray(x)), np.float64)
+    assert np.all(np.abs(w) <= np.pi + 1e-6)
+    ref = np.arctan2(np.sin(x.astype(np.float64)), np.cos(x.astype(np.float64)))
+    d = np.abs((w - ref + np.pi) % (2 * np.pi) - np.pi)  # the same angle, either end of the cut
+    assert d.max() <= 8 * float(jnp.finfo(dtype).eps) * 20
+    assert float(jax.grad(wrap_angle)(jnp.asarray(7.0, dtype))) == 1.0

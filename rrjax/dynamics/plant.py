@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams, chassis_derivative, rk4
+from rrjax.dynamics.vehicle import (VehicleConfig, VehicleParams, chassis_derivative, chassis_rates,
+                                    rk4)
+from rrjax.numerics import wrap_angle
 
 
 class Command(NamedTuple):
@@ -188,9 +190,10 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
         imu = jnp.stack([dv[0] - 0.5 * (q[4] + state.q[4]) * r_mid,
                          dv[1] + 0.5 * (q[3] + state.q[3]) * r_mid])
     else:
-        q = q.at[2].set(jnp.arctan2(jnp.sin(q[2]), jnp.cos(q[2])))
-        dq = chassis_derivative(params, config.model, q, delta, accel)
-        imu = jnp.stack([dq[3] - q[4] * q[5], dq[4] + q[3] * q[5]])  # body-frame accelerations
+        q = q.at[..., 2].set(wrap_angle(q[..., 2]))
+        qt = tuple(q[..., i] for i in range(6))
+        dq = chassis_rates(params, config.model, qt, delta, accel)
+        imu = jnp.stack([dq[3] - qt[4] * qt[5], dq[4] + qt[3] * qt[5]])  # body-frame accelerations
     # The buffer holds the measurements of the last D ticks before this one, oldest first.
     _, sensor_buffer = _push(state.sensor_buffer, truth(state))
     return state.replace(q=q, delta=delta, steer_buffer=steer_buffer, accel=accel,
@@ -208,7 +211,7 @@ def observe(params: VehicleParams, state: PlantState, key, config: VehicleConfig
     zero = jnp.zeros_like(params.gyro_bias)
     bias = jnp.stack([zero, zero, zero, zero, params.gyro_bias, params.accel_bias, params.accel_bias])
     z = m + std * noise + bias
-    return Estimate(z[0], z[1], jnp.arctan2(jnp.sin(z[2]), jnp.cos(z[2])), z[3], z[4], z[5], z[6])
+    return Estimate(z[0], z[1], wrap_angle(z[2]), z[3], z[4], z[5], z[6])
 
 
 def rollout(params: VehicleParams, state: PlantState, commands: Command,

@@ -24,6 +24,9 @@ Slip angles ``alpha_f = delta - atan2(vy + lf r, vx)``, ``alpha_r = -atan2(vy - 
 Below ``v_blend_high`` the dynamic derivatives are blended smoothly (``smoothstep`` weight
 between ``v_blend_low`` and ``v_blend_high``) with the kinematic ones, so values and gradients
 are finite at ``vx = 0`` and the car does not spin up from slip-angle noise at rest.
+
+The trigonometry is :mod:`rrjax.numerics`' vectorised ``sincos`` and ``atan`` (XLA's are
+scalar library calls on the CPU, most of a step's time); ``tan(delta)`` is ``sin / cos``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+from rrjax.numerics import atan, once, sin, sincos
 
 G = 9.81
 
@@ -227,7 +232,7 @@ def _validate(v):
 def magic_formula(alpha, B, C, D, E):
     """Normalised lateral force ``D sin(C atan(B a - E (B a - atan(B a))))`` (per unit load)."""
     ba = B * alpha
-    return D * jnp.sin(C * jnp.arctan(ba - E * (ba - jnp.arctan(ba))))
+    return D * sin(C * atan(ba - E * (ba - atan(ba))))
 
 
 def _smoothstep(x):
@@ -245,8 +250,8 @@ def _loads(p: VehicleParams, ax):
 def lateral_forces(p: VehicleParams, model: str, vx, vy, r, delta, ax):
     """Front and rear lateral tyre forces [N] and the slip angles [rad]."""
     vx_s = jnp.maximum(jnp.abs(vx), p.v_blend_low)  # floored before the division in atan
-    alpha_f = delta - jnp.arctan((vy + p.lf * r) / vx_s)
-    alpha_r = -jnp.arctan((vy - p.lr * r) / vx_s)
+    alpha_f = delta - atan((vy + p.lf * r) / vx_s)
+    alpha_r = -atan((vy - p.lr * r) / vx_s)
     fzf, fzr = _loads(p, ax)
     if model == "linear":
         ff, fr = p.C_Sf * alpha_f, p.C_Sr * alpha_r
@@ -258,25 +263,42 @@ def lateral_forces(p: VehicleParams, model: str, vx, vy, r, delta, ax):
 
 def chassis_derivative(p: VehicleParams, model: str, q, delta, ax):
     """``dq/dt`` for ``q = [x, y, psi, vx, vy, r]`` (see the module docstring)."""
-    x, y, psi, vx, vy, r = (q[..., i] for i in range(6))
-    c, s = jnp.cos(psi), jnp.sin(psi)
+    return jnp.stack(chassis_rates(p, model, tuple(q[..., i] for i in range(6)), delta, ax),
+                     axis=-1)
+
+
+def chassis_rates(p: VehicleParams, model: str, q, delta, ax):
+    """:func:`chassis_derivative` on the state as a tuple of its six components, the rates as
+    a tuple.
+
+    The tyre forces and each rate go through :func:`rrjax.numerics.once`: stacked, the six
+    rates are one concatenation kernel per integrator stage, and XLA's CPU backend would
+    otherwise copy the forces (two Magic Formulas) into the kernel of every rate that reads
+    them, and a stage into every later stage. Same values to the bit; at batch 1024 the step
+    is ~3x faster with the vectorised trigonometry (``benchmarks/plant.py``)."""
+    x, y, psi, vx, vy, r = q
+    s, c = sincos(psi)
+    s_d, c_d = sincos(delta)
+    tan_d = s_d / c_d  # cos(delta) of a float is never 0; |delta| is within the steering limit
     L = p.lf + p.lr
     # Kinematic targets and the relaxation that holds them.
-    vy_k = vx * p.lr * jnp.tan(delta) / L
-    r_k = vx * jnp.tan(delta) / L
+    vy_k = vx * p.lr * tan_d / L
+    r_k = vx * tan_d / L
     f_kin = (ax, (vy_k - vy) / p.tau_kin, (r_k - r) / p.tau_kin)
     if model == "kinematic":
         dvx, dvy, dr = f_kin
     else:
         fyf, fyr, _, _ = lateral_forces(p, model, vx, vy, r, delta, ax)
-        dvx_d = ax + vy * r - fyf * jnp.sin(delta) / p.m
-        dvy_d = (fyf * jnp.cos(delta) + fyr) / p.m - vx * r
-        dr_d = (p.lf * fyf * jnp.cos(delta) - p.lr * fyr) / p.Iz
+        fyf, fyr = once(fyf), once(fyr)  # read by three rates: computed once (numerics.once)
+        dvx_d = ax + vy * r - fyf * s_d / p.m
+        dvy_d = (fyf * c_d + fyr) / p.m - vx * r
+        dr_d = (p.lf * fyf * c_d - p.lr * fyr) / p.Iz
         w = _smoothstep((jnp.abs(vx) - p.v_blend_low) / (p.v_blend_high - p.v_blend_low))
         dvx = w * dvx_d + (1 - w) * f_kin[0]
         dvy = w * dvy_d + (1 - w) * f_kin[1]
         dr = w * dr_d + (1 - w) * f_kin[2]
-    return jnp.stack([vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr], axis=-1)
+    # Each rate once: the integrator's next stage and its final sum both read it.
+    return tuple(once(k) for k in (vx * c - vy * s, vx * s + vy * c, r, dvx, dvy, dr))
 
 
 def rk4(f, q, h, substeps: int):
