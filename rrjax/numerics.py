@@ -100,16 +100,19 @@ def dense_jacobian(resid):
     return wrapped
 
 
-def once(x):
+def once(x, like=None):
     """``x``, computed once for all its readers (the same value bit for bit, infinities and NaN
     included, and the same gradient).
 
     XLA's CPU fusion copies cheap elementwise work into every kernel that reads it; a value
     read by several kernels, and the chain behind it, is then computed once per reader. A
     division with several readers is kept as one kernel output instead, so ``x`` goes through
-    ``x / 1`` with a per-element ``1`` XLA cannot fold. (``optimization_barrier`` would say
-    this directly, but the CPU pipeline removes barriers before fusion.)"""
-    one = jax.lax.stop_gradient((x == x).astype(x.dtype) * 0 + 1)
+    ``x / 1`` with a per-element ``1`` XLA cannot fold, made from ``like`` (any finite array of
+    ``x``'s shape, e.g. an int the kernel computes anyway) or from ``x == x``.
+    (``optimization_barrier`` would say this directly, but the CPU pipeline removes barriers
+    before fusion.)"""
+    src = (x == x) if like is None else like
+    one = jax.lax.stop_gradient(src.astype(x.dtype) * 0 + 1)
     return x / one
 
 

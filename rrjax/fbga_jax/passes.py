@@ -11,7 +11,7 @@ from rrjax.fbga_jax.common import (BACKWARD, BACKWARD_NAN, FORWARD, FORWARD_NAN,
                                    TRANSITION, Profile, _cmp_tol)
 from rrjax.fbga_jax.ggv import GGV
 from rrjax.fbga_jax.roots import _boundary_root, _root, compute_vmax, signed_distance
-from rrjax.numerics import safe_div, sqrt0 as _sqrt0
+from rrjax.numerics import once, safe_div, sqrt0 as _sqrt0
 
 def _sqrt_cpp(x):
     """``sqrt`` as the C++ code uses it (NaN below 0), with a NaN-free gradient."""
@@ -46,17 +46,10 @@ def _solver_start(ggv: GGV, v, k):
 
 
 def _once(x, case):
-    """``x``, computed once for all its readers in the step (``case``: the step's decided case).
-
-    XLA's CPU fusion copies cheap operations into every kernel that reads them, so a chain of
-    comparisons and selects read by several outputs is computed once per output. A division
-    by an array with several readers is computed once instead (fusing it into each reader
-    would read more memory), so ``x`` goes through ``x / 1`` with a ``1`` that XLA cannot
-    see as a constant: the same value bit for bit, infinities and NaN included, and the same
-    gradient. (``optimization_barrier`` would say it directly, but XLA's CPU pipeline removes
-    barriers before fusion.)"""
-    one = jax.lax.stop_gradient(case.astype(x.dtype) * 0 + 1)
-    return x / one
+    """``x``, computed once for all its readers in the step (``case``: the step's decided case),
+    by :func:`rrjax.numerics.once`: the segment step's outcome is a chain of ~100 comparisons
+    and selects that each of the step's outputs would otherwise recompute."""
+    return once(x, case)
 
 
 def _decided(case):
