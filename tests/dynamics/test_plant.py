@@ -136,3 +136,34 @@ def test_speed_loop_integrator_does_not_wind_up_on_an_unreachable_speed():
     assert v[n1 + 10] < v[n1 - 1]                                   # brakes straight away
     assert abs(v[-1] - 2.0) < 0.3
     assert float(final.speed_integral) < 5.0
+
+
+def test_a_car_runs_the_same_to_the_bit_in_any_batch():
+    """float32, randomised cars, noisy sensors, a weaving command: each car's state after 200
+    ticks is the same bit for bit whether it runs among 64 cars or among 2, 7 or 33. (XLA's
+    library arctangent and sine rounded otherwise by batch size, so with them 5 of 64 cars
+    and most cars of small batches differed by 1-5 ulps; the plant's trigonometry is now
+    ``rrjax.numerics``' polynomials.) A batch of one compiles as scalar code and may round
+    otherwise; it is not part of the claim."""
+    from rrjax.dynamics.randomize import sample_plants
+    from rrjax.stack import cast_floats
+
+    p, cfg = preset("paper")
+    cars = cast_floats(sample_plants(p, jax.random.PRNGKey(0), 64), jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(1), 64)
+
+    def roll(c, key):
+        st = init(c, jnp.array([0.0, 0.0, 0.0, 2.0], jnp.float32), cfg)
+
+        def body(st, k):
+            est = observe(c, st, k, cfg)
+            cmd = Command(0.3 * jnp.sin(3.0 * st.t) - 0.2 * est.psi, 2.5 + 0.0 * est.v)
+            return step(c, st, cmd, None, cfg), None
+        return jax.lax.scan(body, st, jax.random.split(key, 200))[0].q
+
+    full = np.asarray(jax.jit(jax.vmap(roll))(cars, keys))
+    assert np.isfinite(full).all() and np.ptp(full[:, 2]) > 0.1     # the cars do differ
+    for n in (2, 7, 33):
+        part = np.asarray(jax.jit(jax.vmap(roll))(*jax.tree_util.tree_map(lambda a: a[:n],
+                                                                            (cars, keys))))
+        np.testing.assert_array_equal(part, full[:n])
