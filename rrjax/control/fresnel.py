@@ -37,10 +37,7 @@ def fresnel_cs(a, b, c, moments: int = 1, n: int = N_NODES):
     t = jnp.asarray(t_np, dtype=a.dtype)
     w = jnp.asarray(w_np, dtype=a.dtype)
     phase = (0.5 * a[..., None] * t + b[..., None]) * t + c[..., None]
-    if phase.dtype == jnp.float64:
-        sin, cos = sincos(phase)   # vectorised: XLA's CPU sin/cos are scalar calls (~11 ns)
-    else:                          # float32: no faster that way, and the closed loop's
-        sin, cos = jnp.sin(phase), jnp.cos(phase)   # numbers stay those of XLA's sin/cos
+    sin, cos = sincos(phase)   # vectorised: XLA's CPU sin/cos are scalar calls (4-11 ns each)
     cos, sin = cos * w, sin * w
     if moments == 1:
         return cos.sum(-1), sin.sum(-1)
