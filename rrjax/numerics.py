@@ -185,11 +185,6 @@ def sin(x):
     return sincos(x)[0]
 
 
-def cos(x):
-    """``cos x`` by :func:`sincos` (XLA drops the unused sine)."""
-    return sincos(x)[1]
-
-
 # ---------------------------------------------------------------------- arctangent
 # XLA's CPU arctangent is a scalar library call too (~15 ns per float32 element on the CI
 # machine), and it rounds otherwise for arrays of fewer than 64 elements than for longer

@@ -45,17 +45,12 @@ def _solver_start(ggv: GGV, v, k):
     return 0.5 * (lo + up)
 
 
-def _once(x, case):
-    """``x``, computed once for all its readers in the step (``case``: the step's decided case),
-    by :func:`rrjax.numerics.once`: the segment step's outcome is a chain of ~100 comparisons
-    and selects that each of the step's outputs would otherwise recompute."""
-    return once(x, case)
-
-
 def _decided(case):
     """A segment's outcome (a small int), computed once for every output of the step."""
     c = case.astype(jnp.float32)
-    return _once(c, c).astype(jnp.int32)
+    # computed once for every reader (numerics.once): the case is a chain of ~100 comparisons
+    # and selects that each of the step's outputs would otherwise recompute
+    return once(c, c).astype(jnp.int32)
 
 
 # ---------------------------------------------------------------------- passes
@@ -165,7 +160,7 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
             ax_root = jnp.clip(root, lof, jnp.where(case == 3, a_solver, probe))
         v_tmp = jnp.maximum(0.0, jnp.minimum(jnp.minimum(vm0, vm1), jnp.minimum(v1, v0)))
         a_nan = (w1 - v_tmp * v_tmp) / two_l
-        ax_b = _once(jnp.where(case == 2, lof, ax_root), case)
+        ax_b = once(jnp.where(case == 2, lof, ax_root), case)
         a = jax.lax.select_n(case, a_f, amean, ax_b, ax_b, ax_b, a_nan)
         # one square root per output, as before this became a case: with one shared, reverse
         # mode sums the two cotangents in another order (float32 gradients move by ~1e-6)

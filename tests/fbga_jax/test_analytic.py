@@ -162,24 +162,26 @@ def test_the_hoisted_envelope_reads_the_same_numbers_as_the_envelope(dtype):
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_a_value_computed_once_is_the_same_value_bit_for_bit(dtype):
-    """FBGA's segment steps route their decided case and its acceleration through ``_once``
-    (a division by a 1 XLA cannot fold) so that XLA computes them once per step: that must be
-    the identity for every float, infinities, NaN and -0 included, with gradient 1. Subnormals
+    """FBGA's segment steps route their decided case and its acceleration through
+    ``numerics.once`` with the case as its ``like`` (a division by a 1 XLA cannot fold) so
+    that XLA computes them once per step: that must be the identity for every float,
+    infinities, NaN and -0 included, with gradient 1. Subnormals
     come out as any arithmetic on them does (XLA's CPU code flushes them to zero, so the
     values FBGA routes, all results of arithmetic, are never subnormal)."""
-    from rrjax.fbga_jax.passes import _decided, _once
+    from rrjax.fbga_jax.passes import _decided
+    from rrjax.numerics import once
 
     tiny = float(jnp.finfo(dtype).smallest_subnormal)
     x = jnp.asarray([0.0, -0.0, 1.5, -tiny, 3 * tiny, float(jnp.finfo(dtype).max), np.inf,
                      -np.inf, np.nan, -2.75e-3], dtype)
     case = jnp.asarray([0, 1, 2, 3, 4, 5, 0, 1, 2, 3], jnp.int32)
-    y = jax.jit(_once)(x, case)
+    y = jax.jit(once)(x, case)
     times_one = jax.jit(jnp.multiply)(x, jnp.ones_like(x))     # the platform's x * 1
     bits = {jnp.float32: np.uint32, jnp.float64: np.uint64}[dtype]
     np.testing.assert_array_equal(np.asarray(y).view(bits), np.asarray(times_one).view(bits))
     normal = np.asarray(x)[[0, 1, 2, 5, 6, 7, 8, 9]]
     np.testing.assert_array_equal(np.asarray(y)[[0, 1, 2, 5, 6, 7, 8, 9]].view(bits),
                                   normal.view(bits))
-    g = jax.jit(jax.vmap(jax.grad(_once)))(x[:6], case[:6])
+    g = jax.jit(jax.vmap(jax.grad(once)))(x[:6], case[:6])
     np.testing.assert_array_equal(np.asarray(g), 1.0)
     np.testing.assert_array_equal(np.asarray(jax.jit(_decided)(jnp.arange(6))), np.arange(6))
