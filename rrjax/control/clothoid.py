@@ -15,9 +15,13 @@ the middle arc's half-length ``sM`` and mid angle ``thM`` solve two position equ
 Newton with the sharpnesses and mid curvature in closed form; the result is scaled back.
 
 Everything is branch-free with fixed Newton counts, vmaps and jits in float32 and float64.
-Gradients come from the implicit function theorem at the solution (one Newton step with a
-stopped Jacobian), not from the unrolled iterations. Degenerate input (coincident end points,
-or a solve that did not converge) gives finite values and ``ok = False``.
+All Newton steps but the last use a short Gauss-Legendre rule (:data:`COARSE_NODES`); the last,
+on the fine rule, is also the implicit function theorem: its Jacobian (slope) is held fixed, so
+the derivative of the solution is ``-J^-1 dF/d(inputs)`` and the iterations are never
+differentiated. The Jacobians are analytic: the Fresnel integrals' derivatives are their own
+higher moments, summed from the same sines and cosines (:func:`fresnel_cs`). Degenerate input
+(coincident end points, or a solve that did not converge) gives finite values and
+``ok = False``.
 """
 
 from __future__ import annotations
@@ -27,14 +31,24 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from rrjax.control.fresnel import fresnel_cs
-from rrjax.numerics import implicit_newton, newton
+from rrjax.control.fresnel import N_NODES, fresnel_cs
+from rrjax.numerics import safe_div, sincos
 
 G1_NEWTON_STEPS = 6
 G2_NEWTON_STEPS = 5  # the C++ needs <= 4 from the same guess (2000-case check)
-COARSE_NODES = 10    # Gauss-Legendre nodes of all but the last Newton step (the last and the
-                     # outputs use fresnel.N_NODES): the iterate only has to land in the fine
-                     # rule's quadratic basin
+COARSE_NODES = {"float32": 8, "float64": 12}
+# Gauss-Legendre nodes of all but the last Newton step (the last and the outputs use
+# fresnel.N_NODES). The iterate has to land in the fine rule's quadratic basin, near enough
+# that the one fine step leaves an error below the dtype's rounding: the rule's error squared.
+# Multiples of the SIMD width (8 float32, 4 float64 lanes) run fastest. 8000 cases of both
+# domains converge with 8 nodes in either dtype (with 6, 13 % of the float64 hypercube's
+# fail); float64 takes 12 so that the fine step lands within 1e-15 (with 8: 1e-11).
+
+
+def _coarse_nodes(x) -> int:
+    return COARSE_NODES["float64" if jnp.finfo(jnp.result_type(x)).eps < 1e-10 else "float32"]
+
+
 D_MAX = jnp.pi  # Clothoids' default Dmax
 d_MAX = jnp.pi / 8  # Clothoids' default dmax
 
@@ -75,6 +89,14 @@ class G1Curve(NamedTuple):
         return self.theta0 + s * (self.kappa0 + 0.5 * self.dkappa * s)
 
 
+def _g1_newton(a, delta, phi0, n):
+    """One Newton step on ``Y_0(2A, delta - A, phi0) = 0``; its slope ``X_2 - X_1`` comes
+    from the same nodes' sines and cosines (moments, see :func:`fresnel_cs`)."""
+    X, Y = fresnel_cs(2 * a, delta - a, phi0, moments=3, n=n)
+    slope = X[..., 2] - X[..., 1]
+    return Y[..., 0], slope
+
+
 def g1(x0, y0, th0, x1, y1, th1) -> G1Curve:
     """The G1 clothoid from ``(x0, y0, th0)`` to ``(x1, y1, th1)`` (scalars; vmap for batches)."""
     dx, dy = x1 - x0, y1 - y0
@@ -85,17 +107,26 @@ def g1(x0, y0, th0, x1, y1, th1) -> G1Curve:
     phi0 = _range_symm(th0 - phi)
     phi1 = _range_symm(th1 - phi)
     delta = phi1 - phi0
-    f = lambda a: fresnel_cs(2 * a, delta - a, phi0)[1]
-    f_coarse = lambda a: fresnel_cs(2 * a, delta - a, phi0, n=COARSE_NODES)[1]
-    a0 = jax.lax.stop_gradient(_guess_a(phi0, phi1))
-    a_star = newton(f, newton(f_coarse, a0, G1_NEWTON_STEPS - 1), 1)
-    a = implicit_newton(f, a_star)
-    x_int = fresnel_cs(2 * a, delta - a, phi0)[0]
+    delta_sg, phi0_sg = jax.lax.stop_gradient(delta), jax.lax.stop_gradient(phi0)
+
+    def coarse(a, _):
+        f, slope = _g1_newton(a, delta_sg, phi0_sg, _coarse_nodes(a))
+        return a - safe_div(f, slope, jnp.abs(slope) > 0), None
+
+    a_c, _ = jax.lax.scan(coarse, jax.lax.stop_gradient(_guess_a(phi0, phi1)), None,
+                          length=G1_NEWTON_STEPS - 1)
+    # The last step on the fine rule is also the implicit function theorem: its slope is held
+    # fixed, so the root's derivative is -(df / d inputs) / slope (at a_c, one step from the
+    # root: the difference is below the coarse rule's error).
+    f, slope = _g1_newton(a_c, delta, phi0, N_NODES)
+    slope = jax.lax.stop_gradient(slope)
+    a = a_c - safe_div(f, slope, jnp.abs(slope) > 0)
+    x_int, y_int = fresnel_cs(2 * a, delta - a, phi0)
     x_ok = x_int > 0
     length = r / jnp.where(x_ok, x_int, 1.0)
     kappa = (delta - a) / length
     dk = 2 * a / (length * length)
-    ok = r_ok & x_ok & (jnp.abs(f(a)) < _solve_tol(a))
+    ok = r_ok & x_ok & (jnp.abs(y_int) < _solve_tol(a))
     return G1Curve(x0, y0, phi + phi0, kappa, dk, jnp.where(r_ok, length, 0.0), ok)
 
 
@@ -136,16 +167,17 @@ def _eval_piecewise(curve: G2Curve, s, what):
     L = curve.lengths
     b1, b2 = L[0], L[0] + L[1]
     s = jnp.clip(s, 0.0, b2 + L[2])
-    i = jnp.where(s < b1, 0, jnp.where(s < b2, 1, 2))
-    start = jnp.where(i == 0, 0.0, jnp.where(i == 1, b1, b2))
-    u = s - start
-    k0, dk, th0 = curve.kappa0[i], curve.dkappa[i], curve.theta0[i]
+    first, middle = s < b1, s < b2
+    # the arc's values by selects: batched, indexing by arc would be a gather per sample
+    pick = lambda a: jnp.where(first, a[0], jnp.where(middle, a[1], a[2]))
+    u = s - jnp.where(first, 0.0, jnp.where(middle, b1, b2))
+    k0, dk, th0 = pick(curve.kappa0), pick(curve.dkappa), pick(curve.theta0)
     if what == "kappa":
         return k0 + dk * u
     if what == "theta":
         return th0 + u * (k0 + 0.5 * dk * u)
     X, Y = fresnel_cs(dk * u * u, k0 * u, th0)
-    return curve.x0[i] + u * X, curve.y0[i] + u * Y
+    return pick(curve.x0) + u * X, pick(curve.y0) + u * Y
 
 
 def _g2_coefficients(s0, s1, K0, K1, th0, th1):
@@ -175,18 +207,33 @@ def _arc_params(c, K0, K1, sM, thM):
     return dK0, dK1, dKM, KM
 
 
-def _residual(x, data, n=None):
+def _arcs(x, data):
+    """The residual's four Fresnel arguments ``(a, b, c)`` and weights (arcs: start, end, and
+    the middle arc's halves backward and forward from its centre M), as (4,) arrays."""
     sM, thM = x[0], x[1]
     s0, s1, K0, K1, th0, th1 = data
     c = _g2_coefficients(s0, s1, K0, K1, th0, th1)
     dK0, dK1, dKM, KM = _arc_params(c, K0, K1, sM, thM)
-    kw = {} if n is None else {"n": n}
-    X0, Y0 = fresnel_cs(dK0, K0, th0, **kw)
-    X1, Y1 = fresnel_cs(dK1, -K1, th1, **kw)
-    Xp, Yp = fresnel_cs(dKM, KM, thM, **kw)
-    Xm, Ym = fresnel_cs(dKM, -KM, thM, **kw)
-    return jnp.stack([s0 * X0 + s1 * X1 + sM * (Xm + Xp) - 2.0,
-                      s0 * Y0 + s1 * Y1 + sM * (Ym + Yp)])
+    return (jnp.stack([dK0, dK1, dKM, dKM]), jnp.stack([K0, -K1, -KM, KM]),
+            jnp.stack([th0, th1, thM, thM]), jnp.stack([s0, s1, sM, sM]))
+
+
+def _closure(w, X, Y):
+    """The two position equations: the arcs' chords add up to the unit chord (-1,0) -> (1,0)."""
+    return jnp.stack([w @ X - 2.0, w @ Y])
+
+
+def _residual_jacobian(x, data, n):
+    """Residual and its 2x2 Jacobian in ``(sM, thM)``, from one pass over the nodes: the
+    Fresnel derivatives are moments 1 and 2 of the same sines and cosines."""
+    a, b, c, w = _arcs(x, data)
+    da, db, dc, dw = jax.jacfwd(lambda z: _arcs(z, data))(x)    # each (4, 2)
+    X, Y = fresnel_cs(a, b, c, moments=3, n=n)              # (4, 3)
+    dX = -(0.5 * Y[:, 2:3] * da + Y[:, 1:2] * db + Y[:, 0:1] * dc)
+    dY = 0.5 * X[:, 2:3] * da + X[:, 1:2] * db + X[:, 0:1] * dc
+    F = _closure(w, X[:, 0], Y[:, 0])
+    J = jnp.stack([w @ dX + X[:, 0] @ dw, w @ dY + Y[:, 0] @ dw])
+    return F, J
 
 
 def _solve2(J, F):
@@ -233,26 +280,23 @@ def _g2_single(x0, y0, th0_in, k0, x1, y1, th1_in, k1) -> G2Curve:
 
     data = (s0, s1, K0, K1, th0s, th1s)
     data_sg = jax.tree_util.tree_map(jax.lax.stop_gradient, data)
-    F = lambda x, d: _residual(x, d)
 
-    def newton_with(Fn):
-        def newton(x, _):
-            # residual and Jacobian from one forward-mode pass (the residual as aux)
-            J, Fx = jax.jacfwd(lambda z: (Fn(z, data_sg),) * 2, has_aux=True)(x)
-            return x - _solve2(J, Fx), None
-        return newton
+    def coarse(x, _):
+        F, J = _residual_jacobian(x, data_sg, _coarse_nodes(x))
+        return x - _solve2(J, F), None
 
-    F_coarse = lambda x, d: _residual(x, d, COARSE_NODES)
-    x_c, _ = jax.lax.scan(newton_with(F_coarse), jax.lax.stop_gradient(jnp.stack([sM0, thM0])),
-                          None, length=G2_NEWTON_STEPS - 1)
-    x_star, _ = newton_with(F)(x_c, None)
-    # Implicit function theorem: one Newton step with the Jacobian stopped.
-    J = jax.lax.stop_gradient(jax.jacfwd(F)(x_star, data_sg))
-    Fx = F(x_star, data)
-    step = _solve2(J, Fx)
-    x = x_star - (step - jax.lax.stop_gradient(step))
+    x_c, _ = jax.lax.scan(coarse, jax.lax.stop_gradient(jnp.stack([sM0, thM0])), None,
+                          length=G2_NEWTON_STEPS - 1)
+    # The last step, on the fine rule, is also the implicit function theorem: its Jacobian is
+    # held fixed, so the solution's derivative is -J^-1 dF/d(inputs) (J at x_c, one step from
+    # the solution: the difference is below the coarse rule's error).
+    F, J = _residual_jacobian(x_c, data, N_NODES)
+    x = x_c - _solve2(jax.lax.stop_gradient(J), F)
     sM, thM = x[0], x[1]
-    res = jnp.sqrt(jnp.sum(F(x_star, data_sg) ** 2))
+    # The arcs at the solution: the residual (the convergence check) and the arcs' chords.
+    a_fin, b_fin, c_fin, w_fin = _arcs(x, data)
+    Xf, Yf = fresnel_cs(a_fin, b_fin, c_fin)
+    res = jnp.sqrt(jnp.sum(_closure(w_fin, Xf, Yf) ** 2))
 
     c = _g2_coefficients(*data)
     dK0, dK1, dKM, KM = _arc_params(c, K0, K1, sM, thM)
@@ -264,12 +308,16 @@ def _g2_single(x0, y0, th0_in, k0, x1, y1, th1_in, k1) -> G2Curve:
     dKM = dKM * (lscale / sM_safe) ** 2
     KM = KM * lscale / sM_safe
     # Start of each arc: the middle arc is centred at M (curvature KM), the end arc ends at 1.
-    X0, Y0 = fresnel_cs(dK0 * L0 * L0, k0 * L0, phi + th0s)
+    # The chords are the residual's, rotated back by phi and scaled: start arc s0 (X, Y)_0,
+    # middle arc sM ((X, Y)_back + (X, Y)_fwd), in units of the half chord 1 / lscale.
+    sphi, cphi = sincos(phi)
+    rot = lambda u, v: (cphi * u - sphi * v, sphi * u + cphi * v)
+    X0, Y0 = rot(Xf[0], Yf[0])
     xa, ya = x0 + L0 * X0, y0 + L0 * Y0
     kM0 = KM - dKM * LM
     thM_start = phi + thM - LM * KM + 0.5 * dKM * LM * LM
-    XM, YM = fresnel_cs(dKM * 4 * LM * LM, kM0 * 2 * LM, thM_start)
-    xb, yb = xa + 2 * LM * XM, ya + 2 * LM * YM
+    XM, YM = rot(Xf[2] + Xf[3], Yf[2] + Yf[3])
+    xb, yb = xa + LM * XM, ya + LM * YM
     k1_0 = k1 - dK1 * L1
     th1_start = phi + th1s - L1 * k1 + 0.5 * dK1 * L1 * L1
     lengths = jnp.stack([L0, 2 * LM, L1])

@@ -31,15 +31,23 @@ def _rule(n: int):
 
 
 def fresnel_cs(a, b, c, moments: int = 1, n: int = N_NODES):
-    """``(X, Y)`` of shape ``(..., moments)`` (or ``(...)`` for ``moments == 1``)."""
+    """``(X, Y)`` of shape ``(..., moments)`` (or ``(...)`` for ``moments == 1``): the moments
+    ``k = 0 ... moments - 1``, all from one sine and cosine per node.
+
+    The derivatives are moments too (``dX_k = -(Y_{k+2} da / 2 + Y_{k+1} db + Y_k dc)``,
+    ``dY_k = X_{k+2} da / 2 + X_{k+1} db + X_k dc``), so a Newton step's Jacobian costs two
+    more sums per node, not a forward-mode pass through the sine and cosine.
+
+    All sums are one reduction over the node axis of one stacked array: XLA's CPU fusion then
+    computes each node's sine and cosine once (summed separately, each sum's kernel recomputed
+    them)."""
     t_np, w_np = _rule(n)
     a, b, c = jnp.broadcast_arrays(jnp.asarray(a), jnp.asarray(b), jnp.asarray(c))
     t = jnp.asarray(t_np, dtype=a.dtype)
-    w = jnp.asarray(w_np, dtype=a.dtype)
     phase = (0.5 * a[..., None] * t + b[..., None]) * t + c[..., None]
     sin, cos = sincos(phase)   # vectorised: XLA's CPU sin/cos are scalar calls (4-11 ns each)
-    cos, sin = cos * w, sin * w
+    tw = jnp.asarray(np.stack([w_np * t_np**k for k in range(moments)]), dtype=a.dtype)
+    sums = (jnp.stack([cos, sin], -2)[..., None, :] * tw).sum(-1)    # (..., 2, moments)
     if moments == 1:
-        return cos.sum(-1), sin.sum(-1)
-    powers = jnp.stack([t**k for k in range(moments)], axis=0)  # (moments, n)
-    return jnp.einsum("...n,mn->...m", cos, powers), jnp.einsum("...n,mn->...m", sin, powers)
+        return sums[..., 0, 0], sums[..., 1, 0]
+    return sums[..., 0, :], sums[..., 1, :]
