@@ -4,7 +4,8 @@ side by side with the C++ peers' per-fit time in the same run.
     python benchmarks/clothoid.py [--batch 16384] [--quick]
 
 Prints us/fit and fits/s for rrjax (float64, float32), Clothoids.G2solve3arc and
-pyclothoids.SolveG2 (one Python call per fit, as users call them).
+pyclothoids.SolveG2 (one Python call per fit, as users call them). On the CPU, rrjax also
+with XLA's defaults (reductions handed to YNNPACK; rrjax/_xla.py sets them off).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ p.add_argument("--batch", type=int, default=16384)
 p.add_argument("--quick", action="store_true")
 ARGS = p.parse_args()
 
+import rrjax  # noqa: E402  (first: it sets XLA's flags)
 import jax  # noqa: E402
 from _timing import timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -43,7 +45,7 @@ def main():
     a = cases(b)
     reps = 2 if ARGS.quick else 5
     print(f"machine: {os.cpu_count()} cores, jax {jax.__version__}, backend {jax.default_backend()}")
-    print(f"{'implementation':<34}{'us/fit':>10}{'fits/s':>12}{'vs Clothoids':>14}")
+    print(f"{'implementation':<56}{'us/fit':>10}{'fits/s':>12}{'vs Clothoids':>14}")
     rows = []
     try:
         import Clothoids
@@ -60,18 +62,24 @@ def main():
         rows.append(("pyclothoids.SolveG2 (C++)", t))
     except ImportError:
         pass
+    variants = [("", {})]
+    if jax.default_backend() == "cpu":
+        variants.append((", XLA defaults", rrjax.XLA_DEFAULTS))
     for dtype in (jnp.float64, jnp.float32):
-        fn = jax.jit(jax.vmap(lambda x: g2(*x).lengths))
-        x = jnp.asarray(a, dtype)
-        t0 = time.perf_counter()
-        fn(x).block_until_ready()
-        comp = time.perf_counter() - t0
-        t = timeit(lambda: fn(x).block_until_ready(), reps) / b
-        rows.append((f"rrjax g2 {jnp.dtype(dtype).name} batch {b} (compile {comp:.1f}s)", t))
+        for label, options in variants:
+            fn = jax.jit(jax.vmap(lambda x: g2(*x).lengths), compiler_options=options)
+            x = jnp.asarray(a, dtype)
+            t0 = time.perf_counter()
+            fn(x).block_until_ready()
+            comp = time.perf_counter() - t0
+            t = timeit(lambda: fn(x).block_until_ready(), reps) / b
+            rows.append((f"rrjax g2 {jnp.dtype(dtype).name} batch {b}{label} "
+                         f"(compile {comp:.1f}s)", t))
+    print(f"rrjax XLA setup: {rrjax.XLA_SETUP}")
     ref = rows[0][1] if rows and rows[0][0].startswith("Clothoids") else None
     for name, t in rows:
         ratio = f"{ref / t:.2f}x" if ref else "-"
-        print(f"{name:<34}{t * 1e6:>10.3f}{1 / t:>12.3g}{ratio:>14}")
+        print(f"{name:<56}{t * 1e6:>10.3f}{1 / t:>12.3g}{ratio:>14}")
 
 
 if __name__ == "__main__":

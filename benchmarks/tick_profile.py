@@ -1,14 +1,14 @@
 """Where a closed-loop tick goes: kernel launches (XLA thunks / GPU kernels) and their self
 time per tick, by the stack's named scopes (estimate, project, track, velocity = FBGA, steer =
 MS-NN, speed_command, plant, account), from a profiler trace of a batched rollout. Side by
-side in the same run, alternating: the program as rrjax compiles it (XLA's defaults) and the
-same program with XLA's YNNPACK library fusions off (``--no-ynn``: the experiment in
-benchmarks/RESULTS.md, "Closed loop").
+side in the same run, alternating, on the CPU: the program as rrjax compiles it (reductions
+left to XLA, rrjax/_xla.py), with XLA's defaults (reductions handed to YNNPACK), and with all
+of XLA's YNNPACK library fusions off.
 
-    python benchmarks/tick_profile.py [--batch 1024] [--ticks 30] [--top 12]
+    python benchmarks/tick_profile.py [--batch 1024] [--ticks 30] [--top 12] [--controller pp]
 
-The stack is closed_loop.py's: Track B, nominal raceline, PP + every-tick FBGA (41 nodes) +
-MS-NN + the paper preset plant, float32, domain-randomised cars.
+The stack is closed_loop.py's: Track B, nominal raceline, PP (or CL, the G2 clothoid) +
+every-tick FBGA (41 nodes) + MS-NN + the paper preset plant, float32, domain-randomised cars.
 """
 
 from __future__ import annotations
@@ -31,11 +31,13 @@ p.add_argument("--top", type=int, default=12, help="heaviest kernels listed")
 p.add_argument("--reps", type=int, default=3,
                help="traces per variant, alternating (the median per scope is shown)")
 p.add_argument("--wall-reps", type=int, default=8, help="timed rollouts per variant")
+p.add_argument("--controller", default="pp", choices=("pp", "cl"))
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import rrjax  # noqa: E402  (first: it sets XLA's flags)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
@@ -50,8 +52,9 @@ dev = jax.devices()[0]
 SCOPES = ("estimate", "project", "track", "velocity", "steer", "speed_command", "plant",
           "account")
 MS = MSNN.init()
-env, ref64 = track_b_nominal(Stack("pp", "msnn", "fbga"), MS)
-sc = build("B", Stack("pp", "msnn", "fbga"), env, msnn=MS, laps=3, ref=ref64, horizon_nodes=41)
+STACK = Stack(ARGS.controller, "msnn", "fbga")
+env, ref64 = track_b_nominal(STACK, MS)
+sc = build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=41)
 ref, s0, cfg, B, T = sc.ref, sc.s0, sc.config, ARGS.batch, ARGS.ticks
 cars = sample_plants(sc.vehicle, jax.random.PRNGKey(0), B)
 P = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)), sc.params)
@@ -128,10 +131,11 @@ def _median(runs: list) -> dict:
     return {"scopes": scopes, "kernels": runs[len(runs) // 2]["kernels"]}
 
 print(f"jax {jax.__version__} on {dev.platform} ({dev.device_kind}); batch {B}, {T} traced "
-      f"ticks; PP + every-tick FBGA (41 nodes) + MS-NN + paper preset plant, float32")
+      f"ticks; {ARGS.controller.upper()} + every-tick FBGA (41 nodes) + MS-NN + paper preset plant, float32")
 NO_YNN = {"xla_cpu_experimental_ynn_fusion_type": ""}   # an empty list: no YNNPACK fusions
-fns = {"xla": jax.jit(prog)}
+fns = {"rrjax": jax.jit(prog)}
 if dev.platform == "cpu":
+    fns["xla"] = jax.jit(prog, compiler_options=rrjax.XLA_DEFAULTS)
     fns["no_ynn"] = jax.jit(prog, compiler_options=NO_YNN)
 names = {}
 for k, f in fns.items():
@@ -143,7 +147,8 @@ for _ in range(ARGS.reps):           # alternating: a shared machine's drift hit
         runs[k].append(profile(f, names[k]))
 res = {k: _median(v) for k, v in runs.items()}
 cols = list(res)
-label = {"xla": "XLA defaults (rrjax)", "no_ynn": "YNNPACK fusions off"}
+label = {"rrjax": f"rrjax (XLA_SETUP {rrjax.XLA_SETUP})", "xla": "XLA defaults",
+         "no_ynn": "YNNPACK fusions off"}
 print("\n| scope | " + " | ".join(f"{label[k]}: kernels / tick | ms / tick" for k in cols) + " |")
 print("|---|" + "---:|---:|" * len(cols))
 tot = {k: [0.0, 0.0] for k in cols}
@@ -171,9 +176,9 @@ for _ in range(ARGS.wall_reps):
         t0 = time.perf_counter()
         jax.block_until_ready(f(P, keys))
         walls[k].append(time.perf_counter() - t0)
-print("\n| program | wall ms / tick (median) | car-steps/s | vs XLA defaults |")
+print("\n| program | wall ms / tick (median) | car-steps/s | vs rrjax |")
 print("|---|---:|---:|---:|")
-base = statistics.median(walls["xla"])
+base = statistics.median(walls["rrjax"])
 for k, w in walls.items():
     m = statistics.median(w)
     print(f"| {label[k]} | {m / T * 1e3:.2f} | {B * T / m:.3g} | {base / m:.2f}x |")

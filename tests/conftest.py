@@ -14,6 +14,8 @@ import os
 import jax
 import pytest
 
+import rrjax  # noqa: F401  (first: it sets XLA's flags before any test computes, rrjax/_xla.py)
+
 jax.config.update("jax_enable_x64", True)
 
 RSS_LIMIT = 2.5e9

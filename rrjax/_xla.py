@@ -1,0 +1,55 @@
+"""rrjax's one XLA setting: on the CPU, reductions are compiled by XLA, not handed to YNNPACK.
+
+XLA's CPU backend (jax 0.10) passes each large float reduction to the YNNPACK library as a
+"library fusion". The elementwise work that produces the reduced array then stays in XLA's
+own kernels, and there it is computed once for each reduction that reads it. So a quadrature
+that sums ``cos`` and ``sin`` over nodes computed the polynomial sine and cosine twice, and
+then passed through a library call. With reductions left to XLA, the producer and the sum are
+one loop kernel. Measured on the 2-core CI machine (benchmarks/RESULTS.md, "G2 clothoids"):
+a float32 G2 clothoid fit runs 4.9 -> 1.1 us, float64 4.4 -> 2.9 us. Dots keep YNNPACK.
+
+``configure()`` runs when ``rrjax`` is imported. It appends
+``--xla_cpu_experimental_ynn_fusion_type=-reduce`` to ``XLA_FLAGS``, which is XLA's default
+list less reductions, for the whole process. Three exceptions:
+
+* ``XLA_FLAGS`` already names the flag: that is your choice, and it is kept.
+* ``RRJAX_XLA_DEFAULTS=1`` is set: XLA's defaults are kept.
+* JAX has already started its backends: XLA reads ``XLA_FLAGS`` once, so the flag cannot
+  take effect. A ``RuntimeWarning`` says so. Import rrjax before the first JAX computation,
+  or jit with ``compiler_options=rrjax.COMPILER_OPTIONS``.
+
+The results are the same computation summed in another order, so they move in the last bit.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+FLAG = "xla_cpu_experimental_ynn_fusion_type"
+ENV_VALUE = "-reduce"                                   # XLA_FLAGS form: the defaults less reduce
+COMPILER_OPTIONS = {FLAG: "LIBRARY_FUSION_TYPE_DOT"}    # jax.jit(compiler_options=...) form
+XLA_DEFAULTS = {FLAG: "LIBRARY_FUSION_TYPE_DOT,LIBRARY_FUSION_TYPE_REDUCE"}  # XLA's own (jax 0.10)
+
+
+def configure() -> str:
+    """Sets the flag where it can take effect. Returns ``"set"``, ``"user"`` (``XLA_FLAGS``
+    names it), ``"defaults"`` (``RRJAX_XLA_DEFAULTS`` is set) or ``"late"`` (JAX's backends
+    were already running: warned)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if FLAG in flags:
+        return "user"
+    if os.environ.get("RRJAX_XLA_DEFAULTS", "") not in ("", "0"):
+        return "defaults"
+    from jax._src import xla_bridge
+
+    if xla_bridge.backends_are_initialized():
+        warnings.warn(
+            "rrjax was imported after JAX had started its backends, so XLA will not read the "
+            f"flag rrjax sets (--{FLAG}={ENV_VALUE}). On the CPU, rrjax's quadratures then run "
+            "2-4x slower. Import rrjax before the first JAX computation, or jit with "
+            "compiler_options=rrjax.COMPILER_OPTIONS. Set RRJAX_XLA_DEFAULTS=1 to silence "
+            "this.", RuntimeWarning, stacklevel=3)
+        return "late"
+    os.environ["XLA_FLAGS"] = f"{flags} --{FLAG}={ENV_VALUE}".strip()
+    return "set"
