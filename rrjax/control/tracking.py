@@ -140,11 +140,11 @@ def cl_horizon(raceline, x, y, psi, rho, target: TrackingTarget, s_grid) -> Curv
     finite and physical.
     """
     curve = clothoid_tracking(x, y, psi, rho, target)
-    total = curve.total_length
-    k_curve = curve.kappa(s_grid)
-    beyond = raceline.curvature(target.s + jnp.maximum(s_grid - total, 0.0))
-    cl = jnp.where(s_grid < total, k_curve, beyond)
-    pp = pp_horizon(raceline, x, y, psi, target, s_grid)
-    return CurvatureHorizon(s_grid, jnp.where(curve.ok, cl, pp.kappa),
-                            jnp.where(curve.ok, curve.kappa0[0], pp.rho0),
-                            jnp.where(curve.ok, total, pp.length))
+    rho_pp, arc_pp = pure_pursuit(x, y, psi, target)
+    ok = curve.ok
+    length = jnp.where(ok, curve.total_length, arc_pp)
+    near = jnp.where(ok, curve.kappa(s_grid), rho_pp)
+    # one raceline lookup for whichever curve is used (the same values as two and a select)
+    beyond = raceline.curvature(target.s + jnp.maximum(s_grid - length, 0.0))
+    return CurvatureHorizon(s_grid, jnp.where(s_grid < length, near, beyond),
+                            jnp.where(ok, curve.kappa0[0], rho_pp), length)
