@@ -1,0 +1,36 @@
+"""rrjax/_xla.py: the flag rrjax sets on import, when it sets it, and what it does."""
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+import rrjax
+from rrjax import _xla
+
+
+def test_import_set_the_flag_and_reductions_stay_in_xla():
+    # conftest imports rrjax before the first computation (RRJAX_XLA_DEFAULTS unset in CI)
+    assert rrjax.XLA_SETUP in ("set", "user", "defaults")
+    if rrjax.XLA_SETUP != "set" or jax.default_backend() != "cpu":
+        pytest.skip(f"XLA setup {rrjax.XLA_SETUP} on {jax.default_backend()}")
+    x = jnp.ones((256, 256), jnp.float32)
+    sums = lambda v: (jnp.sin(v) * v).sum(-1)
+    ours = jax.jit(sums).lower(x).compile().as_text()
+    xla = jax.jit(sums, compiler_options=rrjax.XLA_DEFAULTS).lower(x).compile().as_text()
+    assert "__ynn_fusion" not in ours
+    assert "__ynn_fusion" in xla          # the setting is what differs, not the program
+    opt = jax.jit(sums, compiler_options=rrjax.COMPILER_OPTIONS).lower(x).compile().as_text()
+    assert "__ynn_fusion" not in opt
+
+
+def test_configure_keeps_the_users_choice_and_warns_when_late(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", f"--{_xla.FLAG}=")
+    assert _xla.configure() == "user"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    monkeypatch.setenv("RRJAX_XLA_DEFAULTS", "1")
+    assert _xla.configure() == "defaults"
+    monkeypatch.delenv("RRJAX_XLA_DEFAULTS")
+    jnp.zeros(1).block_until_ready()           # the backends run: XLA has read its flags
+    with pytest.warns(RuntimeWarning, match="imported after JAX had started"):
+        assert _xla.configure() == "late"
+    assert "ynn" not in __import__("os").environ["XLA_FLAGS"]   # nothing appended in vain
