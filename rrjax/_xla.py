@@ -6,7 +6,8 @@ own kernels, and there it is computed once for each reduction that reads it. So 
 that sums ``cos`` and ``sin`` over nodes computed the polynomial sine and cosine twice, and
 then passed through a library call. With reductions left to XLA, the producer and the sum are
 one loop kernel. Measured on the 2-core CI machine (benchmarks/RESULTS.md, "G2 clothoids"):
-a float32 G2 clothoid fit runs 4.9 -> 1.1 us, float64 4.4 -> 2.9 us. Dots keep YNNPACK.
+a float32 G2 clothoid fit runs 4.7-5.0 -> 1.05-1.18 us, float64 5.2-5.6 -> 2.8-3.2 us. Dots
+keep YNNPACK.
 
 ``configure()`` runs when ``rrjax`` is imported. It appends
 ``--xla_cpu_experimental_ynn_fusion_type=-reduce`` to ``XLA_FLAGS``, which is XLA's default

@@ -45,8 +45,13 @@ COARSE_NODES = {"float32": 8, "float64": 12}
 # fail); float64 takes 12 so that the fine step lands within 1e-15 (with 8: 1e-11).
 
 
+def _precision(x) -> str:
+    """``"float64"`` or ``"float32"``: the precision ``x`` computes in."""
+    return "float64" if jnp.finfo(jnp.result_type(x)).eps < 1e-10 else "float32"
+
+
 def _coarse_nodes(x) -> int:
-    return COARSE_NODES["float64" if jnp.finfo(jnp.result_type(x)).eps < 1e-10 else "float32"]
+    return COARSE_NODES[_precision(x)]
 
 
 D_MAX = jnp.pi  # Clothoids' default Dmax
@@ -55,7 +60,7 @@ d_MAX = jnp.pi / 8  # Clothoids' default dmax
 
 def _solve_tol(x):
     """Residual accepted as converged (normalised units): 1e-8 in float64, 1e-4 in float32."""
-    return 1e-8 if jnp.finfo(jnp.result_type(x)).eps < 1e-10 else 1e-4
+    return 1e-8 if _precision(x) == "float64" else 1e-4
 
 
 def _range_symm(a):
@@ -226,8 +231,8 @@ def _closure(w, X, Y):
 def _residual_jacobian(x, data, n):
     """Residual and its 2x2 Jacobian in ``(sM, thM)``, from one pass over the nodes: the
     Fresnel derivatives are moments 1 and 2 of the same sines and cosines."""
-    a, b, c, w = _arcs(x, data)
-    da, db, dc, dw = jax.jacfwd(lambda z: _arcs(z, data))(x)    # each (4, 2)
+    (da, db, dc, dw), (a, b, c, w) = jax.jacfwd(lambda z: (_arcs(z, data),) * 2,
+                                                has_aux=True)(x)   # each (4, 2) and (4,)
     X, Y = fresnel_cs(a, b, c, moments=3, n=n)              # (4, 3)
     dX = -(0.5 * Y[:, 2:3] * da + Y[:, 1:2] * db + Y[:, 0:1] * dc)
     dY = 0.5 * X[:, 2:3] * da + X[:, 1:2] * db + X[:, 0:1] * dc
@@ -298,8 +303,7 @@ def _g2_single(x0, y0, th0_in, k0, x1, y1, th1_in, k1) -> G2Curve:
     Xf, Yf = fresnel_cs(a_fin, b_fin, c_fin)
     res = jnp.sqrt(jnp.sum(_closure(w_fin, Xf, Yf) ** 2))
 
-    c = _g2_coefficients(*data)
-    dK0, dK1, dKM, KM = _arc_params(c, K0, K1, sM, thM)
+    dK0, dK1, dKM, KM = a_fin[0], a_fin[1], a_fin[2], b_fin[3]   # the arcs' parameters
     ok = r_ok & sg.ok & (sM > 0) & (s0 > 0) & (s1 > 0) & jnp.isfinite(res) & (res < _solve_tol(res))
     sM_safe = jnp.where(sM > 0, sM, 1.0)
     L0, L1, LM = s0 / lscale, s1 / lscale, sM / lscale
