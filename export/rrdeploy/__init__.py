@@ -6,8 +6,8 @@
 
 Supported stacks: Pure Pursuit; the offline speed profile or FBGA re-planning (speed-
 independent ellipse or box envelopes: the closed-form solver); kinematic or MS-NN steering.
-The G2-clothoid controller is not in this runtime yet: bundles asking for it are refused with
-a clear error.
+Fail safe: unusable estimates hold the last command for at most ``hold_limit_s`` (0.1 s),
+then the car brakes to a stop with the steering held (``Controller.status`` says why).
 """
 
 from rrdeploy.bundle import BundleError, load_bundle
@@ -16,9 +16,10 @@ from rrdeploy.controller import Command, Controller
 __version__ = "0.1.0"
 
 
-def load(path) -> Controller:
-    """A :class:`Controller` for the bundle directory ``path``."""
-    return Controller.from_bundle(path)
+def load(path, hold_limit_s: float | None = None, stop_decel: float | None = None) -> Controller:
+    """A :class:`Controller` for the bundle directory ``path`` (``hold_limit_s``,
+    ``stop_decel``: the fail-safe's, instead of the bundle's; see :class:`Controller`)."""
+    return Controller.from_bundle(path, hold_limit_s=hold_limit_s, stop_decel=stop_decel)
 
 
 __all__ = ["load", "Controller", "Command", "BundleError", "load_bundle"]

@@ -20,6 +20,19 @@ from rrdeploy.fbga import Envelope, plan
 
 BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
 TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
+HOLD_LIMIT_S = 0.1          # default: how long a held command may last before the car stops
+RESUME_S = 0.1              # after a fail-safe stop: this long of plausible estimates to go on
+# plausibility of an estimate against the last accepted one, ``elapsed`` seconds before: a
+# heading, speed or position change beyond ``rate * elapsed + slack`` is not a car's motion
+YAW_RATE_MAX = 10.0         # [rad/s] (a 1:10 car at 7 m/s on its steering lock: ~9)
+YAW_SLACK = 0.3             # [rad]
+ACCEL_MAX = 15.0            # [m/s^2]
+SPEED_SLACK = 1.0           # [m/s]
+POSITION_SLACK = 0.5        # [m]
+HEADING_ERROR_MAX = 0.5 * math.pi   # [rad] facing further from the raceline's direction:
+#                                     reversed (or spun), not drivable by the tracker
+# the runtime's states (Controller.status["state"])
+OK, HELD, BRAKING, STOPPED, RESUMING = "ok", "held", "braking", "stopped", "resuming"
 SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
              "steering": ("kinematic", "msnn")}
 # the details of the stack this runtime implements (absent from older bundles: these)
@@ -192,9 +205,20 @@ def _times(s, v):
 
 
 class Controller:
-    """``step(estimate, t) -> Command``: one 150 Hz cycle of the exported stack."""
+    """``step(estimate, t) -> Command``: one 150 Hz cycle of the exported stack.
 
-    def __init__(self, manifest: dict, arrays: dict):
+    Fail safe: an estimate that is missing, non-finite, frozen (bit for bit the last one),
+    implausible against the last accepted one (a heading, speed or position change no car makes
+    in the time between them) or facing against the raceline is not used; the last command is
+    held for at most ``hold_limit_s`` (default: the bundle's ``stack.hold_limit_s``, else 0.1 s),
+    then the speed command brakes to 0 at ``stop_decel`` (default: the envelope's braking limit
+    at the current command; for the offline profile, its strongest braking) with the steering
+    held, and stays 0 until ``RESUME_S`` of consecutive plausible estimates. ``status`` says
+    which state the runtime is in and why.
+    """
+
+    def __init__(self, manifest: dict, arrays: dict, hold_limit_s: float | None = None,
+                 stop_decel: float | None = None):
         st = manifest["stack"]
         for k, allowed in SUPPORTED.items():
             if st.get(k) not in allowed:
@@ -236,11 +260,28 @@ class Controller:
             m = st["msnn"]
             self.kind, self.ts, self.w = m["kind"], float(m["ts"]), int(m["w"])
             self.L_nn = float(m["wheelbase"])
+        hold = st.get("hold_limit_s", HOLD_LIMIT_S) if hold_limit_s is None else hold_limit_s
+        if not (isinstance(hold, (int, float)) and math.isfinite(hold) and 0 <= hold <= 2.0):
+            raise BundleError(f"hold_limit_s must be a time in [0, 2] s, got {hold!r}")
+        self.hold_limit_s = float(hold)
+        if stop_decel is not None and not (math.isfinite(stop_decel) and stop_decel > 0):
+            raise ValueError(f"stop_decel must be a deceleration > 0 m/s^2, got {stop_decel!r}")
+        self._stop_decel = stop_decel
         self.reset()
 
+    def stop_decel(self, v: float) -> float:
+        """The fail-safe braking deceleration [m/s^2, > 0] at speed ``v``."""
+        if self._stop_decel is not None:
+            return self._stop_decel
+        if self.stack["velocity"] == "fbga":
+            d = -self.env.bounds(0.0, max(v, 0.0))[1]
+        else:
+            d = -float(np.min(self.line.ax)) * self.speed_scale ** 2
+        return d if (math.isfinite(d) and d > 0.1) else 0.1
+
     @classmethod
-    def from_bundle(cls, path) -> "Controller":
-        return cls(*load_bundle(path))
+    def from_bundle(cls, path, **kw) -> "Controller":
+        return cls(*load_bundle(path), **kw)
 
     def reset(self, s0: float | None = None):
         self.s_est = s0
@@ -249,6 +290,24 @@ class Controller:
         self.overruns = 0
         self.cycles = 0
         self.timing = (0.0, 0.0, 0.0)
+        self.accepted = None        # (t, x, y, psi, v) of the last accepted estimate
+        self.last_raw = None        # the last estimate as given (the frozen-input check)
+        self.bad_since = None       # time of the first unusable estimate of a run of them
+        self.brake_from = None      # (t, speed) where the fail-safe braking began
+        self.state, self.reason, self.since = OK, "", 0.0
+        self.good_since = None      # RESUMING: time of the first plausible estimate
+        self.t_last = None
+
+    @property
+    def status(self) -> dict:
+        """``{"state", "reason", "since"}``: ok, held (an unusable estimate, the last command
+        held), braking (held past ``hold_limit_s``: braking to a stop), stopped, resuming."""
+        return {"state": self.state, "reason": self.reason, "since": self.since}
+
+    def _set_state(self, state, reason, t):
+        if state != self.state:
+            self.since = t
+        self.state, self.reason = state, reason
 
     # --------------------------------------------------------------------------- the step
     def compute(self, x, y, psi, v, r, ax, ay):
@@ -330,54 +389,107 @@ class Controller:
         kappa = np.where(self.s_grid < total, curve.kappa(self.s_grid), beyond)
         return kappa, curve.kappa0[0], {"clothoid_length_m": total}
 
-    def step(self, estimate, t: float | None = None) -> Command:
-        """One cycle. ``estimate``: ``(x, y, psi, v, r, ax, ay)`` (sequence or mapping).
+    def _clock(self, t):
+        """The cycle's time [s]: ``t`` if given (a monotonic clock: never moves back), else
+        ``cycles * dt`` (each call one cycle)."""
+        now = self.cycles * self.dt if t is None else float(t)
+        if not math.isfinite(now):
+            now = self.cycles * self.dt if self.t_last is None else self.t_last + self.dt
+        if self.t_last is not None and now < self.t_last:
+            now = self.t_last
+        self.t_last = now
+        return now
 
-        Guards: non-finite inputs hold the last command; a pose far from the last foot point
-        (a jump or a stale start) re-projects globally; negative speeds count as 0. Outputs
-        are clipped to the actuator limits. Real time: a cycle longer than the 150 Hz budget
-        holds the last command (``overrun``); past 10 ms it is also counted as skipped.
+    def _unusable(self, vals, now):
+        """Why an estimate cannot be used (``""``: it can)."""
+        if vals is None:
+            return "no estimate"
+        if len(vals) != 7 or not all(math.isfinite(a) for a in vals):
+            return "non-finite or malformed estimate"
+        if max(abs(a) for a in vals) > 1e5:
+            return "implausible estimate (|value| > 1e5)"
+        if self.last_raw is not None and vals == self.last_raw:
+            return "frozen estimate (the same as the last one)"
+        x, y, psi, v = vals[:4]
+        if self.accepted is not None:
+            t0, x0, y0, psi0, v0 = self.accepted
+            e = max(now - t0, 0.0)
+            dpsi = abs(math.remainder(psi - psi0, 2.0 * math.pi))
+            if dpsi > YAW_RATE_MAX * e + YAW_SLACK:
+                return f"implausible heading change ({dpsi:.2f} rad in {e:.3f} s)"
+            if abs(v - v0) > ACCEL_MAX * e + SPEED_SLACK:
+                return f"implausible speed change ({v0:.2f} -> {v:.2f} m/s in {e:.3f} s)"
+            d = math.hypot(x - x0, y - y0)
+            if d > (self.v_top + SPEED_SLACK) * e + POSITION_SLACK:
+                return f"implausible position jump ({d:.2f} m in {e:.3f} s)"
+        return ""
+
+    def step(self, estimate, t: float | None = None) -> Command:
+        """One cycle. ``estimate``: ``(x, y, psi, v, r, ax, ay)`` (sequence or mapping), or
+        ``None`` for a cycle in which no estimate came (the ROS 2 node's watchdog). ``t``: the
+        cycle's time [s] on a monotonic clock (default: ``cycles * dt``).
+
+        Guards: an unusable estimate (see the class) holds the last command, for at most
+        ``hold_limit_s``, then brakes to a stop; a pose far from the last foot point (a stale
+        start) re-projects globally; negative speeds count as 0. Outputs are clipped to the
+        actuator limits. Real time: a cycle longer than the 150 Hz budget holds the last
+        command (``overrun``); past 10 ms it is also counted as skipped.
         """
         t0 = time.perf_counter()
         self.cycles += 1
+        now = self._clock(t)
         keys = ("x", "y", "psi", "v", "r", "ax", "ay")
-        try:
-            vals = [float(estimate[k]) for k in keys] if isinstance(estimate, dict) else \
-                [float(a) for a in estimate]
-        except (TypeError, ValueError, KeyError):
-            vals = [math.nan] * 7
-        diag = {"cycle": self.cycles, "held": False}
-        if len(vals) != 7 or not all(math.isfinite(a) for a in vals):
-            diag.update(held=True, reason="non-finite or malformed estimate")
-            return self._hold(diag)
+        vals = None
+        if estimate is not None:
+            try:
+                vals = [float(estimate[k]) for k in keys] if isinstance(estimate, dict) else \
+                    [float(a) for a in estimate]
+            except (TypeError, ValueError, KeyError):
+                vals = [math.nan] * 7
+        diag = {"cycle": self.cycles, "t": now, "held": False}
+        why = self._unusable(vals, now)
+        if vals is not None and len(vals) == 7 and all(math.isfinite(a) for a in vals):
+            self.last_raw = vals
+        if why:
+            return self._unusable_cycle(diag, why, now)
         x, y, psi, v, r, ax, ay = vals
-        if max(abs(a) for a in vals) > 1e5:
-            diag.update(held=True, reason="implausible estimate (|value| > 1e5)")
-            return self._hold(diag)
         if v < 0:
             diag["negative_speed"] = v
         if self.s_est is not None:
             px, py, _, _ = self.line.point(self.s_est)
-            if math.hypot(px - x, py - y) > 2.0:       # a jump: find the car again
+            if math.hypot(px - x, py - y) > 2.0:       # a stale start: find the car again
                 diag["reprojected"] = True
                 self.s_est = None
         try:
             steer, speed, info = self.compute(x, y, psi, v, r, ax, ay)
         except (ArithmeticError, ValueError) as e:        # incl. ZeroDivisionError
-            diag.update(held=True, reason=f"step failed: {e}")
-            return self._hold(diag)
+            return self._unusable_cycle(diag, f"step failed: {e}", now)
         if not (math.isfinite(steer) and math.isfinite(speed)):
-            diag.update(held=True, reason="non-finite command")
-            return self._hold(diag)
+            return self._unusable_cycle(diag, "non-finite command", now)
+        err = abs(math.remainder(psi - self.line.point(info["s"])[2], 2.0 * math.pi))
+        if err > HEADING_ERROR_MAX:
+            self.s_est = None
+            return self._unusable_cycle(
+                diag, f"heading {err:.2f} rad off the raceline's direction (reversed or spun)",
+                now)
         self.s_est = info["s"]
+        self.accepted = (now, x, y, psi, v)
+        self.bad_since = None
+        if self.state in (BRAKING, STOPPED, RESUMING):
+            if self.state != RESUMING:
+                self.good_since = now
+                self._set_state(RESUMING, "plausible estimates again", now)
+            if now - self.good_since < RESUME_S:
+                return self._stopped_cycle(diag)
+        self.brake_from = None
+        self._set_state(OK, "", now)
         off = abs(info["n"])
         wl, wr = self.line.width(info["s"])
         if info["n"] > wl or -info["n"] > wr:
             diag["off_track"] = True
             speed = 0.0
         diag.update(info, deviation_m=off)
-        cmd = Command(float(np.clip(steer, -self.delta_max, self.delta_max)),
-                      float(np.clip(speed, 0.0, self.v_top)), diag)
+        cmd = self._command(steer, speed, diag)
         elapsed = time.perf_counter() - t0
         diag["compute_ms"] = 1e3 * elapsed
         if elapsed > BUDGET_S:
@@ -390,6 +502,47 @@ class Controller:
         self.last = cmd
         return cmd
 
+    def _command(self, steer, speed, diag):
+        """A command within the actuator limits (NaN limits or commands give 0)."""
+        lim = self.delta_max if self.delta_max > 0 else 0.0
+        steer = float(np.clip(steer, -lim, lim)) if math.isfinite(steer) else 0.0
+        speed = float(np.clip(speed, 0.0, self.v_top)) if math.isfinite(speed) else 0.0
+        return Command(steer, speed, {**diag, "status": self.state})
+
+    def _unusable_cycle(self, diag, why, now):
+        """A cycle without a usable estimate: hold, then brake, then stay stopped."""
+        diag["reason"] = why
+        if self.bad_since is None:
+            self.bad_since = now
+        self.good_since = None
+        if self.state in (STOPPED, RESUMING):
+            if self.state == RESUMING or not self.reason:
+                self._set_state(STOPPED, f"stopped, unusable estimates ({why})", now)
+            return self._stopped_cycle(diag)
+        if now - self.bad_since < self.hold_limit_s and self.state != BRAKING:
+            self._set_state(HELD, why, now)
+            return self._hold(diag)
+        if self.brake_from is None:                 # the hold limit is reached: brake
+            self.brake_from = (self.bad_since + self.hold_limit_s, self.last.speed)
+        t_b, v_b = self.brake_from
+        speed = max(v_b - self.stop_decel(v_b) * max(now - t_b, 0.0), 0.0)
+        if speed > 0.0:
+            self._set_state(BRAKING, f"held for {now - self.bad_since:.3f} s > "
+                            f"{self.hold_limit_s:g} s: braking to a stop ({why})", now)
+        else:
+            self._set_state(STOPPED, f"stopped after {now - self.bad_since:.3f} s of unusable "
+                            f"estimates ({why})", now)
+        diag.update(held=True, braking=speed > 0.0, stopped=speed == 0.0)
+        cmd = self._command(self.last.steer, speed, {**diag, "reason": self.reason})
+        self.last = Command(cmd.steer, cmd.speed, cmd.diagnostics)
+        return cmd
+
+    def _stopped_cycle(self, diag):
+        diag.update(held=True, stopped=True, reason=self.reason)
+        cmd = self._command(self.last.steer, 0.0, diag)
+        self.last = Command(cmd.steer, 0.0, cmd.diagnostics)
+        return cmd
+
     def _hold(self, diag):
         diag["held"] = True
-        return Command(self.last.steer, self.last.speed, diag)
+        return self._command(self.last.steer, self.last.speed, diag)

@@ -3,16 +3,20 @@ present. The one definition both sides use: rrjax's writer (``rrjax export``) im
 :func:`rrdeploy.bundle.load_bundle` checks bundles against it. numpy-only.
 
 A bundle is a directory with ``manifest.json`` (``schema_version``, units, the stack
-description, each array's shape, dtype and sha256) and ``arrays.npz`` (float64 arrays named
-as below). Version 1 bundles packed scalars into vectors by position (``lookahead``,
-``vehicle``, ``ggv_scalars``); :func:`upgrade` names them.
+description, each array's shape, dtype and sha256, and since version 3 ``manifest_sha256``
+over all of that) and ``arrays.npz`` (float64 arrays named as below). Version 1 bundles packed
+scalars into vectors by position (``lookahead``, ``vehicle``, ``ggv_scalars``); :func:`upgrade`
+names them. Every value is checked for sense as well as for corruption: :func:`check_stack`
+(the manifest's stack settings) and :func:`check` (each array finite and in its range).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 # name: (unit, shape, present when, meaning). shape: "N" raceline knots, "N-1,4" cubic
 # segments, "G" envelope speed knots, "k" handling-diagram terms, "n,w+1" FIR taps, "n" gates,
@@ -51,6 +55,36 @@ ARRAYS = {
     "msnn_centres": ("m/s", "n", "msnn", "speed-gate centres"),
 }
 
+# each array's admissible values (every element): a comparison with 0, "+inf" where an
+# infinite value means something (a box envelope's exponent), "increasing" for knot grids.
+# Arrays not named here must only be finite.
+RANGES = {
+    "line_w_left": ">= 0", "line_w_right": ">= 0", "line_length": "> 0", "profile_v": ">= 0",
+    "lookahead_l_min": "> 0", "lookahead_l_max": "> 0", "lookahead_v_low": ">= 0",
+    "lookahead_v_high": "> 0", "wheelbase": "> 0", "delta_max": "> 0", "v_top": "> 0",
+    "steer_preview": ">= 0", "speed_preview": ">= 0", "speed_scale": "> 0",
+    "ggv_v_grid": ">= 0 increasing", "ggv_ax_max": "> 0", "ggv_ax_min": "< 0",
+    "ggv_ay_max": "> 0", "ggv_p_acc": "> 0 +inf", "ggv_p_brk": "> 0 +inf", "ggv_grip": "> 0",
+    "ggv_ax_scale": "> 0", "ggv_ay_scale": "> 0", "ggv_v_max": "> 0",
+    "msnn_centres": "increasing",
+}
+
+# the manifest's stack settings: name -> (type, check, meaning); "optional" may be absent
+STACK_FIELDS = {
+    "dt": ("number", "0 < x <= 0.1", "the control period [s] (150 Hz: 0.00667)"),
+    "horizon_m": ("number", "0 < x <= 1000", "the planning horizon [m]"),
+    "horizon_nodes": ("int", "2 <= x <= 100000", "nodes of the horizon"),
+    "hold_limit_s": ("number optional", "0 <= x <= 2",
+                     "how long an unusable estimate may hold the last command [s]"),
+}
+MSNN_FIELDS = {
+    "kind": ("str", "extended baseline", "the MS-NN variant"),
+    "n": ("int", "1 <= x <= 64", "speed gates"),
+    "w": ("int", "0 <= x <= 10000", "window length - 1"),
+    "ts": ("number", "0 < x <= 10", "window sampling time [s]"),
+    "wheelbase": ("number", "0 < x <= 10", "the MS-NN's wheelbase [m]"),
+}
+
 UNITS = {"length": "m", "angle": "rad", "speed": "m/s", "acceleration": "m/s^2", "time": "s",
          "heading": "0 = +x, counter-clockwise"}
 
@@ -70,8 +104,73 @@ def expected(stack: dict) -> list:
     return [k for k, (_, _, when, _) in ARRAYS.items() if when in on]
 
 
+def _field(where, name, value, typ, rule):
+    """Check one manifest field; ``ValueError`` naming it and what was expected."""
+    optional = typ.endswith(" optional")
+    typ = typ.split()[0]
+    if value is None and optional:
+        return
+    if typ == "str":
+        if value not in rule.split():
+            raise ValueError(f"{where}: {name} is {value!r}, expected one of {rule.split()}")
+        return
+    ok_type = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if typ == "int":
+        ok_type = ok_type and float(value).is_integer()
+    if not ok_type or not math.isfinite(value):
+        raise ValueError(f"{where}: {name} is {value!r}, expected a finite "
+                         f"{'whole number' if typ == 'int' else 'number'} with {rule}")
+    lo, op1, _, op2, hi = rule.split()
+    ok = ((float(lo) < value) if op1 == "<" else (float(lo) <= value)) and \
+        ((value < float(hi)) if op2 == "<" else (value <= float(hi)))
+    if not ok:
+        raise ValueError(f"{where}: {name} is {value!r}, expected {rule.replace('x', name)}")
+
+
+def check_stack(stack, where: str = "manifest") -> None:
+    """The manifest's stack settings: types, finiteness and ranges (``ValueError`` naming
+    the field and what it must be)."""
+    if not isinstance(stack, dict):
+        raise ValueError(f"{where}: 'stack' must be a mapping (controller, steering, velocity, "
+                         f"dt, horizon_m, horizon_nodes, ...), got {type(stack).__name__}")
+    for name, (typ, rule, meaning) in STACK_FIELDS.items():
+        if name not in stack and not typ.endswith("optional"):
+            raise ValueError(f"{where}: stack.{name} is missing ({meaning})")
+        _field(where, f"stack.{name}", stack.get(name), typ, rule)
+    if stack.get("steering") == "msnn":
+        m = stack.get("msnn")
+        if not isinstance(m, dict):
+            raise ValueError(f"{where}: stack.msnn is missing or not a mapping (an MS-NN stack "
+                             f"needs {sorted(MSNN_FIELDS)})")
+        for name, (typ, rule, meaning) in MSNN_FIELDS.items():
+            if name not in m:
+                raise ValueError(f"{where}: stack.msnn.{name} is missing ({meaning})")
+            _field(where, f"stack.msnn.{name}", m[name], typ, rule)
+
+
+def _check_values(k, a, where):
+    a = np.asarray(a, dtype=float)
+    rule = RANGES.get(k, "")
+    inf_ok = "+inf" in rule
+    bad = ~np.isfinite(a) & ~(inf_ok & (a == np.inf))
+    if bad.any():
+        i = int(np.flatnonzero(bad.ravel())[0])
+        raise ValueError(f"{where}: array {k!r} must be finite, element {i} is "
+                         f"{a.ravel()[i]!r}")
+    for op in (">= 0", "> 0", "< 0"):
+        if op in rule:
+            ok = {"> 0": a > 0, ">= 0": a >= 0, "< 0": a < 0}[op]
+            if not ok.all():
+                i = int(np.flatnonzero(~ok.ravel())[0])
+                raise ValueError(f"{where}: array {k!r} must be {op} ({ARRAYS[k][3]}), "
+                                 f"element {i} is {a.ravel()[i]!r}")
+    if "increasing" in rule and a.size > 1 and not np.all(np.diff(a.ravel()) > 0):
+        raise ValueError(f"{where}: array {k!r} must be increasing, got {a.ravel().tolist()}")
+
+
 def check(arrays: dict, stack: dict, where: str = "bundle") -> None:
-    """Raise ``ValueError`` naming each array missing, unknown or of a scalar/vector mix-up."""
+    """Raise ``ValueError`` naming each array missing, unknown, of a scalar/vector mix-up,
+    not finite or out of its range (:data:`RANGES`)."""
     want = set(expected(stack))
     missing = sorted(want - set(arrays))
     unknown = sorted(set(arrays) - want)
@@ -84,14 +183,25 @@ def check(arrays: dict, stack: dict, where: str = "bundle") -> None:
         if scalar != (np.ndim(arrays[k]) == 0):
             raise ValueError(f"{where}: array {k!r} has shape {np.shape(arrays[k])}, the "
                              f"schema says {'a scalar' if scalar else ARRAYS[k][1]}")
+        _check_values(k, arrays[k], where)
+    if not float(arrays["lookahead_v_high"]) > float(arrays["lookahead_v_low"]):
+        raise ValueError(f"{where}: array 'lookahead_v_high' ({float(arrays['lookahead_v_high'])}"
+                         f") must be above 'lookahead_v_low' "
+                         f"({float(arrays['lookahead_v_low'])})")
+    if not float(arrays["lookahead_l_max"]) >= float(arrays["lookahead_l_min"]):
+        raise ValueError(f"{where}: array 'lookahead_l_max' must be >= 'lookahead_l_min'")
+    if not float(arrays["delta_max"]) < 0.5 * math.pi:
+        raise ValueError(f"{where}: array 'delta_max' ({float(arrays['delta_max'])} rad) must "
+                         "be below pi/2")
 
 
 def upgrade(arrays: dict, version: int) -> dict:
-    """Arrays of a schema ``version`` bundle, named as in this version."""
-    if version == SCHEMA_VERSION:
+    """Arrays of a schema ``version`` bundle, named as in this version (2 and 3 name them
+    alike; 3 adds the manifest's own hash)."""
+    if version in (2, SCHEMA_VERSION):
         return dict(arrays)
     if version != 1:
-        raise ValueError(f"schema_version {version!r}: this rrdeploy reads 1 and "
+        raise ValueError(f"schema_version {version!r}: this rrdeploy reads 1 to "
                          f"{SCHEMA_VERSION}")
     out = {k: v for k, v in arrays.items() if k not in _V1_PACKED}
     for packed, names in _V1_PACKED.items():

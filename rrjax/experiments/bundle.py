@@ -73,8 +73,8 @@ def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
     import rrjax
 
     schema = _schema()
-    from rrdeploy.bundle import array_sha256
-    from rrdeploy.controller import DETAILS
+    from rrdeploy.bundle import array_sha256, manifest_sha256
+    from rrdeploy.controller import DETAILS, HOLD_LIMIT_S
 
     for k, allowed in DETAILS.items():
         if getattr(cfg, k) not in allowed:
@@ -87,11 +87,15 @@ def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
     manifest = {
         "schema_version": schema.SCHEMA_VERSION, "rrjax_version": rrjax.__version__,
         "units": schema.UNITS,
-        "stack": stack_description(cfg),
+        "stack": {**stack_description(cfg), "hold_limit_s": HOLD_LIMIT_S},
         "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype), "sha256": array_sha256(v)}
                    for k, v in sorted(arrays.items())},
         **(meta or {}),
     }
+    schema.check_stack(manifest["stack"], "bundle writer")
+    # the manifest as it will be read back (JSON), then its own hash over all of it
+    manifest = json.loads(json.dumps(manifest))
+    manifest["manifest_sha256"] = manifest_sha256(manifest)
     np.savez(out / "arrays.npz", **arrays)
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return manifest

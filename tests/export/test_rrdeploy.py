@@ -174,14 +174,20 @@ def test_tampering_refused(tmp_path):
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="schema_version"):
         rrdeploy.load(tmp_path / "c")
+    # a stack this runtime does not implement (its manifest hash renewed, as another
+    # writer's would be) is refused by name
+    from rrdeploy.bundle import manifest_sha256
+
     m["schema_version"] = schema.SCHEMA_VERSION
     m["stack"]["controller"] = "mpc"
+    m["manifest_sha256"] = manifest_sha256(m)
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):
         rrdeploy.load(tmp_path / "c")
     # a detail this runtime does not implement is refused by name
     m["stack"]["controller"] = "pp"
     m["stack"]["msnn_curvature"] = "tracker"
+    m["manifest_sha256"] = manifest_sha256(m)
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="msnn_curvature 'tracker' is not supported"):
         rrdeploy.load(tmp_path / "c")
