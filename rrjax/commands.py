@@ -256,7 +256,8 @@ def _cmd_simulate(args) -> int:
                                     "label": label})
     print(_show(doc["laps"]))
     print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
-          + (f"crashed at t = {res.crash_time_s:.2f} s" if res.crashed else "no crash"))
+          + (f"crashed at t = {res.crash_time_s:.2f} s ({res.crash_reason})" if res.crashed
+             else "no crash"))
     print(f"wrote {args.out}/metrics.json, trajectory.png")
     return 0
 

@@ -9,7 +9,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from rrjax.stack import LAP_METRICS, StackConfig, lap_metrics, rollout, straight_start, ticks_for
+from rrjax.stack import (CRASH_REASONS, LAP_METRICS, StackConfig, lap_metrics, rollout,
+                         straight_start, ticks_for)
 
 
 @dataclasses.dataclass
@@ -20,6 +21,7 @@ class SimResult:
     config: StackConfig
     crashed: bool
     crash_time_s: float | None
+    crash_reason: str | None = None     # off_track or non_finite (CRASH_REASONS)
 
 
 def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
@@ -51,7 +53,8 @@ def run(ref, p, cfg, seed: int = 0, n_ticks: int | None = None, s0=None) -> SimR
     log = {k: np.asarray(v) for k, v in log._asdict().items()} if log is not None else {}
     crashed = bool(final.crashed)
     return SimResult(laps, log, ref, cfg, crashed,
-                     float(final.crash_time) if crashed else None)
+                     float(final.crash_time) if crashed else None,
+                     CRASH_REASONS[int(final.crash_reason)] if crashed else None)
 
 
 _rollout_jit = jax.jit(rollout, static_argnums=(2, 4))
@@ -62,7 +65,7 @@ def write_run(out, result: SimResult, meta: dict) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {**meta, "crashed": result.crashed, "crash_time_s": result.crash_time_s,
-           "raceline_lap_time_s": float(result.ref.lap_time), "laps": result.laps}
+           "crash_reason": result.crash_reason, "raceline_lap_time_s": float(result.ref.lap_time), "laps": result.laps}
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     plot_trajectory(out / "trajectory.png", result.ref, [(result.log, meta.get("label", ""))])
     return doc

@@ -25,7 +25,8 @@ _RUNNERS: dict = {}
 
 def batched_runner(cfg: StackConfig, n_ticks: int, ref_batched: bool = False):
     """``f(ref, params, keys, s0) -> (metrics, logs)``: metrics are :func:`lap_metrics` arrays
-    ``(B, n_laps)`` plus ``crashed_any (B,)``, ``crash_time (B,)``, ``progress (B,)``; logs
+    ``(B, n_laps)`` plus ``crashed_any (B,)``, ``crash_time (B,)``, ``crash_reason (B,)``
+    (an index into :data:`~rrjax.stack.metrics.CRASH_REASONS`), ``progress (B,)``; logs
     the :class:`TickLog` ``(B, T)`` when ``cfg.log_every > 0`` (else None). ``s0`` is the
     start arc length, shared (or ``(B,)`` when ``ref_batched``)."""
     key = (cfg, int(n_ticks), bool(ref_batched))
@@ -34,7 +35,7 @@ def batched_runner(cfg: StackConfig, n_ticks: int, ref_batched: bool = False):
             final, logs = rollout(ref, p, cfg, k, n_ticks, s0)
             m = lap_metrics(final, cfg)
             m = {**m, "crashed_any": final.crashed, "crash_time": final.crash_time,
-                 "progress": final.progress}
+                 "crash_reason": final.crash_reason, "progress": final.progress}
             return m, logs
         axes = (0 if ref_batched else None, 0, 0, 0 if ref_batched else None)
         f = jax.jit(jax.vmap(one, in_axes=axes))

@@ -47,8 +47,8 @@ from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
 from rrjax.stack.config import CHOICES, StackConfig, StackParams, detail_is
-from rrjax.stack.metrics import (SPAWN_SETTLE_S, STEER_LP_HZ, LapStats, lowpass_init,
-                                 lowpass_step)
+from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
+                                 lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
 
 
@@ -79,6 +79,7 @@ class LoopState:
     tick: jax.Array
     crashed: jax.Array
     crash_time: jax.Array
+    crash_reason: jax.Array     # int32: 0 none, 1 off track, 2 non-finite (CRASH_REASONS)
     key: jax.Array
     laps: LapStats
     barrier: jax.Array          # sum over ticks of eps softplus((buffer - margin) / eps) [m]
@@ -255,7 +256,8 @@ def init_state(ref: Reference, p: StackParams, cfg: StackConfig, key, s0=0.0, v0
                      steer_lp=lowpass_init(ps.delta, STEER_LP_HZ, cfg.dt),
                      plan=plan0, plan_age=jnp.asarray(10 ** 6, jnp.int32),
                      tick=jnp.asarray(0, jnp.int32), crashed=jnp.asarray(False),
-                     crash_time=jnp.asarray(-1.0, dtype), key=key,
+                     crash_time=jnp.asarray(-1.0, dtype),
+                     crash_reason=jnp.asarray(0, jnp.int32), key=key,
                      laps=_empty_laps(cfg.n_laps, dtype), barrier=zero, dev2=zero)
 
 
@@ -424,14 +426,22 @@ def _steer(p: StackParams, cfg: StackConfig, plan: Plan, hor, t0, v_est):
 
 def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, new_plant, fe,
              key, plan: Plan, age, steer, v_cmd, est):
-    """The true pose on the line, the crash test, lap accounting, the next state and log."""
+    """The true pose on the line, the crash test, lap accounting, the next state and log.
+
+    A tick whose plant state or commands are not finite is a crash (reason ``non_finite``)
+    from that tick on: the car is frozen at its last finite state, which the metrics see."""
     dtype = ref.line.s.dtype
     dt = cfg.dt
+    bad = ~(jnp.all(jnp.isfinite(new_plant.q)) & jnp.isfinite(new_plant.delta)
+            & jnp.isfinite(steer) & jnp.isfinite(v_cmd))
+    new_plant = _select(bad, st.plant, new_plant)
+    steer = jnp.where(bad, st.steer_prev, steer)
+    v_cmd = jnp.where(bad, st.speed_prev, v_cmd)
     q = new_plant.q
     v_true = jnp.hypot(q[3], q[4])
     ft = ref.line.project_near(q[0], q[1], st.s_true + v_true * dt, q[2])
     margin = bound_margin(ref, ft, p.vehicle)
-    out = margin < 0
+    out = (margin < 0) | bad
     crashed_now = (~st.crashed) & out
     crashed = st.crashed | out
     length = ref.line.length
@@ -440,7 +450,7 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
     t_new = (st.tick + 1).astype(dtype) * dt
 
     # lap accounting (only while running)
-    run = ~st.crashed
+    run = ~st.crashed & ~bad
     nl = cfg.n_laps
     lap_old = jnp.floor(st.progress / length)
     lap_new = jnp.floor(progress / length)
@@ -472,7 +482,7 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
         t_cross=L.t_cross + (bins == jnp.clip(lap_new, 0, nl).astype(jnp.int32)) * t_cross,
     )
     # a crashed car is frozen where it left the track
-    keep = st.crashed if cfg.freeze_on_crash else jnp.asarray(False)
+    keep = (st.crashed if cfg.freeze_on_crash else jnp.asarray(False)) | bad
     barrier = st.barrier + BARRIER_EPS * jax.nn.softplus((BARRIER_BUFFER - margin) / BARRIER_EPS)
     new = LoopState(
         plant=_select(keep, st.plant, new_plant),
@@ -481,7 +491,9 @@ def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, ne
         speed_prev=jnp.where(keep, st.speed_prev, v_cmd), late=st.late, pending=st.pending,
         steer_lp=jnp.where(keep, st.steer_lp, steer_lp),
         plan=plan, plan_age=age, tick=st.tick + 1, crashed=crashed,
-        crash_time=jnp.where(crashed_now, t_new, st.crash_time), key=key, laps=laps,
+        crash_time=jnp.where(crashed_now, t_new, st.crash_time),
+        crash_reason=jnp.where(crashed_now, jnp.where(bad, NON_FINITE, OFF_TRACK),
+                               st.crash_reason).astype(jnp.int32), key=key, laps=laps,
         barrier=jnp.where(keep, st.barrier, barrier),
         dev2=jnp.where(keep, st.dev2, st.dev2 + ft.n * ft.n))
     log = TickLog(t_new, q[0], q[1], q[2], v_true, ft.n, steer, v_cmd, ax_t, ay_t, v_ref, crashed,

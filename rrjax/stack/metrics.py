@@ -24,6 +24,10 @@ LAP_METRICS = ("lap_time_s", "mean_dev_cm", "max_dev_cm", "rms_steer_rate",
 # 150 Hz the raw rate of a command computed from noisy mocap poses is mostly the noise
 # differentiated; below 5 Hz is the steering the car's motion needs (and its oscillations).
 STEER_LP_HZ = 5.0
+# why a car crashed (LoopState.crash_reason): its footprint left the track, or its numbers
+# stopped being finite (a plant or controller that blew up: a crash, never a fast lap)
+CRASH_REASONS = ("none", "off_track", "non_finite")
+OFF_TRACK, NON_FINITE = 1, 2
 
 # The maxima (speed, |ax|, |ay|) skip the run's first half second: a run spawns at the
 # raceline's speed with its loops at rest, the same state for every stack, so the spawn

@@ -33,6 +33,10 @@ def check_track_spec(spec: str) -> None:
     if is_builtin(spec):
         return
     path = Path(spec)
+    if path.is_dir():
+        raise ValueError(f"{spec}: is a directory; expected a track file (a TUM centreline "
+                         "CSV, a ForzaETH global_waypoints.json or a ROS map.yaml) or "
+                         f"{' or '.join(builtin_track_names())}")
     if path.suffix.lower() not in TRACK_SUFFIXES:
         raise ValueError(f"unknown track {spec!r}: expected {' or '.join(builtin_track_names())}"
                          ", a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS "
@@ -62,7 +66,7 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
         key = (spec.upper(),)
     else:
         path = Path(spec)
-        key = (str(path.resolve()), _digest_file(path), direction,
+        key = (str(path.resolve()), digest_file(path), direction,
                None if start is None else tuple(float(v) for v in start), smoothing_rms)
     if key in _TRACKS:
         return _TRACKS[key]
@@ -74,7 +78,16 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
     return track
 
 
-def _digest_file(path: Path) -> str:
+def track_digest(spec) -> str:
+    """What a track spec's content is: the built-in's name, or the sha1 of the file's bytes
+    (a map's image included)."""
+    if is_builtin(spec):
+        return f"builtin:{spec.upper()}"
+    return digest_file(Path(spec))
+
+
+def digest_file(path: Path) -> str:
+    """The sha1 of a track file's bytes (for a ``map.yaml``, its image's too)."""
     h = hashlib.sha1(path.read_bytes())
     if path.suffix.lower() in (".yaml", ".yml"):       # the map image counts too
         try:

@@ -48,7 +48,7 @@ import numpy as np
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import sample_plants
 from rrjax.scenario import build, resolve_msnn, track_label
-from rrjax.stack import CHOICES, LAP_METRICS, Stack
+from rrjax.stack import CHOICES, CRASH_REASONS, LAP_METRICS, Stack
 from rrjax.stack.batch import batched_runner, stack_params
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
@@ -76,6 +76,38 @@ class SweepSpec:
         d = dataclasses.asdict(self)
         d.pop("batch")
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+    def inputs(self) -> dict:
+        """What each input *is*, by content: ``{label: digest}`` for the track, every
+        envelope, the preset and the MS-NN (a file's or folder's sha1; a built-in's name)."""
+        from rrjax.track.load import track_digest
+
+        out = {f"track {self.track}": track_digest(self.track)}
+        for g in self.ggv:
+            out[f"ggv {g}"] = _content_digest(g)
+        out[f"preset {self.preset}"] = _content_digest(self.preset)
+        if self.msnn is not None:
+            out[f"msnn {self.msnn}"] = _content_digest(self.msnn)
+        return out
+
+
+def _content_digest(spec: str) -> str:
+    """A name's digest: the sha1 of a file's bytes, of a folder's files (names and bytes),
+    else the name itself (a built-in preset or envelope)."""
+    path = Path(spec)
+    h = hashlib.sha1()
+    if path.is_file():
+        h.update(path.read_bytes())
+        sibling = path.parent / "ax_max_machines.csv"    # a TUM ggv.csv's companion
+        if path.name == "ggv.csv" and sibling.is_file():
+            h.update(sibling.read_bytes())
+    elif path.is_dir():
+        for f in sorted(q for q in path.rglob("*") if q.is_file()):
+            h.update(str(f.relative_to(path)).encode())
+            h.update(f.read_bytes())
+    else:
+        return f"name:{spec}"
+    return h.hexdigest()
 
 
 def load_spec(path) -> SweepSpec:
@@ -126,10 +158,17 @@ def load_spec(path) -> SweepSpec:
     for k, typ in (("track", str), ("laps", int), ("plants", int), ("seed", int),
                    ("batch", int), ("preset", str), ("msnn", str), ("plant", str)):
         if k in doc and doc[k] is not None:
-            try:
-                kw[k] = typ(doc[k])
-            except (TypeError, ValueError):
-                raise ValueError(f"{path}: {k} must be a {typ.__name__}, got {doc[k]!r}") from None
+            v = doc[k]
+            if typ is int:
+                # a whole number, never cut: laps 1.7 is an error, not 1 lap
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or \
+                        not float(v).is_integer():
+                    raise ValueError(f"{path}: {k} must be a whole number, got {v!r}")
+                kw[k] = int(v)
+                continue
+            if not isinstance(v, (str, int, float)) or isinstance(v, bool):
+                raise ValueError(f"{path}: {k} must be a {typ.__name__}, got {v!r}")
+            kw[k] = typ(v)
     from rrjax.dynamics.vehicle import MODELS
 
     if "plant" in kw and kw["plant"] not in MODELS:
@@ -144,12 +183,42 @@ def load_spec(path) -> SweepSpec:
     for k in ("laps", "plants", "batch"):
         if k in kw and kw[k] < 1:
             raise ValueError(f"{path}: {k} must be >= 1, got {kw[k]}")
+    if kw.get("laps", 1) > MAX_LAPS:
+        raise ValueError(f"{path}: laps must be <= {MAX_LAPS}, got {kw['laps']}")
     if "spreads" in doc:
         sp = doc["spreads"] or {}
         if not isinstance(sp, dict):
             raise ValueError(f"{path}: spreads must be a mapping name -> relative spread")
-        kw["spreads"] = tuple(sorted((str(a), float(b)) for a, b in sp.items()))
+        kw["spreads"] = tuple(sorted((str(a), b) for a, b in sp.items()))
+        try:
+            check_spreads(dict(kw["spreads"]))
+        except ValueError as e:
+            raise ValueError(f"{path}: spreads: {e}") from None
+    if "preset" in kw:
+        try:
+            vehicle_preset(kw["preset"])
+        except (ValueError, FileNotFoundError) as e:
+            raise ValueError(f"{path}: preset: {e}") from None
+    if kw.get("msnn") is not None and not Path(kw["msnn"]).exists():
+        raise ValueError(f"{path}: msnn: {kw['msnn']}: no such MS-NN file or folder")
     return SweepSpec(**kw)
+
+
+MAX_LAPS = 1000
+
+
+def check_spreads(spreads: dict) -> None:
+    """Each spread names a vehicle parameter and is a finite relative spread >= 0."""
+    from rrjax.dynamics.vehicle import VehicleParams
+
+    known = {f.name for f in dataclasses.fields(VehicleParams)}
+    for name, b in spreads.items():
+        if name not in known:
+            raise ValueError(f"{name!r} is not a vehicle parameter (one of {sorted(known)})")
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
+                or b < 0:
+            raise ValueError(f"{name}: the spread must be a finite number >= 0 (a relative "
+                             f"standard deviation, 0.1 = ~10 %), got {b!r}")
 
 
 def rows_of(spec: SweepSpec) -> list[dict]:
@@ -165,29 +234,49 @@ def rows_of(spec: SweepSpec) -> list[dict]:
 
 
 def _open_db(path: Path, spec: SweepSpec):
+    """The sweep's database; a new one records the configuration's fingerprint and its
+    inputs' content, an existing one must hold the same (else ``ValueError`` saying what
+    changed). Called only once the configuration has been validated."""
+    inputs = spec.inputs()
     db = sqlite3.connect(path)
     cols = ", ".join(f"{c} REAL" for c in LAP_COLUMNS)
     db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
     db.execute(f"CREATE TABLE IF NOT EXISTS laps (row_key TEXT, lap INTEGER, track TEXT, "
                f"ggv TEXT, controller TEXT, steering TEXT, velocity TEXT, "
                f"lookahead_scale REAL, plant INTEGER, {cols}, crashed INTEGER, "
-               f"PRIMARY KEY (row_key, lap))")
+               f"crash_reason TEXT, PRIMARY KEY (row_key, lap))")
     db.execute("CREATE TABLE IF NOT EXISTS done (row_key TEXT PRIMARY KEY)")
     # a sweep begun before a metric existed gains its column (NULL for the rows it holds)
     have = {r[1] for r in db.execute("PRAGMA table_info(laps)")}
     for c in LAP_COLUMNS:
         if c not in have:
             db.execute(f"ALTER TABLE laps ADD COLUMN {c} REAL")
+    if "crash_reason" not in have and have:
+        db.execute("ALTER TABLE laps ADD COLUMN crash_reason TEXT")
     fp = spec.fingerprint()
     got = db.execute("SELECT value FROM meta WHERE key = 'fingerprint'").fetchone()
     if got is None:
         db.execute("INSERT INTO meta VALUES ('fingerprint', ?)", (fp,))
         db.execute("INSERT INTO meta VALUES ('spec', ?)",
                    (json.dumps(dataclasses.asdict(spec), default=str),))
+        db.execute("INSERT INTO meta VALUES ('inputs', ?)", (json.dumps(inputs),))
         db.commit()
-    elif got[0] != fp:
+        return db
+    if got[0] != fp:
+        db.close()
         raise ValueError(f"{path} holds the results of another sweep configuration; use a new "
                          "--out directory (or delete it) to run this one")
+    old = db.execute("SELECT value FROM meta WHERE key = 'inputs'").fetchone()
+    old = json.loads(old[0]) if old is not None else {}
+    changed = [k for k in inputs if k in old and old[k] != inputs[k]]
+    if changed:
+        db.close()
+        raise ValueError(f"{path}: input(s) changed since this sweep began: "
+                         f"{', '.join(changed)} (the content differs from the results'); "
+                         "restore them, or use a new --out directory")
+    if old != inputs:           # a sweep begun before inputs were recorded: record them
+        db.execute("INSERT OR REPLACE INTO meta VALUES ('inputs', ?)", (json.dumps(inputs),))
+        db.commit()
     return db
 
 
@@ -211,8 +300,12 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         jax.distributed.initialize()
         pid, pcount = jax.process_index(), jax.process_count()
     db_path = out / ("results.sqlite" if pcount == 1 else f"results.p{pid}.sqlite")
-    db = _open_db(db_path, spec)
-    done = {r[0] for r in db.execute("SELECT row_key FROM done")}
+    # everything checked and loaded before the database is made (a bad setting leaves no
+    # fingerprint behind)
+    if spec.spreads:
+        check_spreads(dict(spec.spreads))
+    if spec.laps > MAX_LAPS:
+        raise ValueError(f"laps must be <= {MAX_LAPS}, got {spec.laps}")
     rows = rows_of(spec)
     vp, _ = vehicle_preset(spec.preset)
     cars = sample_plants(vp, jax.random.PRNGKey(spec.seed + 1), spec.plants,
@@ -220,6 +313,8 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
     msnn = None
     if "msnn" in spec.steering:
         msnn = resolve_msnn(spec.msnn, train_to=out / "msnn", progress=progress)
+    db = _open_db(db_path, spec)
+    done = {r[0] for r in db.execute("SELECT row_key FROM done")}
     stacks = [Stack(c, s, v) for c in spec.controller for s in spec.steering
               for v in spec.velocity]
     n_dev = len(jax.devices()) if pcount == 1 else jax.local_device_count()
@@ -262,12 +357,15 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
                 for lap in range(spec.laps):
                     vals = [None if (c == "lap_time_s" and not m["completed"][j, lap])
                             else float(m[c][j, lap]) for c in LAP_COLUMNS]
+                    crashed = int(m["crashed"][j, lap])
                     db.execute(
-                        "INSERT OR REPLACE INTO laps VALUES (?,?,?,?,?,?,?,?,?," +
-                        ",".join("?" * len(LAP_COLUMNS)) + ",?)",
+                        "INSERT OR REPLACE INTO laps (row_key, lap, track, ggv, controller, "
+                        "steering, velocity, lookahead_scale, plant, " + ", ".join(LAP_COLUMNS) +
+                        ", crashed, crash_reason) VALUES (?,?,?,?,?,?,?,?,?," +
+                        ",".join("?" * len(LAP_COLUMNS)) + ",?,?)",
                         (r["row_key"], lap + 1, track_label(spec.track), r["ggv"], r["controller"],
                          r["steering"], r["velocity"], r["lookahead_scale"], r["plant"], *vals,
-                         int(m["crashed"][j, lap])))
+                         crashed, CRASH_REASONS[int(m["crash_reason"][j])] if crashed else None))
                 db.execute("INSERT OR REPLACE INTO done VALUES (?)", (r["row_key"],))
         if progress:
             frac = (n_run + 1) / len(todo)
@@ -281,23 +379,31 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
 
 
 def summary(out_dir) -> list[dict]:
-    """Per configuration (over plants and laps): mean lap time of completed laps, crash rate,
-    mean / max path deviation, RMS steering rate; written to ``summary.md`` and
-    ``summary.json``."""
+    """Per configuration (over plants and laps): crash rate (the share of plants that crashed,
+    for any reason; ``non_finite_plants``: those whose numbers blew up), laps completed of laps
+    driven, and the mean lap time, mean / max path deviation and RMS steering rate of the
+    *completed* laps only (a crashed lap has no lap time; ``summary.md`` says so under the
+    table); written to ``summary.md`` and ``summary.json``."""
     out = Path(out_dir)
     dbs = sorted(out.glob("results*.sqlite"))
     rows: dict = {}
     for p in dbs:
         db = sqlite3.connect(p)
+        have = {r[1] for r in db.execute("PRAGMA table_info(laps)")}
+        reason = "crash_reason" if "crash_reason" in have else "NULL"
         q = ("SELECT ggv, controller, steering, velocity, lookahead_scale, plant, lap, "
-             "lap_time_s, mean_dev_cm, max_dev_cm, rms_steer_rate, crashed FROM laps")
-        for g, c, st, v, la, plant, lap, lt, md, xd, sr, cr in db.execute(q):
+             f"lap_time_s, mean_dev_cm, max_dev_cm, rms_steer_rate, crashed, {reason} FROM laps")
+        for g, c, st, v, la, plant, lap, lt, md, xd, sr, cr, why in db.execute(q):
             k = (g, c, st, v, la)
             d = rows.setdefault(k, {"lap_times": [], "mean_dev": [], "max_dev": [], "rate": [],
-                                    "crashed_plants": set(), "plants": set()})
+                                    "crashed_plants": set(), "non_finite": set(),
+                                    "plants": set(), "laps": 0})
             d["plants"].add(plant)
+            d["laps"] += 1
             if cr:
                 d["crashed_plants"].add(plant)
+                if why == "non_finite":
+                    d["non_finite"].add(plant)
             if lt is not None:
                 d["lap_times"].append(lt)
                 d["mean_dev"].append(md)
@@ -310,18 +416,29 @@ def summary(out_dir) -> list[dict]:
         table.append({"ggv": g, "controller": c, "steering": st, "velocity": v,
                       "lookahead_scale": la, "plants": len(d["plants"]),
                       "crash_rate": len(d["crashed_plants"]) / max(len(d["plants"]), 1),
+                      "non_finite_plants": len(d["non_finite"]),
+                      "laps_completed": len(d["lap_times"]), "laps": d["laps"],
                       "lap_time_s": mean(d["lap_times"]), "mean_dev_cm": mean(d["mean_dev"]),
                       "max_dev_cm": max(d["max_dev"]) if d["max_dev"] else None,
                       "rms_steer_rate": mean(d["rate"])})
     f = lambda x, fmt: "-" if x is None else format(x, fmt)
     lines = ["| ggv | controller | steering | velocity | l_d scale | plants | crash rate | "
-             "lap time [s] | mean dev [cm] | max dev [cm] | RMS steer rate [rad/s] |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+             "laps done | lap time [s] | mean dev [cm] | max dev [cm] | "
+             "RMS steer rate [rad/s] |",
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in table:
+        crash = f"{r['crash_rate']:.2f}"
+        if r["non_finite_plants"]:
+            crash += f" ({r['non_finite_plants']} non-finite)"
         lines.append(f"| {r['ggv']} | {r['controller']} | {r['steering']} | {r['velocity']} | "
-                     f"{r['lookahead_scale']:g} | {r['plants']} | {r['crash_rate']:.2f} | "
+                     f"{r['lookahead_scale']:g} | {r['plants']} | {crash} | "
+                     f"{r['laps_completed']}/{r['laps']} | "
                      f"{f(r['lap_time_s'], '.3f')} | {f(r['mean_dev_cm'], '.2f')} | "
                      f"{f(r['max_dev_cm'], '.2f')} | {f(r['rms_steer_rate'], '.3f')} |")
+    lines += ["", "Crash rate: the share of plants that crashed (off the track, or non-finite: "
+              "numbers that blew up). Lap time, deviations and steering rate are means over "
+              "the completed laps only (`laps done`); a crashed lap counts in the crash rate, "
+              "never in those means."]
     (out / "summary.md").write_text("\n".join(lines) + "\n")
     (out / "summary.json").write_text(json.dumps(table, indent=2))
     return table

@@ -113,3 +113,48 @@ def test_gradient_of_progress_matches_finite_differences(ref_a):
     assert np.all(np.isfinite(np.asarray(g)))
     assert abs(g[1]) > 1e-3                      # a larger envelope really goes further
     np.testing.assert_allclose(np.asarray(g), fd, rtol=2e-2, atol=2e-4)
+
+
+def test_a_non_finite_car_is_a_crash_from_the_tick_it_appears(ref_a):
+    """NaN is a crash (reason non_finite) from its first tick, the car frozen at its last
+    finite state: metrics stay finite; an off-track crash keeps its own reason."""
+    from rrjax.stack import CRASH_REASONS
+
+    vp, vc = preset("paper")
+    cfg = StackConfig(controller="pp", steering="kinematic", velocity="raceline", vehicle=vc,
+                      n_laps=1, log_every=1)
+    p = cast_floats(make_params(vp, GGV.cautious(), config=cfg), jnp.float32)
+    ref = ref_a.astype(jnp.float32)
+    n = ticks_for(ref_a, cfg)
+    run = jax.jit(lambda ref, p: rollout(ref, p, cfg, jax.random.PRNGKey(0), n))
+    from rrjax.stack import init_state, tick
+
+    # 300 ticks on the nominal car, then its grip turns NaN: the plant blows up on the way
+    bad_p = p.replace(vehicle=p.vehicle.replace(mu=jnp.asarray(jnp.nan, jnp.float32)))
+
+    @jax.jit
+    def two_phase(p, bad_p):
+        st = init_state(ref, p, cfg, jax.random.PRNGKey(0), 0.0)
+        st, log1 = jax.lax.scan(lambda s, _: tick(ref, p, cfg, s), st, None, length=300)
+        st, log2 = jax.lax.scan(lambda s, _: tick(ref, bad_p, cfg, s), st, None, length=300)
+        return st, log1, log2
+
+    final, log1, log2 = two_phase(p, bad_p)
+    assert not np.asarray(log1.crashed).any()
+    assert bool(final.crashed) and CRASH_REASONS[int(final.crash_reason)] == "non_finite"
+    assert float(final.crash_time) == pytest.approx(301 * cfg.dt, abs=1e-4)
+    assert np.asarray(log2.crashed).all()
+    # frozen at its last finite state, which the log keeps showing
+    np.testing.assert_array_equal(np.asarray(log2.x), float(log1.x[-1]))
+    # frozen at the last finite state: every state leaf and metric is finite
+    for leaf in jax.tree_util.tree_leaves(final.plant):
+        assert np.isfinite(np.asarray(leaf)).all()
+    m = lap_metrics(final, cfg)
+    for k in ("mean_dev_cm", "max_dev_cm", "rms_steer_rate", "max_v", "mean_v_err"):
+        assert np.isfinite(np.asarray(m[k])).all(), k
+    assert bool(m["crashed"][0]) and not bool(m["completed"][0])
+    # an unfinished car of finite numbers is not crashed; off the track is reason off_track
+    ok, _ = run(ref, p)
+    assert not bool(ok.crashed) and CRASH_REASONS[int(ok.crash_reason)] == "none"
+    fast, _ = run(ref, p.replace(speed_scale=jnp.asarray(2.5, jnp.float32)))
+    assert bool(fast.crashed) and CRASH_REASONS[int(fast.crash_reason)] == "off_track"

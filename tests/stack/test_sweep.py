@@ -70,7 +70,16 @@ def test_interrupted_sweep_resumes_to_the_same_database(tmp_path):
 @pytest.mark.parametrize("text,match", [
     ("grid:\n  controller: [pp, mpc]\n", r"grid.controller: 'mpc'"),
     ("grid:\n  lookahead_scale: [0]\n", "must be > 0"),
-    ("laps: zero\n", "laps must be a int"),
+    ("laps: zero\n", "laps must be a whole number"),
+    ("laps: 1.7\n", "laps must be a whole number, got 1.7"),
+    ("laps: true\n", "laps must be a whole number"),
+    ("laps: 1000000000\n", "laps must be <= 1000"),
+    ("plants: 2.5\n", "plants must be a whole number"),
+    ("spreads: {mu: .nan}\n", "spreads: mu: the spread must be a finite number >= 0"),
+    ("spreads: {mu: -0.1}\n", "spreads: mu: the spread must be"),
+    ("spreads: {grip: 0.1}\n", "spreads: 'grip' is not a vehicle parameter"),
+    ("spreads: {mu: fast}\n", "spreads: mu: the spread must be"),
+    ("preset: nosuchcar\n", "preset:"),
     ("track: C\n", "track: unknown track .C.: expected A or B, a TUM centreline CSV"),
     ("grid:\n  horizon: [1]\n", "unknown key"),
     ("speed: 3\n", "unknown key"),
@@ -90,3 +99,66 @@ def test_sweep_plant_key_selects_the_vehicle_model(tmp_path):
     assert load_spec(p).plant == "mjx"
     p.write_text("laps: 1\n")
     assert load_spec(p).plant is None              # the preset's own model
+
+
+def test_a_nan_plant_is_a_crash_in_the_summary(tmp_path):
+    """A plant whose numbers go NaN (here a NaN grip spread, which load_spec refuses, given
+    to run_sweep directly) is counted as crashed, non-finite, in summary.md and .json."""
+    from rrjax.train.sweep import SweepSpec
+
+    spec = SweepSpec(track="A", laps=1, plants=2, spreads=(("mu", float("nan")),), batch=2)
+    # the spread check runs first: a NaN spread is refused before any database is made
+    with pytest.raises(ValueError, match="finite"):
+        run_sweep(spec, tmp_path / "refused", progress=False)
+    assert not (tmp_path / "refused" / "results.sqlite").exists()
+    import rrjax.train.sweep as sweep
+
+    orig = sweep.check_spreads
+    sweep.check_spreads = lambda sp: None
+    try:
+        table = run_sweep(spec, tmp_path / "nan", progress=False)
+    finally:
+        sweep.check_spreads = orig
+    (row,) = table
+    assert row["plants"] == 2 and row["crash_rate"] == 0.5     # plant 0 is the nominal car
+    assert row["non_finite_plants"] == 1 and row["laps_completed"] == 1
+    md = (tmp_path / "nan" / "summary.md").read_text()
+    assert "0.50 (1 non-finite)" in md and "completed laps only" in md
+    db = sqlite3.connect(tmp_path / "nan" / "results.sqlite")
+    got = db.execute("SELECT plant, crashed, crash_reason, mean_dev_cm FROM laps "
+                     "ORDER BY plant").fetchall()
+    db.close()
+    assert got[0][1:3] == (0, None) and got[1][1:3] == (1, "non_finite")
+    assert got[1][3] is not None and got[1][3] == got[1][3]      # finite metrics, not NULL
+
+
+def test_resume_refuses_changed_inputs_and_bad_configs_leave_no_fingerprint(tmp_path):
+    from rrjax.track import builtin
+    from rrjax.track.io import track_to_csv
+
+    track = tmp_path / "a.csv"
+    track_to_csv(builtin("A"), track)
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text(f"track: {track}\nlaps: 1\nplants: 1\nbatch: 1\n")
+    spec = load_spec(cfg)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, tmp_path / "out", progress=False, _stop_after_chunks=0)
+    text = track.read_text().splitlines()
+    text[5] = ",".join(f"{float(v) + 0.001:.6f}" for v in text[5].split(","))
+    track.write_text("\n".join(text) + "\n")
+    with pytest.raises(ValueError, match=r"input\(s\) changed.*track .*a\.csv"):
+        run_sweep(load_spec(cfg), tmp_path / "out", progress=False)
+    # a config refused by validation leaves the output directory usable
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("track: A\nspreads: {mu: .nan}\n")
+    with pytest.raises(ValueError):
+        load_spec(bad)
+    bad.write_text("track: A\nlaps: 1\nplants: 1\nbatch: 1\n")
+    from rrjax.train.sweep import SweepSpec
+
+    with pytest.raises(ValueError):
+        run_sweep(SweepSpec(track="A", laps=1, spreads=(("nope", 0.1),)), tmp_path / "o2",
+                  progress=False)
+    assert not (tmp_path / "o2" / "results.sqlite").exists()
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(load_spec(bad), tmp_path / "o2", progress=False, _stop_after_chunks=0)
