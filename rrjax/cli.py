@@ -23,6 +23,7 @@ printing, the parser); the commands themselves are in :mod:`rrjax.commands`.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -57,12 +58,32 @@ def _check_out(args) -> None:
     if wants_file:
         if path.is_dir():
             raise ValueError(f"--out {out}: is a directory; expected a file to write")
+        if path.exists() and not getattr(args, "force", False):
+            raise ValueError(f"--out {out}: the file exists; pass --force to overwrite it")
     elif path.exists() and not path.is_dir():
         raise ValueError(f"--out {out}: is a file; expected a directory (new or existing)")
     parent = path.resolve().parent
     if not parent.is_dir():
         raise ValueError(f"--out {out}: the folder {parent} does not exist (rrjax creates "
                          "only the output itself)")
+    # can it be written? (before any work: an OSError here names the path, main says so)
+    # (nothing is left behind: a bad argument found later leaves no empty --out)
+    if wants_file or path.is_dir():
+        probe = (parent if wants_file else path) / f".rrjax-write-probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    else:
+        path.mkdir()
+        path.rmdir()
+
+
+MAX_LAPS = 1000
+
+
+def _check_laps(args) -> None:
+    laps = getattr(args, "laps", None)
+    if laps is not None and not 1 <= laps <= MAX_LAPS:
+        raise ValueError(f"--laps must be 1 to {MAX_LAPS}, got {laps}")
 
 
 def _parse_start(text):
@@ -209,11 +230,13 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("track", help=TRACK_HELP)
     _add_map_args(show)
     show.add_argument("--out", default="track.png", help="output image (PNG)")
+    show.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     show.set_defaults(func=C._cmd_track_show)
     export = _sub(tsub, "export", help="write the TUM centreline CSV")
     export.add_argument("track", help=TRACK_HELP)
     _add_map_args(export)
     export.add_argument("--out", required=True, help="output CSV")
+    export.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     export.set_defaults(func=C._cmd_track_export)
     info = _sub(tsub, "info", help="print length, widths and curvature range as JSON")
     info.add_argument("track", help=TRACK_HELP)
@@ -377,22 +400,40 @@ def _cpu_devices():
         raise RuntimeError(f"RRJAX_CPU_DEVICES={raw}: {e}") from None
 
 
+def _os_error(e: OSError) -> str:
+    """One line for an OSError: the path(s) and what the system said."""
+    where = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+    what = e.strerror or str(e)
+    hint = {errno.ENOSPC: " (the disk is full)", errno.EROFS: " (a read-only file system)",
+            errno.EACCES: " (no permission)"}.get(e.errno, "")
+    return f"{where}: {what}{hint}" if where else f"{what}{hint}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """The CLI: exit 0 on success, 2 with one ``rrjax: error:`` line for bad input or a
+    failed run (a file system error names the path), 130 on Ctrl-C, anywhere."""
     try:
+        args = build_parser().parse_args(argv)
         _check_out(args)
+        _check_laps(args)
         _cpu_devices()
         from rrjax.scenario import offline_precision
 
         offline_precision()         # offline work (tracks, racelines) in float64
         return args.func(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
-        print(f"rrjax: error: {e}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("rrjax: interrupted (finished stages and files are kept; run again to resume "
               "where the command supports it)", file=sys.stderr)
         return 130
+    except FileNotFoundError as e:      # rrjax's own say which file; the system's name it
+        print(f"rrjax: error: {e if e.filename is None else _os_error(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:                # read-only, full disk, permission, ...
+        print(f"rrjax: error: {_os_error(e)}", file=sys.stderr)
+        return 2
+    except (ValueError, RuntimeError) as e:
+        print(f"rrjax: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

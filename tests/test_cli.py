@@ -234,3 +234,129 @@ def test_reproduce_details_are_checked_and_a_rerun_with_other_settings_is_refuse
             progress=False).check_settings()
     with pytest.raises(ValueError, match="other settings .*details"):
         Context(out, Settings.make(True), progress=False).check_settings()
+
+
+def _one_error_line(capsys, *words):
+    err = capsys.readouterr().err
+    assert err.startswith("rrjax: error:") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+def test_file_system_errors_are_one_line_naming_the_path(tmp_path, capsys, monkeypatch):
+    # a folder nothing may write to, even root (/sys), checked before any work
+    assert cli.main(["simulate", "--track", "A", "--out", "/sys/rrjax-test-out"]) == 2
+    _one_error_line(capsys, "/sys/rrjax-test-out")
+    assert not (tmp_path / "x").exists()
+    # a full disk (or any OSError) during the command: one line with the path
+    import errno
+
+    def full(args):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "t.csv"))
+    monkeypatch.setattr(commands, "_cmd_track_info", full)
+    assert cli.main(["track", "info", "A"]) == 2
+    _one_error_line(capsys, "t.csv", "No space left on device", "disk is full")
+
+    def denied(args):
+        raise PermissionError(errno.EACCES, "Permission denied", "/root/secret")
+    monkeypatch.setattr(commands, "_cmd_track_info", denied)
+    assert cli.main(["track", "info", "A"]) == 2
+    _one_error_line(capsys, "/root/secret", "Permission denied")
+
+
+def test_no_silent_overwrite_and_laps_checked_first(tmp_path, capsys):
+    out = tmp_path / "a.csv"
+    out.write_text("precious")
+    assert cli.main(["track", "export", "A", "--out", str(out)]) == 2
+    _one_error_line(capsys, "exists", "--force")
+    assert out.read_text() == "precious"
+    assert cli.main(["track", "export", "A", "--out", str(out), "--force"]) == 0
+    assert out.read_text() != "precious"
+    png = tmp_path / "a.png"
+    png.write_bytes(b"x")
+    assert cli.main(["track", "show", "A", "--out", str(png)]) == 2
+    _one_error_line(capsys, "exists")
+    # an absurd lap count is refused before the raceline, not by XLA's allocator
+    assert cli.main(["simulate", "--laps", "1000000000", "--out", str(tmp_path / "s")]) == 2
+    _one_error_line(capsys, "--laps must be 1 to 1000")
+    assert not (tmp_path / "s").exists()
+
+
+def test_bad_track_inputs_name_the_file(tmp_path, capsys):
+    junk = tmp_path / "junk.csv"
+    junk.write_bytes(bytes(range(256)) * 8)
+    for name in ("junk.csv", "junk.json", "junk.yaml"):
+        f = tmp_path / name
+        f.write_bytes(junk.read_bytes())
+        assert cli.main(["track", "info", str(f)]) == 2
+        _one_error_line(capsys, str(f), "not text")
+    assert cli.main(["track", "info", str(tmp_path)]) == 2
+    _one_error_line(capsys, str(tmp_path), "is a directory")
+
+
+def test_a_self_intersecting_centre_line_is_refused_with_where(tmp_path, capsys):
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    x, y = 10 * np.sin(t), 5 * np.sin(2 * t)            # a figure 8, crossing at (0, 0)
+    f = tmp_path / "eight.csv"
+    io.write_centerline_csv(f, x, y, np.full(400, 0.5), np.full(400, 0.5))
+    assert cli.main(["track", "info", str(f)]) == 2
+    _one_error_line(capsys, "crosses itself at (0.00, 0.00)", "s = ")
+    # an oval whose widths make its two straights' corridors overlap
+    ox, oy = 6 * np.cos(t), 1.0 * np.sin(t)
+    f = tmp_path / "overlap.csv"
+    io.write_centerline_csv(f, ox, oy, np.full(400, 0.3), np.full(400, 2.5))
+    assert cli.main(["track", "info", str(f)]) == 2
+    _one_error_line(capsys, "lies inside the track's left half", "overlap")
+
+
+def test_track_size_is_limited_and_memory_linear(tmp_path, capsys, monkeypatch):
+    from rrjax.track.load import resolve_track
+
+    monkeypatch.setattr(io, "MAX_ROWS", 1000)
+    t = np.linspace(0, 2 * np.pi, 1001, endpoint=False)
+    f = tmp_path / "many.csv"
+    io.write_centerline_csv(f, 20 * np.cos(t), 10 * np.sin(t), np.ones(1001), np.ones(1001))
+    assert cli.main(["track", "info", str(f)]) == 2
+    _one_error_line(capsys, "many.csv", "more than 1,000 data rows")
+    # a 1e6-point centre line (the limit) loads in well under 2 GB (a subprocess's peak RSS)
+    import subprocess
+    import sys
+
+    n = 1_000_000
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    big = tmp_path / "big.csv"
+    io.write_centerline_csv(big, 30 * np.cos(t), 20 * np.sin(t), np.ones(n), np.ones(n))
+    code = ("import resource, sys, rrjax; from rrjax.track.load import resolve_track; "
+            "tr = resolve_track(sys.argv[1]); "
+            "print(float(tr.length), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    r = subprocess.run([sys.executable, "-c", code, str(big)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    length, rss_kb = r.stdout.split()
+    assert abs(float(length) - 158.654) < 0.01            # Ramanujan: the ellipse's perimeter
+    assert int(rss_kb) < 2 * 1024 ** 2, rss_kb
+
+
+def test_ctrl_c_inside_ipopt_exits_130_with_one_line(tmp_path):
+    """SIGINT while IPOPT runs (CasADi reports a failed solve) is an interrupt, not a solver
+    failure: exit 130, one line."""
+    import subprocess
+    import sys
+
+    code = f"""
+import os, signal, sys, threading
+import casadi
+solve = casadi.Opti.solve
+def late_interrupt(self):
+    threading.Timer(0.05, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+    return solve(self)
+casadi.Opti.solve = late_interrupt
+from rrjax import cli
+sys.exit(cli.main(["raceline", "--track", "B", "--quiet", "--out", {str(tmp_path / 'rl')!r}]))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 130, (r.returncode, r.stderr[-2000:])
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("rrjax:")]
+    assert lines and "interrupted" in lines[-1] and "Traceback" not in r.stderr, r.stderr

@@ -33,7 +33,10 @@ with FBGA's speed profile, so IPOPT starts feasible in the dynamics. Determinist
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import signal
+import threading
 import time
 
 import numpy as np
@@ -56,6 +59,27 @@ class OCPResult:
     # d lap_time / d parameter at the optimum (envelope theorem: the multipliers of the g-g-v
     # and top-speed constraints times the constraints' parameter derivatives)
     dT_dparams: dict | None = None
+
+
+@contextlib.contextmanager
+def _interrupts_noted():
+    """A list that holds ``True`` once SIGINT arrived inside the block (CasADi catches the
+    KeyboardInterrupt and reports a failed solve; this tells the two apart). The handler
+    still raises, as Python's default does, so IPOPT stops at once."""
+    seen: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield seen
+        return
+
+    def note(signum, frame):
+        seen.append(True)
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, note)
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class RacelineError(RuntimeError):
@@ -266,10 +290,13 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
                  "sb": "yes", "mu_strategy": "adaptive"})
     t0 = time.perf_counter()
     try:
-        sol = opti.solve()
+        with _interrupts_noted() as interrupted:
+            sol = opti.solve()
         stats = sol.stats()
         val = sol.value
     except RuntimeError as e:
+        if interrupted:             # Ctrl-C inside IPOPT: CasADi reports a failed solve
+            raise KeyboardInterrupt("raceline solve interrupted") from None
         stats = opti.stats()
         raise RacelineError(f"IPOPT failed: {stats.get('return_status', str(e))}") from None
     elapsed = time.perf_counter() - t0

@@ -22,6 +22,8 @@ import dataclasses
 import os
 from pathlib import Path
 
+import math
+
 import numpy as np
 
 
@@ -39,14 +41,29 @@ def _wrap(a):
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
 
 
+MAX_ROWS = 1_000_000     # a track table's data rows (a point every 0.5 mm of a 500 m circuit)
+
+
 def _read_table(path, delimiter: str, columns: dict[int, str], what: str):
-    """Rows of floats; ``columns`` maps accepted column counts to their description."""
+    """Rows of floats; ``columns`` maps accepted column counts to their description. At most
+    :data:`MAX_ROWS` rows; memory ~16 bytes a value (the values are kept in flat arrays)."""
+    from array import array
+
     path = Path(path)
+    if path.is_dir():
+        raise FileFormatError(path, None, f"is a directory, expected a {what}")
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file ({what})")
-    rows, width = [], None
-    with open(path, encoding="utf-8") as f:
-        for lineno, raw in enumerate(f, start=1):
+    values, linenos, width = array("d"), array("q"), None
+    with open(path, "rb") as f:
+        for lineno, raw_bytes in enumerate(f, start=1):
+            try:
+                raw = raw_bytes.decode("utf-8")
+            except UnicodeDecodeError:
+                raise FileFormatError(path, lineno, f"not text (bytes that are not UTF-8): "
+                                      f"expected a {what}") from None
+            if "\x00" in raw:
+                raise FileFormatError(path, lineno, f"not text (a NUL byte): expected a {what}")
             line = raw.strip()
             if not line or line.startswith("#"):
                 continue
@@ -57,33 +74,37 @@ def _read_table(path, delimiter: str, columns: dict[int, str], what: str):
                     raise FileFormatError(
                         path, lineno,
                         f"expected {expected} columns separated by {delimiter!r}, "
-                        f"got {len(fields)}: {line!r}",
+                        f"got {len(fields)}: {line[:200]!r}",
                     )
                 width = len(fields)
             elif len(fields) != width:
                 raise FileFormatError(
                     path, lineno,
                     f"expected {width} columns ({columns[width]}) like the first data row, "
-                    f"got {len(fields)}: {line!r}",
+                    f"got {len(fields)}: {line[:200]!r}",
                 )
-            values = []
+            if len(linenos) >= MAX_ROWS:
+                raise FileFormatError(
+                    path, lineno, f"more than {MAX_ROWS:,} data rows: rrjax reads at most "
+                    f"{MAX_ROWS:,} (resample the line; a point every 5-10 cm is plenty)")
             for i, field in enumerate(fields):
                 try:
                     v = float(field)
                 except ValueError:
                     name = columns[width].split(delimiter.strip() or ",")[i].strip()
                     raise FileFormatError(
-                        path, lineno, f"column {i + 1} ({name}) is not a number: {field!r}"
+                        path, lineno, f"column {i + 1} ({name}) is not a number: {field[:50]!r}"
                     ) from None
-                if not np.isfinite(v):
+                if not math.isfinite(v):
                     raise FileFormatError(
                         path, lineno, f"column {i + 1} is not finite: {field!r}"
                     )
                 values.append(v)
-            rows.append((lineno, values))
-    if not rows:
+            linenos.append(lineno)
+    if not linenos:
         raise FileFormatError(path, None, f"no data rows ({what})")
-    return np.array([r[1] for r in rows]), [r[0] for r in rows], width
+    data = np.frombuffer(values, dtype=float).reshape(-1, width).copy()
+    return data, np.frombuffer(linenos, dtype=np.int64).tolist(), width
 
 
 def _write_table(path, header: str, data: np.ndarray, delimiter: str) -> None:
@@ -355,6 +376,9 @@ def read_forzaeth_json(path, which: str = "centerline_waypoints") -> dict:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise FileFormatError(path, e.lineno, f"not valid JSON: {e.msg}") from None
+    except UnicodeDecodeError:
+        raise FileFormatError(path, None, "not text (bytes that are not UTF-8): expected a "
+                              "ForzaETH global_waypoints.json") from None
     block = doc.get(which) if isinstance(doc, dict) else None
     if not isinstance(block, dict) or not isinstance(block.get("wpnts"), list):
         raise FileFormatError(path, None, f"expected an object {which!r} with a list 'wpnts'")

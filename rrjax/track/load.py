@@ -73,7 +73,10 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
     if is_builtin(spec):
         track = builtin(spec)
     else:
+        from rrjax.track.crossings import check_track_geometry
+
         track = _load_track_file(Path(spec), direction, start, smoothing_rms)
+        check_track_geometry(track, str(spec))
     _TRACKS[key] = track
     return track
 

@@ -38,6 +38,9 @@ def read_map_yaml(path) -> dict:
         line = getattr(getattr(e, "problem_mark", None), "line", None)
         raise FileFormatError(path, None if line is None else line + 1,
                               f"not valid YAML: {e}") from None
+    except UnicodeDecodeError:
+        raise FileFormatError(path, None, "not text (bytes that are not UTF-8): expected a "
+                              "ROS map.yaml") from None
     if not isinstance(doc, dict):
         raise FileFormatError(path, None, "expected a mapping of map_server fields")
     for key, typ in _REQUIRED.items():

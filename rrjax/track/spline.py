@@ -72,6 +72,9 @@ def _poly(c: np.ndarray, u: np.ndarray, derivative: int) -> np.ndarray:
     raise ValueError(f"derivative must be 0..3, got {derivative}")
 
 
+FINE_POINTS = 20_000
+
+
 def closed_line_mask(points: np.ndarray) -> np.ndarray:
     """(M,) mask of the points a closed-line fit keeps: consecutive duplicates and a closing
     point equal to the first are dropped (so per-point data can be masked alike)."""
@@ -121,8 +124,10 @@ def fit_periodic(
         [closed[:, 0], closed[:, 1]], u=u, per=1, k=3, s=m * smoothing_rms**2, quiet=1
     )
 
-    # Arc length of the smoothing spline: 5-point Gauss-Legendre on a fine parameter grid.
-    n_fine = max(64 * m, 4096)
+    # Arc length of the smoothing spline: 5-point Gauss-Legendre on a fine parameter grid
+    # (64 intervals a point; past FINE_POINTS points 2, which keeps the memory linear at
+    # ~1 kB a point, a 1e6-point line in < 2 GB: pieces that short need no more)
+    n_fine = max(64 * m, 4096) if m <= FINE_POINTS else 2 * m
     u_edges = np.linspace(0.0, u[-1], n_fine + 1)
     gx, gw = np.polynomial.legendre.leggauss(5)
     mid = 0.5 * (u_edges[1:] + u_edges[:-1])
