@@ -232,9 +232,7 @@ def _cmd_simulate(args) -> int:
     from rrjax.experiments.simulate import run_scenario, write_run
     from rrjax.scenario import Stack, build, resolve_msnn, track_label
 
-    _check_common(args)
-    if args.laps < 1:
-        raise ValueError(f"--laps must be >= 1, got {args.laps}")
+    _check_common(args)             # --laps: checked by the CLI before any command runs
     track = _load_track(args)
     stack = Stack(args.controller, args.steering, args.velocity)
     msnn = None

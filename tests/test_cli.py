@@ -74,7 +74,7 @@ def test_unknown_envelope_and_track_are_reported_before_any_work(tmp_path, capsy
                                "--out", str(tmp_path / "x")]) == 2, cmd
         assert "no such track file" in capsys.readouterr().err
     assert cli.main(["simulate", "--laps", "0", "--out", str(tmp_path / "x")]) == 2
-    assert "--laps must be >= 1" in capsys.readouterr().err
+    assert "--laps must be 1 to 1000" in capsys.readouterr().err
     assert cli.main(["raceline", "--track", "A", "--v-max", "-1", "--out",
                      str(tmp_path / "x")]) == 2
     assert "--v-max" in capsys.readouterr().err
@@ -129,7 +129,7 @@ def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
     assert cli.main(["export", "--track", "A", "--stack", "pp-kinematic-raceline", "--ggv",
                      "cautious", "--out", str(out), "--quiet"]) == 0
     m = json.loads((out / "manifest.json").read_text())
-    assert m["stack"]["controller"] == "pp" and m["schema_version"] == 2
+    assert m["stack"]["controller"] == "pp" and m["schema_version"] == 3
     ctrl = rrdeploy.load(out)
     x, y, psi, k = ctrl.line.evaluate(2.0)
     cmd = ctrl.step((float(x), float(y), float(psi), 2.5, 0.0, 0.0, 0.0))
@@ -328,9 +328,12 @@ def test_track_size_is_limited_and_memory_linear(tmp_path, capsys, monkeypatch):
     t = np.linspace(0, 2 * np.pi, n, endpoint=False)
     big = tmp_path / "big.csv"
     io.write_centerline_csv(big, 30 * np.cos(t), 20 * np.sin(t), np.ones(n), np.ones(n))
-    code = ("import resource, sys, rrjax; from rrjax.track.load import resolve_track; "
+    # the child's own peak (VmHWM: a new address space at exec; ru_maxrss would carry the
+    # forking test process's peak over)
+    code = ("import sys, rrjax; from rrjax.track.load import resolve_track; "
             "tr = resolve_track(sys.argv[1]); "
-            "print(float(tr.length), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "hwm = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]; "
+            "print(float(tr.length), hwm[0])")
     r = subprocess.run([sys.executable, "-c", code, str(big)], capture_output=True, text=True,
                        timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]

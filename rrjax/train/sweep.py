@@ -23,7 +23,10 @@ and one compiled program: the choices that vary inside the group are ``"switch"`
 selected per batch element. Rows are cut into fixed chunks; each finished chunk is committed
 to ``DIR/results.sqlite`` in one transaction, so an interrupted sweep loses at most the chunk
 in flight and a rerun skips every finished row (same rows, same random numbers: the same
-database as an uninterrupted run). The batch is sharded over all visible devices
+database as an uninterrupted run). The database is made only once the whole configuration is
+valid; it keeps the configuration's fingerprint and each input file's content digest, and a
+rerun whose configuration or input content differs is refused, naming what changed. A car
+whose numbers go non-finite is a crash (``crash_reason`` ``non_finite``). The batch is sharded over all visible devices
 (``jax.sharding``, one mesh axis); with ``distributed=True`` each process of a
 ``jax.distributed`` job takes every ``process_count``-th chunk and writes its own database
 ``results.p{index}.sqlite`` (merged by :func:`summary`).
