@@ -77,10 +77,9 @@ def _check_out(args) -> None:
         path.rmdir()
 
 
-MAX_LAPS = 1000
-
-
 def _check_laps(args) -> None:
+    from rrjax.stack.config import MAX_LAPS
+
     laps = getattr(args, "laps", None)
     if laps is not None and not 1 <= laps <= MAX_LAPS:
         raise ValueError(f"--laps must be 1 to {MAX_LAPS}, got {laps}")

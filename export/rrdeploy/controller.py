@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rrdeploy import schema
 from rrdeploy.bundle import BundleError, load_bundle
 from rrdeploy.clothoid import g2
 from rrdeploy.fbga import Envelope, plan
@@ -260,10 +261,9 @@ class Controller:
             m = st["msnn"]
             self.kind, self.ts, self.w = m["kind"], float(m["ts"]), int(m["w"])
             self.L_nn = float(m["wheelbase"])
-        hold = st.get("hold_limit_s", HOLD_LIMIT_S) if hold_limit_s is None else hold_limit_s
-        if not (isinstance(hold, (int, float)) and math.isfinite(hold) and 0 <= hold <= 2.0):
-            raise BundleError(f"hold_limit_s must be a time in [0, 2] s, got {hold!r}")
-        self.hold_limit_s = float(hold)
+        hold = st.get("hold_limit_s") if hold_limit_s is None else hold_limit_s
+        schema.check_stack_field("hold_limit_s", hold, "rrdeploy")
+        self.hold_limit_s = HOLD_LIMIT_S if hold is None else float(hold)   # null: default
         if stop_decel is not None and not (math.isfinite(stop_decel) and stop_decel > 0):
             raise ValueError(f"stop_decel must be a deceleration > 0 m/s^2, got {stop_decel!r}")
         self._stop_decel = stop_decel
@@ -401,14 +401,16 @@ class Controller:
         return now
 
     def _unusable(self, vals, now):
-        """Why an estimate cannot be used (``""``: it can)."""
+        """Why an estimate cannot be used (``""``: it can); a finite one is remembered for
+        the next cycle's frozen-input check."""
         if vals is None:
             return "no estimate"
         if len(vals) != 7 or not all(math.isfinite(a) for a in vals):
             return "non-finite or malformed estimate"
+        prev, self.last_raw = self.last_raw, vals       # the frozen-input check's memory
         if max(abs(a) for a in vals) > 1e5:
             return "implausible estimate (|value| > 1e5)"
-        if self.last_raw is not None and vals == self.last_raw:
+        if prev is not None and vals == prev:
             return "frozen estimate (the same as the last one)"
         x, y, psi, v = vals[:4]
         if self.accepted is not None:
@@ -448,8 +450,6 @@ class Controller:
                 vals = [math.nan] * 7
         diag = {"cycle": self.cycles, "t": now, "held": False}
         why = self._unusable(vals, now)
-        if vals is not None and len(vals) == 7 and all(math.isfinite(a) for a in vals):
-            self.last_raw = vals
         if why:
             return self._unusable_cycle(diag, why, now)
         x, y, psi, v, r, ax, ay = vals
@@ -507,7 +507,8 @@ class Controller:
         lim = self.delta_max if self.delta_max > 0 else 0.0
         steer = float(np.clip(steer, -lim, lim)) if math.isfinite(steer) else 0.0
         speed = float(np.clip(speed, 0.0, self.v_top)) if math.isfinite(speed) else 0.0
-        return Command(steer, speed, {**diag, "status": self.state})
+        diag["status"] = self.state
+        return Command(steer, speed, diag)
 
     def _unusable_cycle(self, diag, why, now):
         """A cycle without a usable estimate: hold, then brake, then stay stopped."""
@@ -532,16 +533,14 @@ class Controller:
         else:
             self._set_state(STOPPED, f"stopped after {now - self.bad_since:.3f} s of unusable "
                             f"estimates ({why})", now)
-        diag.update(held=True, braking=speed > 0.0, stopped=speed == 0.0)
-        cmd = self._command(self.last.steer, speed, {**diag, "reason": self.reason})
-        self.last = Command(cmd.steer, cmd.speed, cmd.diagnostics)
-        return cmd
+        diag.update(held=True, braking=speed > 0.0, stopped=speed == 0.0, reason=self.reason)
+        self.last = self._command(self.last.steer, speed, diag)
+        return self.last
 
     def _stopped_cycle(self, diag):
         diag.update(held=True, stopped=True, reason=self.reason)
-        cmd = self._command(self.last.steer, 0.0, diag)
-        self.last = Command(cmd.steer, 0.0, cmd.diagnostics)
-        return cmd
+        self.last = self._command(self.last.steer, 0.0, diag)
+        return self.last
 
     def _hold(self, diag):
         diag["held"] = True

@@ -127,6 +127,12 @@ def _field(where, name, value, typ, rule):
         raise ValueError(f"{where}: {name} is {value!r}, expected {rule.replace('x', name)}")
 
 
+def check_stack_field(name: str, value, where: str = "manifest") -> None:
+    """One stack setting of :data:`STACK_FIELDS` (``None`` passes for an optional one)."""
+    typ, rule, _ = STACK_FIELDS[name]
+    _field(where, f"stack.{name}", value, typ, rule)
+
+
 def check_stack(stack, where: str = "manifest") -> None:
     """The manifest's stack settings: types, finiteness and ranges (``ValueError`` naming
     the field and what it must be)."""
@@ -136,7 +142,7 @@ def check_stack(stack, where: str = "manifest") -> None:
     for name, (typ, rule, meaning) in STACK_FIELDS.items():
         if name not in stack and not typ.endswith("optional"):
             raise ValueError(f"{where}: stack.{name} is missing ({meaning})")
-        _field(where, f"stack.{name}", stack.get(name), typ, rule)
+        check_stack_field(name, stack.get(name), where)
     if stack.get("steering") == "msnn":
         m = stack.get("msnn")
         if not isinstance(m, dict):

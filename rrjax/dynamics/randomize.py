@@ -17,17 +17,30 @@ DEFAULT_SPREADS = {"mu": 0.05, "m": 0.05, "Iz": 0.08, "steer_tau": 0.15, "B_f": 
                    "B_r": 0.08}
 
 
+def check_spreads(spreads: dict) -> None:
+    """Each spread names a vehicle parameter and is a finite relative spread >= 0
+    (``ValueError`` naming the first that is not)."""
+    import dataclasses
+    import math
+
+    known = {f.name for f in dataclasses.fields(VehicleParams)}
+    for name, b in spreads.items():
+        if name not in known:
+            raise ValueError(f"{name!r} is not a vehicle parameter (one of {sorted(known)})")
+        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
+                or b < 0:
+            raise ValueError(f"{name}: the spread must be a finite number >= 0 (a relative "
+                             f"standard deviation, 0.1 = ~10 %), got {b!r}")
+
+
 def randomize(params: VehicleParams, key, spreads: dict | None = None) -> VehicleParams:
-    """One randomised car (``vmap`` over keys for many)."""
+    """One randomised car (``vmap`` over keys for many); ``spreads`` checked by
+    :func:`check_spreads`."""
     spreads = DEFAULT_SPREADS if spreads is None else spreads
-    unknown = [k for k in spreads if not hasattr(params, k)]
-    if unknown:
-        raise ValueError(f"randomize: unknown vehicle parameter(s) {unknown}")
+    check_spreads(spreads)
     keys = jax.random.split(key, max(len(spreads), 1))
     changes = {}
     for k, (name, spread) in zip(keys, sorted(spreads.items())):
-        if spread < 0:
-            raise ValueError(f"randomize: spread of {name} must be >= 0, got {spread}")
         base = getattr(params, name)
         changes[name] = base * jnp.exp(spread * jax.random.normal(k, jnp.shape(base), base.dtype))
     return params.replace(**changes)

@@ -65,7 +65,8 @@ def write_run(out, result: SimResult, meta: dict) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {**meta, "crashed": result.crashed, "crash_time_s": result.crash_time_s,
-           "crash_reason": result.crash_reason, "raceline_lap_time_s": float(result.ref.lap_time), "laps": result.laps}
+           "crash_reason": result.crash_reason,
+           "raceline_lap_time_s": float(result.ref.lap_time), "laps": result.laps}
     (out / "metrics.json").write_text(json.dumps(doc, indent=2))
     plot_trajectory(out / "trajectory.png", result.ref, [(result.log, meta.get("label", ""))])
     return doc

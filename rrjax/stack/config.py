@@ -91,6 +91,8 @@ SWITCHED_DETAILS = {"fbga_curvature": FBGA_CURVATURES, "msnn_curvature": MSNN_CU
 FBGA_ENDS = ("free", "raceline")
 SPEED_COMMANDS = ("preview", "preview+ff")
 RACELINE_SPEEDS = ("preview", "position")
+# the most laps one run may ask for (checked by the CLI and sweeps before any work)
+MAX_LAPS = 1000
 CONTROLLERS = CHOICES["controller"] + ("switch",)
 STEERINGS = CHOICES["steering"] + ("switch",)
 VELOCITIES = CHOICES["velocity"] + ("switch",)

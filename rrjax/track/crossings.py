@@ -1,11 +1,12 @@
-"""Where closed polylines cross: a centre line that crosses itself (a figure 8) or a bound
-that runs into another part of the track is no circuit the car can drive. Linear time: each
-segment is binned by its midpoint on a grid of cells at least as large as the longest
-segment, and only segments of neighbouring cells are tested (exact orientation tests)."""
+"""Where a track is no circuit: a centre line that crosses itself (a figure 8), or parts of
+the track whose corridors overlap. Both in ~linear time on scipy's k-d tree: candidate
+segment pairs are those whose midpoints lie within one longest segment of each other (two
+crossing segments always do), tested exactly by orientations."""
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def _orient(a, b, c):
@@ -13,50 +14,23 @@ def _orient(a, b, c):
         (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
 
 
-def segment_crossings(p: np.ndarray, q: np.ndarray | None = None) -> np.ndarray:
-    """``(K, 2)`` index pairs ``(i, j)`` of crossing segments: segment ``i`` of the closed
-    polyline ``p`` (``p[i] -> p[i + 1]``, wrapping) and segment ``j`` of ``q`` (default ``p``
-    itself, then ``i < j`` and segments sharing an end are left out). Proper crossings only
-    (touching ends do not count)."""
-    p = np.asarray(p, dtype=float)
-    same = q is None
-    q = p if same else np.asarray(q, dtype=float)
-    a, b = p, np.roll(p, -1, axis=0)
-    c, d = q, np.roll(q, -1, axis=0)
-    seg = max(float(np.max(np.hypot(*(b - a).T))), float(np.max(np.hypot(*(d - c).T))), 1e-9)
-    h = seg * 1.01
-    lo = np.minimum(np.min(p, axis=0), np.min(q, axis=0))
-    cell = lambda m: np.floor((m - lo) / h).astype(np.int64)
-    cp, cq = cell(0.5 * (a + b)), cell(0.5 * (c + d))
-    width = int(max(cp[:, 1].max(), cq[:, 1].max())) + 3
-    key_q = (cq[:, 0] + 1) * width + (cq[:, 1] + 1)
-    order = np.argsort(key_q, kind="stable")
-    sorted_keys = key_q[order]
-    pairs = []
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            k = (cp[:, 0] + 1 + dx) * width + (cp[:, 1] + 1 + dy)
-            first = np.searchsorted(sorted_keys, k, "left")
-            last = np.searchsorted(sorted_keys, k, "right")
-            n = last - first
-            if not n.any():
-                continue
-            i = np.repeat(np.arange(len(p)), n)
-            offs = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
-            j = order[np.repeat(first, n) + offs]
-            pairs.append(np.stack([i, j], axis=1))
-    if not pairs:
+def segment_crossings(p: np.ndarray) -> np.ndarray:
+    """``(K, 2)`` index pairs ``i < j`` of crossing segments of the closed polyline ``p``
+    (segment ``i``: ``p[i] -> p[i + 1]``, wrapping); segments sharing an end are left out,
+    and only proper crossings count (touching ends do not)."""
+    a = np.asarray(p, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    reach = max(float(np.max(np.hypot(*(b - a).T))), 1e-9)
+    ij = cKDTree(0.5 * (a + b)).query_pairs(reach, output_type="ndarray")
+    if not ij.size:
         return np.zeros((0, 2), dtype=np.int64)
-    ij = np.concatenate(pairs)
-    if same:
-        m = len(p)
-        gap = np.abs(ij[:, 0] - ij[:, 1])
-        ij = ij[(ij[:, 0] < ij[:, 1]) & (gap > 1) & (gap < m - 1)]
+    m = len(a)
+    gap = ij[:, 1] - ij[:, 0]                            # query_pairs gives i < j
+    ij = ij[(gap > 1) & (gap < m - 1)]
     i, j = ij[:, 0], ij[:, 1]
-    o1, o2 = _orient(a[i], b[i], c[j]), _orient(a[i], b[i], d[j])
-    o3, o4 = _orient(c[j], d[j], a[i]), _orient(c[j], d[j], b[i])
-    hit = (o1 * o2 < 0) & (o3 * o4 < 0)
-    return ij[hit]
+    o1, o2 = _orient(a[i], b[i], a[j]), _orient(a[i], b[i], b[j])
+    o3, o4 = _orient(a[j], b[j], a[i]), _orient(a[j], b[j], b[i])
+    return ij[(o1 * o2 < 0) & (o3 * o4 < 0)]
 
 
 def check_track_geometry(track, where: str = "track") -> None:
@@ -72,7 +46,7 @@ def check_track_geometry(track, where: str = "track") -> None:
     hit = segment_crossings(centre)
     if hit.size:
         i, j = (int(v) for v in hit[0])
-        px, py = _crossing_point(centre, centre, i, j)
+        px, py = _crossing_point(centre, i, j)
         raise ValueError(f"{where}: the centre line crosses itself at ({px:.2f}, {py:.2f}) m "
                          f"(s = {s[i]:.2f} m and s = {s[j]:.2f} m); a circuit must not cross "
                          f"itself ({len(hit)} crossing(s) in all)")
@@ -80,13 +54,11 @@ def check_track_geometry(track, where: str = "track") -> None:
     tangent = np.stack([np.cos(psi), np.sin(psi)], axis=1)
     normal = np.stack([-np.sin(psi), np.cos(psi)], axis=1)
     wl, wr = np.asarray(track.w_left, dtype=float), np.asarray(track.w_right, dtype=float)
-    length = float(track.length)
-    window = np.pi * float(max(wl.max(), wr.max()))
+    length, w_max = float(track.length), float(max(wl.max(), wr.max()))
+    window = np.pi * w_max
     # a knot of the line inside another part's corridor (further along than the window):
     # the corridors overlap (two parts of the track share ground)
-    from scipy.spatial import cKDTree
-
-    pairs = cKDTree(centre).query_pairs(float(max(wl.max(), wr.max())), output_type="ndarray")
+    pairs = cKDTree(centre).query_pairs(w_max, output_type="ndarray")
     if pairs.size:
         pairs = np.concatenate([pairs, pairs[:, ::-1]])
         i, j = pairs[:, 0], pairs[:, 1]
@@ -95,8 +67,7 @@ def check_track_geometry(track, where: str = "track") -> None:
         d = centre[j] - centre[i]
         along = np.einsum("ij,ij->i", d, tangent[i])
         across = np.einsum("ij,ij->i", d, normal[i])
-        ds = length / len(s)
-        inside = (sep > window) & (np.abs(along) <= ds) & (across < 0.9 * wl[i]) & \
+        inside = (sep > window) & (np.abs(along) <= float(track.ds)) & (across < 0.9 * wl[i]) & \
             (across > -0.9 * wr[i])
         if inside.any():
             k = int(np.flatnonzero(inside)[0])
@@ -109,9 +80,9 @@ def check_track_geometry(track, where: str = "track") -> None:
                 "overlap (widths too large for the line's geometry)")
 
 
-def _crossing_point(p, q, i, j):
+def _crossing_point(p, i, j):
     a, b = p[i], p[(i + 1) % len(p)]
-    c, d = q[j], q[(j + 1) % len(q)]
+    c, d = p[j], p[(j + 1) % len(p)]
     r, s = b - a, d - c
     den = r[0] * s[1] - r[1] * s[0]
     t = ((c[0] - a[0]) * s[1] - (c[1] - a[1]) * s[0]) / den if den != 0 else 0.0

@@ -26,8 +26,8 @@ in flight and a rerun skips every finished row (same rows, same random numbers: 
 database as an uninterrupted run). The database is made only once the whole configuration is
 valid; it keeps the configuration's fingerprint and each input file's content digest, and a
 rerun whose configuration or input content differs is refused, naming what changed. A car
-whose numbers go non-finite is a crash (``crash_reason`` ``non_finite``). The batch is sharded over all visible devices
-(``jax.sharding``, one mesh axis); with ``distributed=True`` each process of a
+whose numbers go non-finite is a crash (``crash_reason`` ``non_finite``). The batch is
+sharded over all visible devices (``jax.sharding``, one mesh axis); with ``distributed=True`` each process of a
 ``jax.distributed`` job takes every ``process_count``-th chunk and writes its own database
 ``results.p{index}.sqlite`` (merged by :func:`summary`).
 """
@@ -49,10 +49,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from rrjax.dynamics import preset as vehicle_preset
-from rrjax.dynamics.randomize import sample_plants
+from rrjax.dynamics.randomize import check_spreads, sample_plants
 from rrjax.scenario import build, resolve_msnn, track_label
 from rrjax.stack import CHOICES, CRASH_REASONS, LAP_METRICS, Stack
 from rrjax.stack.batch import batched_runner, stack_params
+from rrjax.stack.config import MAX_LAPS
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
 LAP_COLUMNS = LAP_METRICS
@@ -97,19 +98,20 @@ class SweepSpec:
 def _content_digest(spec: str) -> str:
     """A name's digest: the sha1 of a file's bytes, of a folder's files (names and bytes),
     else the name itself (a built-in preset or envelope)."""
+    from rrjax.track.load import digest_file
+
     path = Path(spec)
-    h = hashlib.sha1()
     if path.is_file():
-        h.update(path.read_bytes())
         sibling = path.parent / "ax_max_machines.csv"    # a TUM ggv.csv's companion
         if path.name == "ggv.csv" and sibling.is_file():
-            h.update(sibling.read_bytes())
-    elif path.is_dir():
-        for f in sorted(q for q in path.rglob("*") if q.is_file()):
-            h.update(str(f.relative_to(path)).encode())
-            h.update(f.read_bytes())
-    else:
+            return digest_file(path) + digest_file(sibling)
+        return digest_file(path)
+    if not path.is_dir():
         return f"name:{spec}"
+    h = hashlib.sha1()
+    for f in sorted(q for q in path.rglob("*") if q.is_file()):
+        h.update(str(f.relative_to(path)).encode())
+        h.update(f.read_bytes())
     return h.hexdigest()
 
 
@@ -207,23 +209,6 @@ def load_spec(path) -> SweepSpec:
     return SweepSpec(**kw)
 
 
-MAX_LAPS = 1000
-
-
-def check_spreads(spreads: dict) -> None:
-    """Each spread names a vehicle parameter and is a finite relative spread >= 0."""
-    from rrjax.dynamics.vehicle import VehicleParams
-
-    known = {f.name for f in dataclasses.fields(VehicleParams)}
-    for name, b in spreads.items():
-        if name not in known:
-            raise ValueError(f"{name!r} is not a vehicle parameter (one of {sorted(known)})")
-        if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
-                or b < 0:
-            raise ValueError(f"{name}: the spread must be a finite number >= 0 (a relative "
-                             f"standard deviation, 0.1 = ~10 %), got {b!r}")
-
-
 def rows_of(spec: SweepSpec) -> list[dict]:
     """Every row of the grid (configuration x plant), in a fixed order."""
     out = []
@@ -304,9 +289,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         pid, pcount = jax.process_index(), jax.process_count()
     db_path = out / ("results.sqlite" if pcount == 1 else f"results.p{pid}.sqlite")
     # everything checked and loaded before the database is made (a bad setting leaves no
-    # fingerprint behind)
-    if spec.spreads:
-        check_spreads(dict(spec.spreads))
+    # fingerprint behind; sample_plants checks the spreads)
     if spec.laps > MAX_LAPS:
         raise ValueError(f"laps must be <= {MAX_LAPS}, got {spec.laps}")
     rows = rows_of(spec)

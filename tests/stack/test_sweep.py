@@ -111,14 +111,14 @@ def test_a_nan_plant_is_a_crash_in_the_summary(tmp_path):
     with pytest.raises(ValueError, match="finite"):
         run_sweep(spec, tmp_path / "refused", progress=False)
     assert not (tmp_path / "refused" / "results.sqlite").exists()
-    import rrjax.train.sweep as sweep
+    import rrjax.dynamics.randomize as randomize
 
-    orig = sweep.check_spreads
-    sweep.check_spreads = lambda sp: None
+    orig = randomize.check_spreads
+    randomize.check_spreads = lambda sp: None
     try:
         table = run_sweep(spec, tmp_path / "nan", progress=False)
     finally:
-        sweep.check_spreads = orig
+        randomize.check_spreads = orig
     (row,) = table
     assert row["plants"] == 2 and row["crash_rate"] == 0.5     # plant 0 is the nominal car
     assert row["non_finite_plants"] == 1 and row["laps_completed"] == 1
