@@ -123,7 +123,11 @@ def test_any_input_sequence_ends_stopped_within_the_limit(bundle):
     junk = st.one_of(
         st.none(), st.just((math.nan,) * 7), st.lists(anyf, min_size=7, max_size=7),
         st.lists(anyf, min_size=0, max_size=9), st.just("frozen"), st.just("reversed"),
-        st.tuples(st.floats(-30, 30), st.floats(-30, 30)).map(lambda d: ("jump", d)))
+        # a jump beyond the top speed's reach over the whole fault window (about 1.5 s): a
+        # smaller, consistent jump is a relocalisation the runtime may accept and resume on
+        # (test_a_consistent_relocalisation_is_held_then_resumed)
+        st.tuples(st.floats(20, 40), st.floats(-math.pi, math.pi)).map(
+            lambda d: ("jump", (d[0] * math.cos(d[1]), d[0] * math.sin(d[1])))))
 
     @settings(max_examples=60, deadline=None)
     @given(st.integers(5, 120), st.lists(junk, min_size=1, max_size=40))
@@ -142,7 +146,7 @@ def test_any_input_sequence_ends_stopped_within_the_limit(bundle):
             elif kind == "reversed":
                 est = (x, y, psi + math.pi, 3.0, 0.0, 0.0, 0.0)
             elif isinstance(kind, tuple) and kind and kind[0] == "jump":
-                est = (x + kind[1][0] + 3.0, y + kind[1][1], psi, 3.0, 0.0, 0.0, 0.0)
+                est = (x + kind[1][0], y + kind[1][1], psi, 3.0, 0.0, 0.0, 0.0)
             else:
                 est = kind
             last = est if est is not None else last
@@ -153,6 +157,32 @@ def test_any_input_sequence_ends_stopped_within_the_limit(bundle):
         assert c.speed == 0.0, ctrl.status
 
     check()
+
+
+def test_a_consistent_relocalisation_is_held_then_resumed(bundle):
+    """A 1.4 m jump of the estimate (a particle filter that re-converges): implausible at
+    first (held), then the jumped estimates are within a car's reach of the last accepted
+    one and consistent with each other: after RESUME_S of them the car drives again."""
+    from rrdeploy.controller import RESUME_S
+
+    ctrl = rrdeploy.load(bundle)
+    cmd, n = _drive(ctrl, 150)
+    states, speeds = [], []
+    for i in range(150):
+        s = 1.0 + 3.0 * DT * (n + i)
+        x, y, psi, k = ctrl.line.point(s)
+        c = ctrl.step((x + 1.0, y + 1.0, psi, 3.0, 3.0 * k, 0.0, 9.0 * k), t=(n + i) * DT)
+        states.append(ctrl.status["state"])
+        speeds.append(c.speed)
+        if i == 0:
+            assert "position jump" in c.diagnostics["reason"]
+    assert states[0] == "held"
+    first_ok = states.index("ok")
+    assert "resuming" in states[:first_ok]
+    assert states[first_ok:] == ["ok"] * (150 - first_ok)
+    resumed_at = states.index("resuming")
+    assert (first_ok - resumed_at) * DT >= RESUME_S - 1e-9
+    assert max(speeds[resumed_at:first_ok]) <= speeds[resumed_at - 1]   # no speed-up while it waits
 
 
 def test_ros2_node_publishes_the_stop_and_a_diagnostic(bundle):
