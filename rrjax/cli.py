@@ -28,6 +28,8 @@ import os
 import sys
 from pathlib import Path
 
+from rrjax.components.registry import entry, names
+
 
 def _rounded(obj, digits: int = 4):
     """``obj`` with floats rounded to ``digits`` significant digits, for printing (the files
@@ -206,6 +208,11 @@ class _Help(argparse.RawDescriptionHelpFormatter):
         return text
 
 
+def _labels(slot: str) -> str:
+    """The registered choices of ``slot`` as help text (``pp`` = PP, ...)."""
+    return ", ".join(f"{n} ({entry(slot, n).label})" for n in names(slot))
+
+
 def _sub(subparsers, name, **kw):
     kw.setdefault("formatter_class", _Help)
     if "help" in kw and "description" not in kw:
@@ -261,11 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = _sub(sub, "simulate", help="one closed-loop run of the stack on the virtual car")
     _add_scenario_args(sim, track_default="A", ggv_default="cautious")
-    sim.add_argument("--controller", default="pp", choices=["pp", "cl"],
-                     help="path tracking: Pure Pursuit or the G2 clothoid")
-    sim.add_argument("--steering", default="kinematic", choices=["kinematic", "msnn"],
-                     help="steering from the curvature: atan(rho L) or the MS-NN")
-    sim.add_argument("--velocity", default="raceline", choices=["raceline", "fbga"],
+    sim.add_argument("--controller", default="pp", choices=names("controller"),
+                     help="path tracking: " + _labels("controller"))
+    sim.add_argument("--steering", default="kinematic", choices=names("steering"),
+                     help="steering: the tracker's own law (PP, CL: atan(rho L)) or the MS-NN")
+    sim.add_argument("--velocity", default="raceline", choices=names("velocity"),
                      help="speed: the offline profile or FBGA re-planned every tick")
     sim.add_argument("--laps", type=int, default=3, help="laps to drive (>= 1)")
     sim.add_argument("--msnn", default=None,
@@ -328,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex = _sub(sub, "export", help="write a deploy bundle for export/rrdeploy")
     _add_scenario_args(ex, track_default="B", ggv_default="nominal")
     ex.add_argument("--stack", default="pp-msnn-raceline",
-                    help="{pp,cl}-{kinematic,msnn}-{raceline,fbga}")
+                    help="controller-steering-velocity: " + ", ".join(names("controller")) + " x kinematic, msnn x raceline, fbga")
     ex.add_argument("--from", dest="from_dir", default=None,
                     help="a rrjax reproduce, rrjax tune or rrjax msnn train output (its "
                          "envelope replaces --ggv)")

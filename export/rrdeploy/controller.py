@@ -16,7 +16,7 @@ import numpy as np
 
 from rrdeploy import schema
 from rrdeploy.bundle import BundleError, load_bundle
-from rrdeploy.clothoid import g2
+from rrdeploy.trackers import TWINS
 from rrdeploy.fbga import Envelope, plan
 
 BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
@@ -34,7 +34,7 @@ HEADING_ERROR_MAX = 0.5 * math.pi   # [rad] facing further from the raceline's d
 #                                     reversed (or spun), not drivable by the tracker
 # the runtime's states (Controller.status["state"])
 OK, HELD, BRAKING, STOPPED, RESUMING = "ok", "held", "braking", "stopped", "resuming"
-SUPPORTED = {"controller": ("pp", "cl"), "velocity": ("raceline", "fbga"),
+SUPPORTED = {"controller": TWINS, "velocity": ("raceline", "fbga"),    # TWINS: by name, live
              "steering": ("kinematic", "msnn")}
 # the details of the stack this runtime implements (absent from older bundles: these)
 DETAILS = {"fbga_curvature": ("tracker+raceline",), "fbga_start": ("measured",),
@@ -224,7 +224,7 @@ class Controller:
         for k, allowed in SUPPORTED.items():
             if st.get(k) not in allowed:
                 raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
-                                  f"(supported: {allowed})")
+                                  f"(supported: {tuple(allowed)})")
         for k, allowed in DETAILS.items():
             if st.get(k, allowed[0]) not in allowed:
                 raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
@@ -245,6 +245,11 @@ class Controller:
         self.s_grid = np.linspace(0.0, self.h_m, self.h_n)
         self.h = self.h_m / (self.h_n - 1)
         self.dt = float(st.get("dt", 1.0 / 150.0))
+        self.tracker = TWINS[st["controller"]]
+        try:
+            self.tracker.setup(self, arrays)
+        except (KeyError, ValueError) as e:
+            raise BundleError(f"bundle {st['controller']} tracker: {e}") from None
         if st["velocity"] == "fbga":
             try:
                 self.env = Envelope(arrays["ggv_v_grid"], arrays["ggv_ax_max"],
@@ -320,17 +325,7 @@ class Controller:
             s, n = line.project_global(x, y)
         else:
             s, n = line.project_near(x, y, self.s_est + v_est * self.dt)
-        a = min(max((v_est - self.v_low) / (self.v_high - self.v_low), 0.0), 1.0)
-        l_d = self.l_min + a * (self.l_max - self.l_min)
-        if v_est > self.v_high:                 # constant look-ahead time above v_high
-            l_d = self.l_max * v_est / self.v_high
-        if self.stack["controller"] == "cl" and self.cl_share:
-            # the steering preview point in the clothoid's first cl_preview_share (rrjax's
-            # StackConfig.cl_preview_share)
-            l_d = max(l_d, v_est * self.steer_preview / self.cl_share)
-        s_t = float(np.mod(s + l_d, line.length))
-        tx, ty, tpsi, tk = line.point(s_t)
-        kappa, rho0, info = self._horizon(x, y, psi, v, r, s_t, tx, ty, tpsi, tk)
+        kappa, rho0, steer_own, info = self.tracker.track(self, x, y, psi, v, r, s)
         t1 = clock()
         if self.stack["velocity"] == "fbga":
             vp, axs, _ = plan(self.env, self.s_grid, kappa, v_est, self.env.v_max)
@@ -342,7 +337,9 @@ class Controller:
             axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
         th = _times(self.s_grid, vh)
         t2 = clock()
-        if self.stack["steering"] == "kinematic":
+        if self.stack["steering"] == "kinematic" and steer_own is not None:
+            steer = steer_own                   # the tracker's own law (Stanley, MAP, ...)
+        elif self.stack["steering"] == "kinematic":
             rho_k = float(_on_grid(v_est * self.steer_preview, self.h, kappa))
             steer = math.atan(rho_k * self.wheelbase)
         else:
@@ -357,37 +354,7 @@ class Controller:
         # per-module wall times [s] of this cycle: tracking (projection, look-ahead, PP/CL
         # horizon), velocity (FBGA or the offline profile), steering (MS-NN or kinematic)
         self.timing = (t1 - t0, t2 - t1, clock() - t2)
-        return steer, speed, {"s": s, "n": n, "lookahead_m": l_d, **info}
-
-    def _pp(self, x, y, psi, s_t, tx, ty):
-        """Pure Pursuit's arc to the look-ahead point, then the raceline: ``(kappa, rho)``."""
-        dx, dy = tx - x, ty - y
-        d2 = dx * dx + dy * dy
-        ok = d2 > 1e-12
-        d = math.sqrt(d2 if ok else 1.0)
-        lam = math.atan2(dy, dx) - psi
-        lam = math.atan2(math.sin(lam), math.cos(lam))
-        rho = 2.0 * math.sin(lam) / d if ok else 0.0
-        sinc = math.sin(lam) / lam if abs(lam) > 1e-6 else 1.0 - lam * lam / 6.0
-        arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
-        beyond = self.line.curvature(s_t + np.maximum(self.s_grid - arc, 0.0))
-        return np.where(self.s_grid < arc, rho, beyond), rho
-
-    def _horizon(self, x, y, psi, v, r, s_t, tx, ty, tpsi, tk):
-        """The curvature horizon ``(kappa (N,), rho at the car, info)`` of PP or CL."""
-        if self.stack["controller"] == "pp":
-            kappa, rho = self._pp(x, y, psi, s_t, tx, ty)
-            return kappa, rho, {}
-        # CL: the G2 clothoid from the car's pose and measured curvature r / max(v, 0.5) to
-        # the look-ahead pose and curvature, then the raceline; PP if the solve fails
-        curve = g2(x, y, psi, r / max(v, 0.5), tx, ty, tpsi, tk)
-        if not curve.ok:
-            kappa, rho = self._pp(x, y, psi, s_t, tx, ty)
-            return kappa, rho, {"clothoid_failed": True}
-        total = curve.total_length
-        beyond = self.line.curvature(s_t + np.maximum(self.s_grid - total, 0.0))
-        kappa = np.where(self.s_grid < total, curve.kappa(self.s_grid), beyond)
-        return kappa, curve.kappa0[0], {"clothoid_length_m": total}
+        return steer, speed, {"s": s, "n": n, **info}
 
     def _clock(self, t):
         """The cycle's time [s]: ``t`` if given (a monotonic clock: never moves back), else

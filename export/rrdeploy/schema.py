@@ -20,7 +20,8 @@ SCHEMA_VERSION = 3
 
 # name: (unit, shape, present when, meaning). shape: "N" raceline knots, "N-1,4" cubic
 # segments, "G" envelope speed knots, "k" handling-diagram terms, "n,w+1" FIR taps, "n" gates,
-# "" a scalar. present: "always", or the stack choice that needs it.
+# "" a scalar. present: "always", or the stack choice that needs it (the trackers' own arrays
+# are added by their twins, rrdeploy.trackers: stanley_*, map_*).
 ARRAYS = {
     "line_coef_x": ("m", "N,4", "always", "raceline x(s) cubic coefficients per knot interval"),
     "line_coef_y": ("m", "N,4", "always", "raceline y(s) cubic coefficients per knot interval"),
@@ -99,8 +100,11 @@ _V1_PACKED = {
 
 
 def expected(stack: dict) -> list:
-    """The array names a bundle of ``stack`` (its ``velocity`` and ``steering``) holds."""
-    on = {"always", stack.get("velocity"), stack.get("steering")}
+    """The array names a bundle of ``stack`` (its ``controller``, ``velocity`` and
+    ``steering``) holds (a tracker's own arrays: its twin's, :mod:`rrdeploy.trackers`)."""
+    from rrdeploy import trackers  # noqa: F401  (registers the trackers' arrays)
+
+    on = {"always", stack.get("velocity"), stack.get("steering"), stack.get("controller")}
     return [k for k, (_, _, when, _) in ARRAYS.items() if when in on]
 
 

@@ -42,6 +42,12 @@ def bundle_arrays(ref, params, cfg) -> dict:
     if cfg.steering == "msnn":
         out.update(msnn_hd=f(params.msnn.hd), msnn_taps=f(params.msnn.taps),
                    msnn_centres=f(params.msnn.centres))
+    if isinstance(cfg.controller, str):          # the tracker's own numbers (none for PP, CL)
+        from rrjax.components import registry
+
+        comp = registry.component("controller", cfg.controller)
+        out.update({k: np.asarray(v, dtype=np.float64) for k, v in
+                    comp.bundle_arrays(params.components.get(cfg.controller)).items()})
     schema.check(out, stack_description(cfg), "bundle writer")
     return out
 

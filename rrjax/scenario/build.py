@@ -18,6 +18,7 @@ from rrjax.fbga_jax import GGV
 from rrjax.msnn.model import MSNN
 from rrjax.stack import (Reference, Stack, StackConfig, StackParams, cast_floats, make_params,
                          newton_steps_for, straight_start, ticks_for)
+from rrjax.stack.config import component_params
 
 
 def paper_lookahead(controller: str, scale: float = 1.0) -> LookaheadSchedule:
@@ -73,14 +74,17 @@ class Scenario:
     def params_for(self, stack=None, *, vehicle: VehicleParams | None = None,
                    lookahead: LookaheadSchedule | None = None,
                    lookahead_scale: float | None = None, envelope: GGV | None = None,
-                   msnn: MSNN | None = None, details: dict | None = None) -> StackParams:
+                   msnn: MSNN | None = None, details: dict | None = None,
+                   components: dict | None = None) -> StackParams:
         """Parameters of one batch element: ``stack`` (default the first; it selects its
         branch of a ``"switch"`` config), the plant ``vehicle`` (default the nominal car; the
         controller keeps the nominal wheelbase), the look-ahead (default the paper's for the
         stack's controller, times ``lookahead_scale``), the FBGA ``envelope`` and the MS-NN
         (defaults: the scenario's), cast to the scenario's dtype. ``details``: the values of
         the config's ``"switch"`` details this element runs (``{name: value}``, see
-        :data:`rrjax.stack.config.SWITCHED_DETAILS`)."""
+        :data:`rrjax.stack.config.SWITCHED_DETAILS`). ``components``: own parameters of the
+        config's trackers (``{name: pytree}``; the rest at their defaults for the *nominal*
+        car: a controller knows the car it was made for, not the randomised plant)."""
         stack = self.stack if stack is None else Stack.parse(stack)
         if lookahead is None:
             scale = self.lookahead_scale if lookahead_scale is None else lookahead_scale
@@ -90,6 +94,7 @@ class Scenario:
                         self.envelope if envelope is None else envelope, lookahead,
                         None if m is None else m.params, self.config,
                         wheelbase=float(self.vehicle.wheelbase), details=details,
+                        components=component_params(self.config, self.vehicle, components),
                         **stack.ids())
         return cast_floats(p, self.dtype)
 

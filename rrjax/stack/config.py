@@ -10,20 +10,49 @@ single compiled rollout can hold a whole ablation grid. Everything numeric is a 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from rrjax.components import registry
 from rrjax.control.tracking import LookaheadSchedule
 from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
 from rrjax.fbga_jax import GGV
 from rrjax.fbga_jax.planner import auto_newton_steps
 from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params
 
-# the choices of each slot, and the integer a "switch" config selects them by
-CHOICES = {"controller": ("pp", "cl"), "steering": ("kinematic", "msnn"),
-           "velocity": ("raceline", "fbga")}
+
+
+class _Choices(Mapping):
+    """The registered choices of each slot (a live view of :mod:`rrjax.components.registry`:
+    a method registered later is in it), in the order of the integer a ``"switch"`` config
+    selects them by."""
+
+    def __getitem__(self, slot):
+        if slot not in registry.SLOTS:
+            raise KeyError(slot)
+        return registry.names(slot)
+
+    def __iter__(self):
+        return iter(registry.SLOTS)
+
+    def __len__(self):
+        return len(registry.SLOTS)
+
+
+CHOICES = _Choices()
+# the paper's two trackers: what a config's controller "switch" selects between
+PAPER_CONTROLLERS = ("pp", "cl")
+
+
+def candidates(cfg_value: str | tuple) -> tuple:
+    """The trackers a config's ``controller`` runs: one name, ``"switch"`` (the paper's
+    two) or a tuple of registered names (a switch over them)."""
+    if cfg_value == "switch":
+        return PAPER_CONTROLLERS
+    return tuple(cfg_value) if isinstance(cfg_value, tuple) else (cfg_value,)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +70,10 @@ class Stack:
             if getattr(self, slot) not in allowed:
                 raise ValueError(f"stack {slot} must be one of {allowed}, got "
                                  f"{getattr(self, slot)!r}")
+        if self.steering == "msnn" and self.controller not in PAPER_CONTROLLERS and \
+                not registry.component("controller", self.controller).msnn:
+            raise ValueError(f"stack {self.name}: {self.controller}'s steering is its own (the "
+                             "MS-NN cannot replace it); use kinematic steering")
 
     @property
     def name(self) -> str:
@@ -54,16 +87,17 @@ class Stack:
         parts = tuple(spec.split("-")) if isinstance(spec, str) else tuple(spec)
         if len(parts) != 3:
             raise ValueError(f"unknown stack {spec!r}: a stack is controller-steering-velocity, "
-                             f"one of {', '.join(STACK_NAMES)}")
+                             f"one of {', '.join(stack_names())}")
         try:
             return cls(*parts)
         except ValueError as e:
             raise ValueError(f"unknown stack {spec!r}: {e}; expected one of "
-                             f"{', '.join(STACK_NAMES)}") from None
+                             f"{', '.join(stack_names())}") from None
 
     def ids(self) -> dict:
-        """The :class:`StackParams` integers that select this stack in a ``"switch"`` config."""
-        return {f"{slot}_id": CHOICES[slot].index(getattr(self, slot)) for slot in CHOICES}
+        """The :class:`StackParams` integers that select this stack in a ``"switch"`` config
+        (the registry's ids)."""
+        return {f"{slot}_id": registry.index(slot, getattr(self, slot)) for slot in CHOICES}
 
     @staticmethod
     def covering(stacks) -> dict:
@@ -73,12 +107,31 @@ class Stack:
         out = {}
         for slot in CHOICES:
             vals = {getattr(s, slot) for s in stacks}
-            out[slot] = vals.pop() if len(vals) == 1 else "switch"
+            if len(vals) == 1:
+                out[slot] = vals.pop()
+            elif slot == "controller" and vals != set(PAPER_CONTROLLERS):
+                out[slot] = tuple(n for n in CHOICES[slot] if n in vals)   # a switch over them
+            else:
+                out[slot] = "switch"
         return out
 
 
-STACK_NAMES = tuple(f"{c}-{s}-{v}" for c in CHOICES["controller"] for s in CHOICES["steering"]
+# the paper's stacks (stack_names(): every registered one)
+STACK_NAMES = tuple(f"{c}-{s}-{v}" for c in PAPER_CONTROLLERS for s in CHOICES["steering"]
                     for v in CHOICES["velocity"])
+
+
+def stack_names() -> tuple:
+    """Every stack the registered choices make (an MS-NN only where the tracker takes one)."""
+    out = []
+    for c in CHOICES["controller"]:
+        for s in CHOICES["steering"]:
+            for v in CHOICES["velocity"]:
+                try:
+                    out.append(Stack(c, s, v).name)
+                except ValueError:
+                    pass
+    return tuple(out)
 
 FBGA_CURVATURES = ("tracker+raceline", "tracker", "raceline")
 MSNN_CURVATURES = ("tracker+raceline", "tracker")
@@ -93,16 +146,14 @@ SPEED_COMMANDS = ("preview", "preview+ff")
 RACELINE_SPEEDS = ("preview", "position")
 # the most laps one run may ask for (checked by the CLI and sweeps before any work)
 MAX_LAPS = 1000
-CONTROLLERS = CHOICES["controller"] + ("switch",)
-STEERINGS = CHOICES["steering"] + ("switch",)
-VELOCITIES = CHOICES["velocity"] + ("switch",)
 
 
 @dataclasses.dataclass(frozen=True)
 class StackConfig:
     """Static structure of the stack (hashable; one compile per distinct value)."""
 
-    controller: str = "pp"
+    controller: str | tuple = "pp"     # a registered tracker, "switch" (PP or CL per run)
+    #                                     or a tuple of them (a switch over those)
     steering: str = "kinematic"
     velocity: str = "raceline"
     horizon_m: float = 8.0
@@ -157,9 +208,17 @@ class StackConfig:
     # computed and one selected, so the results are those of the static value).
 
     def __post_init__(self):
-        for name, val, allowed in (("controller", self.controller, CONTROLLERS),
-                                   ("steering", self.steering, STEERINGS),
-                                   ("velocity", self.velocity, VELOCITIES),
+        if isinstance(self.controller, (tuple, list)):
+            object.__setattr__(self, "controller", tuple(self.controller))
+            bad = [c for c in self.controller if c not in CHOICES["controller"]]
+            if bad or len(self.controller) < 2 or len(set(self.controller)) != len(self.controller):
+                raise ValueError(f"stack controller: a switch over 2 or more distinct registered "
+                                 f"trackers ({CHOICES['controller']}), got {self.controller}")
+        for name, val, allowed in (("controller", self.controller if isinstance(
+                                        self.controller, str) else "switch",
+                                    CHOICES["controller"] + ("switch",)),
+                                   ("steering", self.steering, CHOICES["steering"] + ("switch",)),
+                                   ("velocity", self.velocity, CHOICES["velocity"] + ("switch",)),
                                    ("fbga_curvature", self.fbga_curvature,
                                     FBGA_CURVATURES + ("switch",)),
                                    ("msnn_curvature", self.msnn_curvature,
@@ -199,6 +258,9 @@ class StackParams:
     velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
     detail_ids: jax.Array       # (3,) int: the value of each SWITCHED_DETAILS entry, an index
                                 # into its choices (used where the config says "switch")
+    # the own parameters of the config's trackers that have some, by name (Stanley's gains,
+    # MAP's look-ahead and lookup table, ...); PP and CL read ``lookahead``
+    components: dict = struct.field(default_factory=dict)
 
 
 def newton_steps_for(ggv: GGV) -> int:
@@ -214,11 +276,14 @@ def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule |
                 steer_preview: float = 0.15,
                 speed_scale: float = 1.0, speed_ff: float = 0.2, controller_id: int = 0,
                 steering_id: int = 0,
-                velocity_id: int = 0, details: dict | None = None) -> StackParams:
+                velocity_id: int = 0, details: dict | None = None,
+                components: dict | None = None) -> StackParams:
     """Stack parameters with the paper's defaults (PP 0.8-1.4 m, CL 1.0-1.4 m look-ahead).
 
     ``details``: ``{name: value}`` of :data:`SWITCHED_DETAILS` this element runs where the
-    config says ``"switch"`` (required there; elsewhere the config's own value)."""
+    config says ``"switch"`` (required there; elsewhere the config's own value).
+    ``components``: own parameters of the config's trackers (``{name: pytree}``); the others
+    at their defaults (``Tracker.init_params``)."""
     if lookahead is None:
         lookahead = (LookaheadSchedule.cl_paper() if config.controller == "cl"
                      else LookaheadSchedule.pp_paper())
@@ -231,7 +296,29 @@ def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule |
                        speed_preview=f(speed_preview), steer_preview=f(steer_preview),
                        speed_scale=f(speed_scale), speed_ff=f(speed_ff),
                        controller_id=i(controller_id), steering_id=i(steering_id),
-                       velocity_id=i(velocity_id), detail_ids=detail_ids(config, details))
+                       velocity_id=i(velocity_id), detail_ids=detail_ids(config, details),
+                       components=component_params(config, vehicle, components))
+
+
+def component_params(config: StackConfig, vehicle: VehicleParams,
+                     given: dict | None = None) -> dict:
+    """The own parameters of each of ``config``'s trackers that has some: ``given[name]``
+    or the tracker's defaults for ``vehicle``."""
+    given = dict(given or {})
+    out = {}
+    for name in candidates(config.controller):
+        if name in given:
+            out[name] = given.pop(name)
+            continue
+        if name in PAPER_CONTROLLERS:
+            continue
+        own = registry.component("controller", name).init_params(vehicle, config)
+        if own is not None:
+            out[name] = own
+    if given:
+        raise ValueError(f"parameters given for {sorted(given)}, which the stack does not run "
+                         f"(its trackers: {candidates(config.controller)})")
+    return out
 
 
 def detail_ids(config: StackConfig, details: dict | None = None) -> jax.Array:

@@ -40,13 +40,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from rrjax.control.tracking import cl_horizon, lookahead_point, measured_curvature, pp_horizon
+from rrjax.components import registry
+from rrjax.components.tracker import TrackContext, TrackOut
 from rrjax.dynamics import plant
 from rrjax.dynamics.vehicle import VehicleParams
 from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
-from rrjax.stack.config import CHOICES, StackConfig, StackParams, detail_is
+from rrjax.stack.config import CHOICES, StackConfig, StackParams, candidates, detail_is
 from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
                                  lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
@@ -139,24 +140,35 @@ def _times(s, v):
     return jnp.concatenate([jnp.zeros_like(s[:1]), jnp.cumsum(dt)])
 
 
-def _horizon(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid):
-    l_d = p.lookahead(est.v)
-    if cfg.controller in ("pp", "switch"):
-        target = lookahead_point(ref.line, s_est, l_d)
-        hp = pp_horizon(ref.line, est.x, est.y, est.psi, target, s_grid)
-    if cfg.controller in ("cl", "switch"):
-        l_cl = l_d
-        if cfg.cl_preview_share is not None:
-            l_cl = jnp.maximum(l_d, jnp.maximum(est.v, 0.0) * p.steer_preview
-                               / cfg.cl_preview_share)
-        target_cl = lookahead_point(ref.line, s_est, l_cl)
-        rho_meas = measured_curvature(est.r, est.v)
-        hc = cl_horizon(ref.line, est.x, est.y, est.psi, rho_meas, target_cl, s_grid)
-    if cfg.controller == "pp":
-        return hp
-    if cfg.controller == "cl":
-        return hc
-    return _select(p.controller_id == 1, hc, hp)
+def _track(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid) -> TrackOut:
+    """The path tracker's horizon and steering (:mod:`rrjax.components.tracker`): the
+    config's tracker, or every candidate of a switch and the run's own selected
+    (:attr:`StackParams.controller_id`, the registry's id). Where no candidate steers by its
+    own law the steering is read off the selected horizon (the paper's PP and CL)."""
+    names = candidates(cfg.controller)
+    outs = []
+    for name in names:
+        ctx = TrackContext(ref, p, cfg, est, s_est, s_grid, p.components.get(name))
+        outs.append(registry.component("controller", name).track(ctx))
+    if len(outs) == 1:
+        return outs[0]
+    own = any(o.steer is not None for o in outs)
+    if own:
+        outs = [o if o.steer is not None else o._replace(steer=_kinematic(p, cfg, o.horizon,
+                                                                         est.v))
+                for o in outs]
+    out = outs[-1]
+    for name, o in zip(reversed(names[:-1]), reversed(outs[:-1])):
+        out = _select(p.controller_id == registry.index("controller", name), o, out)
+    return out
+
+
+def _kinematic(p: StackParams, cfg: StackConfig, hor, v_est):
+    """delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
+    (for CL, rho(0) is the car's own measured curvature: no feedback at s = 0)."""
+    h = cfg.horizon_m / (cfg.horizon_nodes - 1)
+    rho_k = _on_grid(jnp.maximum(v_est, 0.0) * p.steer_preview, h, hor.kappa)
+    return jnp.arctan(rho_k * p.wheelbase)
 
 
 def _tracker_only(hor, cfg: StackConfig):
@@ -305,7 +317,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
         fe = ref.line.project_near(est.x, est.y, st.s_est + v_est * dt, est.psi)
     with jax.named_scope("track"):
         s_grid = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
-        hor = _horizon(ref, p, cfg, est, fe.s, s_grid)
+        tracked = _track(ref, p, cfg, est, fe.s, s_grid)
+        hor = tracked.horizon
 
     # velocity plan (re-planned every k ticks; held and advanced in between)
     with jax.named_scope("velocity"):
@@ -325,7 +338,7 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
             plan, age = st.plan, st.plan_age + 1
             t0 = age.astype(dtype) * dt          # the held plan is read t0 seconds on
     with jax.named_scope("steer"):
-        steer = _steer(p, cfg, plan, hor, t0, v_est)
+        steer = _steer(p, cfg, plan, tracked, t0, v_est)
     with jax.named_scope("speed_command"):
         s_cmd = _s_at_time(t0 + _speed_lead(p, cfg), plan.t, plan.s)
         h_grid = cfg.horizon_m / (cfg.horizon_nodes - 1)
@@ -360,17 +373,24 @@ def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):
     log-normal with its mean (``VehicleParams.compute_*``) and the common spread, drawn
     independently (FBGA only on a re-planning tick)."""
     veh = p.vehicle
+    dtype = veh.compute_track.dtype
     ids = {"controller": p.controller_id, "steering": p.steering_id, "velocity": p.velocity_id}
 
     def share(slot, choice):    # 1 where the stack runs ``choice`` in ``slot`` (traced)
         val = getattr(cfg, slot)
-        if val == "switch":
-            return (ids[slot] == CHOICES[slot].index(choice)).astype(veh.compute_track.dtype)
-        return jnp.asarray(float(val == choice), veh.compute_track.dtype)
+        if slot == "controller" and not isinstance(val, str) or val == "switch":
+            return (ids[slot] == registry.index(slot, choice)).astype(dtype)
+        return jnp.asarray(float(val == choice), dtype)
 
-    fbga = share("controller", "pp") * veh.compute_fbga_pp + share("controller", "cl") \
-        * veh.compute_fbga_cl
-    means = jnp.stack([veh.compute_track,
+    names = candidates(cfg.controller)
+    track_means = [registry.component("controller", n).compute_means(veh, p.components.get(n))
+                   for n in names]
+    if len(names) == 1:
+        track = track_means[0][0]
+    else:
+        track = sum(share("controller", n) * m[0] for n, m in zip(names, track_means))
+    fbga = sum(share("controller", n) * m[1] for n, m in zip(names, track_means))
+    means = jnp.stack([track,
                        share("velocity", "fbga") * fbga * (1.0 if replan else 0.0),
                        share("steering", "msnn") * veh.compute_msnn])
     z = jax.random.normal(key, (3,), means.dtype)
@@ -402,18 +422,16 @@ def _deliver(st: LoopState, steer, v_cmd, c, cfg: StackConfig):
     return sent[0], sent[1], late, pending.astype(jnp.int32)
 
 
-def _steer(p: StackParams, cfg: StackConfig, plan: Plan, hor, t0, v_est):
-    """The steering command: kinematic ``atan(rho L)`` at the preview, or the MS-NN."""
+def _steer(p: StackParams, cfg: StackConfig, plan: Plan, tracked: TrackOut, t0, v_est):
+    """The steering command: the tracker's own law (``kinematic``: for PP and CL
+    ``atan(rho L)`` at the preview) or the MS-NN on the plan's windows."""
+    hor = tracked.horizon
     plan = plan._replace(kappa=_by_detail(p, cfg, "msnn_curvature", {
         "tracker+raceline": lambda: plan.kappa,
         "tracker": lambda: _tracker_only(hor, cfg)}))
     rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
     if cfg.steering in ("kinematic", "switch"):
-        # delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
-        # (for CL, rho(0) is the car's own measured curvature: no feedback at s = 0)
-        h = cfg.horizon_m / (cfg.horizon_nodes - 1)
-        rho_k = _on_grid(v_est * p.steer_preview, h, hor.kappa)
-        d_kin = jnp.arctan(rho_k * p.wheelbase)
+        d_kin = _kinematic(p, cfg, hor, v_est) if tracked.steer is None else tracked.steer
     if cfg.steering in ("msnn", "switch"):
         rho_m = rho_w.at[0].set(hor.rho0)
         d_nn = predict(p.msnn, cfg.msnn, rho_m, v_w, rho_m * v_w * v_w, ax_w)

@@ -30,7 +30,7 @@ from rrjax.stack import cast_floats, straight_start  # noqa: E402
 from rrjax.stack.reference import cached_reference  # noqa: E402
 
 
-def _stack(steering, velocity="raceline", controller="pp", fbga_ggv=None):
+def _stack(steering, velocity="raceline", controller="pp", fbga_ggv=None, components=None):
     ref = cached_reference("A", GGV.cautious(), "cautious").astype(jnp.float64)
     vp, vc = preset("paper")
     # what each tick computes is compared: the simulated computer's overrun hold (which
@@ -43,8 +43,8 @@ def _stack(steering, velocity="raceline", controller="pp", fbga_ggv=None):
     cfg = StackConfig(controller=controller, steering=steering, velocity=velocity, vehicle=vc,
                       n_laps=1, log_every=1, msnn=mc,
                       fbga_newton_steps=0 if fbga_ggv is None else 8)
-    p = cast_floats(make_params(vp, fbga_ggv or GGV.cautious(), config=cfg, msnn=msnn),
-                    jnp.float64)
+    p = cast_floats(make_params(vp, fbga_ggv or GGV.cautious(), config=cfg, msnn=msnn,
+                                components=components), jnp.float64)
     return ref, p, cfg
 
 

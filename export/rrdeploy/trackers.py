@@ -1,0 +1,124 @@
+"""The path trackers the car runtime runs: the numpy twins of rrjax's tracker components
+(``rrjax.components``), registered by the same names.
+
+A twin reads its numbers from the bundle (``setup``: its arrays, named in
+:data:`rrdeploy.schema.ARRAYS` with their units and the tracker that needs them) and, each
+cycle, returns the curvature horizon over the controller's node grid, the curvature at the car
+(what the MS-NN's first window sample reads), its own steering angle (``None``: the paper's
+kinematic law ``atan(rho(v steer_preview) L)`` off the horizon) and diagnostics. The
+arithmetic mirrors the rrjax component operation for operation.
+
+A team's own tracker: subclass :class:`Twin`, then :func:`register_twin` (its arrays join the
+schema) before loading a bundle that names it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rrdeploy import schema
+from rrdeploy.clothoid import g2
+
+
+class Twin:
+    """Base class (see the module)."""
+
+    name = ""
+    # name: (unit, shape, meaning), each present in bundles of this tracker
+    arrays: dict = {}
+    ranges: dict = {}
+
+    def setup(self, ctrl, arrays: dict) -> None:
+        pass
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        raise NotImplementedError
+
+
+TWINS: dict[str, Twin] = {}
+
+
+def register_twin(twin: Twin, replace: bool = False) -> Twin:
+    """Register a tracker twin and its bundle arrays in the schema."""
+    if twin.name in TWINS and not replace:
+        raise ValueError(f"tracker twin {twin.name!r} is already registered")
+    for k, (unit, shape, meaning) in twin.arrays.items():
+        if k in schema.ARRAYS and schema.ARRAYS[k][2] != twin.name:
+            raise ValueError(f"array {k!r} is already in the schema for "
+                             f"{schema.ARRAYS[k][2]!r}")
+        schema.ARRAYS[k] = (unit, shape, twin.name, meaning)
+    schema.RANGES.update(twin.ranges)
+    TWINS[twin.name] = twin
+    return twin
+
+
+def lookahead(ctrl, v_est):
+    """The shared look-ahead schedule of PP and CL (rrjax's LookaheadSchedule)."""
+    a = min(max((v_est - ctrl.v_low) / (ctrl.v_high - ctrl.v_low), 0.0), 1.0)
+    l_d = ctrl.l_min + a * (ctrl.l_max - ctrl.l_min)
+    if v_est > ctrl.v_high:                 # constant look-ahead time above v_high
+        l_d = ctrl.l_max * v_est / ctrl.v_high
+    return l_d
+
+
+def pursuit(x, y, psi, tx, ty):
+    """Pure Pursuit's circle to ``(tx, ty)``: ``(rho, arc length)``."""
+    dx, dy = tx - x, ty - y
+    d2 = dx * dx + dy * dy
+    ok = d2 > 1e-12
+    d = math.sqrt(d2 if ok else 1.0)
+    lam = math.atan2(dy, dx) - psi
+    lam = math.atan2(math.sin(lam), math.cos(lam))
+    rho = 2.0 * math.sin(lam) / d if ok else 0.0
+    sinc = math.sin(lam) / lam if abs(lam) > 1e-6 else 1.0 - lam * lam / 6.0
+    arc = d / (sinc if abs(sinc) > 1e-9 else 1e-9) if ok else 0.0
+    return rho, arc
+
+
+def arc_horizon(ctrl, rho, length, s_on_line):
+    """A circle of ``length`` metres, then the raceline from ``s_on_line``."""
+    beyond = ctrl.line.curvature(s_on_line + np.maximum(ctrl.s_grid - length, 0.0))
+    return np.where(ctrl.s_grid < length, rho, beyond)
+
+
+class PurePursuit(Twin):
+    name = "pp"
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        l_d = lookahead(ctrl, max(v, 0.0))
+        s_t = float(np.mod(s + l_d, ctrl.line.length))
+        tx, ty, _, _ = ctrl.line.point(s_t)
+        rho, arc = pursuit(x, y, psi, tx, ty)
+        return arc_horizon(ctrl, rho, arc, s_t), rho, None, {"lookahead_m": l_d}
+
+
+class Clothoid(Twin):
+    name = "cl"
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        v_est = max(v, 0.0)
+        l_d = lookahead(ctrl, v_est)
+        if ctrl.cl_share:
+            # the steering preview point in the clothoid's first cl_preview_share (rrjax's
+            # StackConfig.cl_preview_share)
+            l_d = max(l_d, v_est * ctrl.steer_preview / ctrl.cl_share)
+        s_t = float(np.mod(s + l_d, ctrl.line.length))
+        tx, ty, tpsi, tk = ctrl.line.point(s_t)
+        info = {"lookahead_m": l_d}
+        # the G2 clothoid from the car's pose and measured curvature r / max(v, 0.5) to the
+        # look-ahead pose and curvature, then the raceline; PP if the solve fails
+        curve = g2(x, y, psi, r / max(v, 0.5), tx, ty, tpsi, tk)
+        if not curve.ok:
+            rho, arc = pursuit(x, y, psi, tx, ty)
+            return arc_horizon(ctrl, rho, arc, s_t), rho, None, {**info,
+                                                                 "clothoid_failed": True}
+        total = curve.total_length
+        beyond = ctrl.line.curvature(s_t + np.maximum(ctrl.s_grid - total, 0.0))
+        kappa = np.where(ctrl.s_grid < total, curve.kappa(ctrl.s_grid), beyond)
+        return kappa, curve.kappa0[0], None, {**info, "clothoid_length_m": total}
+
+
+for _t in (PurePursuit(), Clothoid()):
+    register_twin(_t)
