@@ -120,5 +120,46 @@ class Clothoid(Twin):
         return kappa, curve.kappa0[0], None, {**info, "clothoid_length_m": total}
 
 
-for _t in (PurePursuit(), Clothoid()):
+class Stanley(Twin):
+    name = "stanley"
+    fields = ("k_low", "k_high", "v_low", "v_high", "k_soft", "k_psi", "preview")
+    arrays = {
+        "stanley_k_low": ("1/s", "", "Stanley's cross-track gain at and below v_low"),
+        "stanley_k_high": ("1/s", "", "Stanley's cross-track gain at and above v_high"),
+        "stanley_v_low": ("m/s", "", "speed where the gain schedule starts"),
+        "stanley_v_high": ("m/s", "", "speed where it ends"),
+        "stanley_k_soft": ("m/s", "", "softening speed of the cross-track term"),
+        "stanley_k_psi": ("1", "", "heading-error gain"),
+        "stanley_preview": ("s", "", "the front axle is read this far ahead"),
+    }
+    ranges = {"stanley_k_low": ">= 0", "stanley_k_high": ">= 0", "stanley_k_soft": "> 0",
+              "stanley_preview": ">= 0", "stanley_v_low": ">= 0", "stanley_v_high": "> 0"}
+
+    def setup(self, ctrl, arrays):
+        ctrl.stanley = {k: float(arrays[f"stanley_{k}"]) for k in self.fields}
+        if not ctrl.stanley["v_high"] > ctrl.stanley["v_low"]:
+            raise ValueError("array 'stanley_v_high' must be above 'stanley_v_low'")
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        c = ctrl.stanley
+        v = max(v, 0.0)
+        L = ctrl.wheelbase
+        tp = c["preview"]
+        psi_p = psi + r * tp
+        psi_m = psi + 0.5 * r * tp
+        xf = x + v * tp * math.cos(psi_m) + L * math.cos(psi_p)
+        yf = y + v * tp * math.sin(psi_m) + L * math.sin(psi_p)
+        ahead = L + v * tp
+        sf, nf = ctrl.line.project_near(xf, yf, s + ahead)
+        he = math.remainder(psi_p - ctrl.line.point(sf)[2], 2.0 * math.pi)
+        a = min(max((v - c["v_low"]) / (c["v_high"] - c["v_low"]), 0.0), 1.0)
+        k = c["k_low"] + a * (c["k_high"] - c["k_low"])
+        delta = -c["k_psi"] * he + math.atan(k * (-nf) / (c["k_soft"] + v))
+        delta = min(max(delta, -1.2), 1.2)
+        rho = math.tan(delta) / L
+        return arc_horizon(ctrl, rho, ahead, sf), rho, delta, {"lookahead_m": ahead,
+                                                               "stanley_error_m": nf}
+
+
+for _t in (PurePursuit(), Clothoid(), Stanley()):
     register_twin(_t)

@@ -112,6 +112,9 @@ register("controller", "pp", "rrjax.control.trackers:PurePursuit", label="PP", p
          source="the paper, Sec. III-A")
 register("controller", "cl", "rrjax.control.trackers:Clothoid", label="CL", paper=True,
          source="the paper, Sec. III-A (G2 clothoid)")
+register("controller", "stanley", "rrjax.control.stanley:Stanley", label="Stanley",
+         source="Thrun et al., Stanley: the robot that won the DARPA Grand Challenge (2006); "
+                "Hoffmann et al., ACC 2007")
 register("steering", "kinematic", None, label="kinematic", paper=True,
          source="the tracker's own steering law (PP, CL: atan(rho L))")
 register("steering", "msnn", None, label="MS-NN", paper=True, source="the paper, Sec. III-C")
