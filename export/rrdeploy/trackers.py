@@ -161,5 +161,65 @@ class Stanley(Twin):
                                                                "stanley_error_m": nf}
 
 
-for _t in (PurePursuit(), Clothoid(), Stanley()):
+class MAP(Twin):
+    name = "map"
+    fields = ("m_l1", "q_l1", "t_clip_min", "t_clip_max", "t_steer", "lut_a_max", "lut_v_lo",
+              "lut_v_hi")
+    arrays = {
+        "map_m_l1": ("s", "", "MAP's L1 distance per m/s"),
+        "map_q_l1": ("m", "", "MAP's L1 distance at standstill"),
+        "map_t_clip_min": ("m", "", "least L1 distance"),
+        "map_t_clip_max": ("m", "", "largest L1 distance"),
+        "map_t_steer": ("s", "", "the lookup speed is the profile's this far ahead"),
+        "map_lut": ("rad", "a,v", "steering angle over |lateral acceleration| x speed (the "
+                    "inverted steering lookup table, regular grids)"),
+        "map_lut_a_max": ("m/s^2", "", "the table's lateral accelerations 0..a_max"),
+        "map_lut_v_lo": ("m/s", "", "the table's lowest speed"),
+        "map_lut_v_hi": ("m/s", "", "the table's highest speed"),
+    }
+    ranges = {"map_m_l1": ">= 0", "map_t_clip_min": "> 0", "map_t_clip_max": "> 0",
+              "map_t_steer": ">= 0", "map_lut_a_max": "> 0", "map_lut_v_lo": ">= 0",
+              "map_lut_v_hi": "> 0"}
+
+    def setup(self, ctrl, arrays):
+        ctrl.map = {k: float(arrays[f"map_{k}"]) for k in self.fields}
+        ctrl.map_lut = np.asarray(arrays["map_lut"], float)
+        if ctrl.map_lut.ndim != 2 or min(ctrl.map_lut.shape) < 2:
+            raise ValueError(f"array 'map_lut' must be a 2-D table, got {ctrl.map_lut.shape}")
+
+    @staticmethod
+    def _hat(u, n):
+        u = min(max(u, 0.0), n - 1.0)
+        return np.maximum(0.0, 1.0 - np.abs(u - np.arange(n, dtype=float)))
+
+    def steer(self, ctrl, a_lat, v):
+        c, lut = ctrl.map, ctrl.map_lut
+        n_a, n_v = lut.shape
+        ha = self._hat(abs(a_lat) / c["lut_a_max"] * (n_a - 1), n_a)
+        hv = self._hat((v - c["lut_v_lo"]) / (c["lut_v_hi"] - c["lut_v_lo"]) * (n_v - 1), n_v)
+        return float(np.sign(a_lat) * np.sum(ha[:, None] * hv[None, :] * lut))
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        c, line = ctrl.map, ctrl.line
+        v = max(v, 0.0)
+        px, py, ppsi, _ = line.point(s)
+        n = -(x - px) * math.sin(ppsi) + (y - py) * math.cos(ppsi)
+        lo = max(c["t_clip_min"], math.sqrt(2.0) * abs(n))
+        l1 = min(max(c["q_l1"] + c["m_l1"] * v, lo), max(lo, c["t_clip_max"]))
+        s_t = float(np.mod(s + l1, line.length))
+        tx, ty, _, _ = line.point(s_t)
+        dx, dy = tx - x, ty - y
+        d2 = dx * dx + dy * dy
+        ok = d2 > 1e-12
+        d = math.sqrt(d2 if ok else 1.0)
+        sin_eta = (-math.sin(psi) * dx + math.cos(psi) * dy) / d if ok else 0.0
+        v_lu = ctrl.speed_scale * float(line._lin(line.v, s + v * c["t_steer"]))
+        a_lat = 2.0 * v_lu * v_lu * sin_eta / l1
+        delta = self.steer(ctrl, a_lat, v_lu)
+        rho, arc = pursuit(x, y, psi, tx, ty)
+        return arc_horizon(ctrl, rho, arc, s_t), rho, delta, {"lookahead_m": l1,
+                                                              "map_lateral_accel": a_lat}
+
+
+for _t in (PurePursuit(), Clothoid(), Stanley(), MAP()):
     register_twin(_t)

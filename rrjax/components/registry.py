@@ -115,6 +115,9 @@ register("controller", "cl", "rrjax.control.trackers:Clothoid", label="CL", pape
 register("controller", "stanley", "rrjax.control.stanley:Stanley", label="Stanley",
          source="Thrun et al., Stanley: the robot that won the DARPA Grand Challenge (2006); "
                 "Hoffmann et al., ACC 2007")
+register("controller", "map", "rrjax.control.map:MAP", label="MAP",
+         source="Becker et al., Model- and Acceleration-based Pursuit Controller for "
+                "High-Performance Autonomous Racing, ICRA 2023 (ForzaETH race_stack)")
 register("steering", "kinematic", None, label="kinematic", paper=True,
          source="the tracker's own steering law (PP, CL: atan(rho L))")
 register("steering", "msnn", None, label="MS-NN", paper=True, source="the paper, Sec. III-C")
