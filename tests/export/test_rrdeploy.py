@@ -84,6 +84,47 @@ def test_commands_match_rrjax_step(tmp_path, controller, steering, velocity):
         assert fallbacks == 0
 
 
+@pytest.mark.parametrize("controller,steering,velocity", [
+    ("stanley", "kinematic", "fbga"), ("stanley", "msnn", "raceline"),
+    ("map", "kinematic", "fbga")])
+def test_new_trackers_match_rrjax_step_over_two_laps(tmp_path, controller, steering, velocity):
+    """Stanley and MAP (components, rrjax.control.stanley / .map) against their numpy twins
+    (rrdeploy.trackers), tick by tick on the same estimates, for two laps of Track A."""
+    own = None
+    if controller == "map":
+        # ForzaETH's L1 distances (>= 1.5 m) cut Track A's corners by 9 cm, onto this raceline's
+        # bounds (solved without the car's footprint): a shorter L1 for the parity run
+        from rrjax.control.map import MAP, MAPParams
+
+        vp, vc = preset("paper")
+        base = MAP().init_params(vp, StackConfig(vehicle=vc))
+        own = {"map": MAPParams.make(base.lut, float(base.lut_a_max), float(base.lut_v_lo),
+                                     float(base.lut_v_hi), q_l1=0.2, t_clip_min=0.8)}
+    ref, p, cfg = _stack(steering, velocity, controller, components=own)
+    write_bundle(tmp_path / "b", ref, p, cfg)
+    ctrl = rrdeploy.load(tmp_path / "b")
+    assert type(ctrl.tracker).__name__ == {"stanley": "Stanley", "map": "MAP"}[controller]
+    n = int(2 * float(ref.lap_time) * 150)
+    s0 = straight_start(ref)
+    final, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0),
+                                                          n, s0)
+    if steering == "kinematic":                  # (the MS-NN here is a random one)
+        assert not bool(final.crashed)
+    L = {k: np.asarray(v) for k, v in log._asdict().items()}
+    ctrl.reset(s0)
+    steer, speed = [], []
+    for i in range(n):
+        est = tuple(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v", "est_r",
+                                             "est_ax", "est_ay"))
+        c = ctrl.compute(*est)
+        ctrl.s_est = c[2]["s"]
+        steer.append(c[0])
+        speed.append(c[1])
+    np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
+    assert np.ptp(L["steer"]) > 0.1
+
+
 def test_closed_loop_with_rrdeploy_reproduces_the_lap(tmp_path):
     ref, p, cfg = _stack("kinematic")
     write_bundle(tmp_path / "b", ref, p, cfg)
