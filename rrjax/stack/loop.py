@@ -47,7 +47,7 @@ from rrjax.dynamics.vehicle import VehicleParams
 from rrjax.fbga_jax.planner import solve_profile
 from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
-from rrjax.stack.config import CHOICES, StackConfig, StackParams, candidates, detail_is
+from rrjax.stack.config import StackConfig, StackParams, candidates, detail_is
 from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
                                  lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
