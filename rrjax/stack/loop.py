@@ -424,7 +424,10 @@ def _deliver(st: LoopState, steer, v_cmd, c, cfg: StackConfig):
 
 def _steer(p: StackParams, cfg: StackConfig, plan: Plan, tracked: TrackOut, t0, v_est):
     """The steering command: the tracker's own law (``kinematic``: for PP and CL
-    ``atan(rho L)`` at the preview) or the MS-NN on the plan's windows."""
+    ``atan(rho L)`` at the preview) or the MS-NN on the plan's windows. ``tracked``: the
+    tracker's :class:`TrackOut`, or a bare curvature horizon (no steering of its own)."""
+    if not isinstance(tracked, TrackOut):
+        tracked = TrackOut(tracked)
     hor = tracked.horizon
     plan = plan._replace(kappa=_by_detail(p, cfg, "msnn_curvature", {
         "tracker+raceline": lambda: plan.kappa,
