@@ -221,5 +221,180 @@ class MAP(Twin):
                                                               "map_lateral_accel": a_lat}
 
 
-for _t in (PurePursuit(), Clothoid(), Stanley(), MAP()):
+class MPC(Twin):
+    """rrjax.control.mpc: the kinematic single-track MPC, the same fixed iteration counts
+    (Gauss-Newton linearisations x OSQP-style ADMM iterations) operation for operation."""
+
+    name = "mpc"
+    fields = ("q_n", "q_mu", "r_ff", "r_rate", "preview", "t_step", "steer_tau", "delta_max",
+              "rate_max", "a_up", "rho", "lr")
+    N_STEPS, SQP_ITERS, ADMM_ITERS = 20, 2, 30
+    SIGMA, ALPHA, V_FLOOR, DEN_FLOOR = 1e-6, 1.6, 0.3, 0.1
+    arrays = {
+        "mpc_q_n": ("1/m^2", "", "MPC's lateral offset weight"),
+        "mpc_q_mu": ("1/rad^2", "", "MPC's heading error weight"),
+        "mpc_r_ff": ("1/rad^2", "", "weight of the command's distance from atan(L kappa)"),
+        "mpc_r_rate": ("s^2/rad^2", "", "steering rate weight"),
+        "mpc_preview": ("s", "", "dead time carried before the horizon starts"),
+        "mpc_t_step": ("s", "", "the model's time step"),
+        "mpc_steer_tau": ("s", "", "the steering servo's first-order lag in the model"),
+        "mpc_delta_max": ("rad", "", "steering limit in the model"),
+        "mpc_rate_max": ("rad/s", "", "steering rate limit in the model"),
+        "mpc_a_up": ("m/s^2", "", "the horizon's speed rises no faster than this"),
+        "mpc_rho": ("1", "", "ADMM step relative to the Hessian's mean diagonal"),
+        "mpc_lr": ("m", "", "centre of gravity to rear axle in the model"),
+    }
+    ranges = {"mpc_q_n": ">= 0", "mpc_q_mu": ">= 0", "mpc_r_ff": ">= 0", "mpc_r_rate": ">= 0",
+              "mpc_preview": ">= 0", "mpc_t_step": "> 0", "mpc_steer_tau": "> 0",
+              "mpc_delta_max": "> 0", "mpc_rate_max": "> 0", "mpc_a_up": "> 0",
+              "mpc_rho": "> 0", "mpc_lr": ">= 0"}
+
+    def setup(self, ctrl, arrays):
+        ctrl.mpc = {k: float(arrays[f"mpc_{k}"]) for k in self.fields}
+        if not ctrl.mpc["r_ff"] + ctrl.mpc["r_rate"] > 0:
+            raise ValueError("arrays 'mpc_r_ff' + 'mpc_r_rate' must be > 0")
+        n = self.N_STEPS
+        D = np.eye(n) - np.eye(n, k=-1)
+        ctrl.mpc_D, ctrl.mpc_DtD, ctrl.mpc_C = D, D.T @ D, np.vstack([np.eye(n), D])
+        ctrl.mpc_v = ctrl.line.v.tolist()           # the profile, for scalar reads
+
+    @staticmethod
+    def _slip(c, L, d):
+        """(arrays) the slip angle, its derivative, yaw rate per speed and its derivative."""
+        tan_d = np.tan(d)
+        k = c["lr"] / L
+        beta = np.arctan(k * tan_d)
+        sec2 = 1.0 + tan_d * tan_d
+        beta_d = k * sec2 / (1.0 + k * k * tan_d * tan_d)
+        cb, sb = np.cos(beta), np.sin(beta)
+        return beta, beta_d, cb * tan_d / L, (cb * sec2 - sb * beta_d * tan_d) / L
+
+    @staticmethod
+    def _slip1(k, L, d):
+        """``_slip`` of one float (the hot path)."""
+        tan_d = math.tan(d)
+        beta = math.atan(k * tan_d)
+        sec2 = 1.0 + tan_d * tan_d
+        beta_d = k * sec2 / (1.0 + k * k * tan_d * tan_d)
+        cb, sb = math.cos(beta), math.sin(beta)
+        return beta, beta_d, cb * tan_d / L, (cb * sec2 - sb * beta_d * tan_d) / L
+
+    def _rollout(self, c, L, x0, u, v, kap, sens=True):
+        """The model's states ``(N + 1, 3)`` and (``sens``) the rows of ``d n_k / d u`` and
+        ``d mu_k / d u`` ``(N, N)`` each."""
+        dt = c["t_step"]
+        a = 1.0 - math.exp(-dt / c["steer_tau"])
+        ka = c["lr"] / L
+        n_u = len(u)
+        xs = [tuple(x0)]
+        Jn, Jm = np.zeros((n_u, n_u)), np.zeros((n_u, n_u))
+        S0, S1, S2 = np.zeros(n_u), np.zeros(n_u), np.zeros(n_u)
+        n, mu, d = (float(q) for q in x0)
+        ul, vl, kl = u.tolist(), v.tolist(), kap.tolist()
+        for k in range(n_u):
+            vk, kk = vl[k], kl[k]
+            den_raw = 1.0 - kk * n
+            ok = den_raw > self.DEN_FLOOR
+            den = den_raw if ok else self.DEN_FLOOR
+            beta, beta_d, w, w_d = self._slip1(ka, L, d)
+            ct, st = math.cos(mu + beta), math.sin(mu + beta)
+            if sens:
+                dv = dt * vk
+                a01, a02 = dv * ct, dv * ct * beta_d
+                a10 = -dv * kk * kk * ct / (den * den) if ok else 0.0
+                a11, a12 = 1.0 + dv * kk * st / den, dv * (w_d + kk * st * beta_d / den)
+                S0, S1, S2 = (S0 + a01 * S1 + a02 * S2, a10 * S0 + a11 * S1 + a12 * S2,
+                              (1.0 - a) * S2)
+                S2[k] += a
+                Jn[k], Jm[k] = S0, S1
+            n, mu, d = (n + dt * vk * st, mu + dt * vk * (w - kk * ct / den),
+                        d + a * (ul[k] - d))
+            xs.append((n, mu, d))
+        return np.array(xs), Jn, Jm
+
+    def _qp(self, ctrl, c, xs, Jn, Jm, u_bar, u_ff, d0):
+        """The Gauss-Newton QP by ADMM in the scaled form (rrjax's iteration, the dual kept
+        divided by rho: the same numbers to rounding)."""
+        n_u = u_bar.shape[0]
+        dt = c["t_step"]
+        D, DtD, C = ctrl.mpc_D, ctrl.mpc_DtD, ctrl.mpc_C
+        rn, rm = xs[1:, 0] - Jn @ u_bar, xs[1:, 1] - Jm @ u_bar
+        q_n, q_mu, r_ff = max(c["q_n"], 0.0), max(c["q_mu"], 0.0), max(c["r_ff"], 0.0)
+        w_rate = max(c["r_rate"], 0.0) / (dt * dt)
+        eye = np.eye(n_u)
+        H = q_n * Jn.T @ Jn + q_mu * Jm.T @ Jm + r_ff * eye + w_rate * DtD
+        g = q_n * Jn.T @ rn + q_mu * Jm.T @ rm - r_ff * u_ff - w_rate * d0 * D[0]
+        rho = c["rho"] * max(np.trace(H) / n_u, 1e-9)
+        Minv = np.linalg.inv(H + self.SIGMA * eye + rho * (eye + DtD))
+        P, b, K = self.SIGMA * Minv, -(Minv @ g), rho * (Minv @ C.T)
+        step = c["rate_max"] * dt
+        lo = np.concatenate([-c["delta_max"] * np.ones(n_u), -step * np.ones(n_u)])
+        hi = -lo
+        lo[n_u] += d0
+        hi[n_u] += d0
+        al, bl = self.ALPHA, 1.0 - self.ALPHA
+        u = u_bar
+        z = np.minimum(np.maximum(C @ u, lo), hi)
+        yy = np.zeros(2 * n_u)
+        for _ in range(self.ADMM_ITERS):
+            u_t = P @ u + b + K @ (z - yy)
+            t = al * (C @ u_t) + bl * z + yy
+            z_new = np.minimum(np.maximum(t, lo), hi)
+            yy = t - z_new
+            z = z_new
+            u = al * u_t + bl * u
+        return u
+
+    def track(self, ctrl, x, y, psi, v, r, s):
+        c, line = ctrl.mpc, ctrl.line
+        v = max(v, 0.0)
+        L = ctrl.wheelbase
+        dmax = c["delta_max"]
+        d0 = min(max(math.atan(L * r / max(v, 0.5)), -dmax), dmax)
+        tp = c["preview"]
+        psi_p = psi + r * tp
+        psi_m = psi + 0.5 * r * tp
+        beta0 = self._slip1(c["lr"] / L, L, d0)[0]
+        xp = x + v * tp * math.cos(psi_m + beta0)
+        yp = y + v * tp * math.sin(psi_m + beta0)
+        ahead = v * tp
+        sp, n0 = line.project_near(xp, yp, s + ahead)
+        mu0 = math.remainder(psi_p - line.point(sp)[2], 2.0 * math.pi)
+        dt = c["t_step"]
+        n_u = self.N_STEPS
+        dist, vs = np.zeros(n_u), np.zeros(n_u)
+        acc = 0.0
+        prof, nk, ds, length_l = ctrl.mpc_v, line.n, line.ds, line.length
+        for k in range(n_u):
+            q = ((sp + acc) % length_l) / ds                    # the profile, as Line._lin
+            i = min(max(int(math.floor(q)), 0), nk - 1)
+            f = q - i
+            v_prof = (1 - f) * prof[i] + f * prof[(i + 1) % nk]
+            vk = min(ctrl.speed_scale * v_prof, max(v, self.V_FLOOR) + c["a_up"] * dt * k)
+            vk = max(vk, self.V_FLOOR)
+            dist[k], vs[k] = acc, vk
+            acc = acc + dt * vk
+        dist_end = acc
+        kap = line.curvature(sp + dist)
+        u_ff = np.clip(np.arctan(L * kap), -dmax, dmax)
+        x0 = np.array([n0, mu0, d0])
+        u = u_ff
+        for _ in range(self.SQP_ITERS):
+            xs, Jn, Jm = self._rollout(c, L, x0, u, vs, kap)
+            u = np.clip(self._qp(ctrl, c, xs, Jn, Jm, u, u_ff, d0), -dmax, dmax)
+        xs = self._rollout(c, L, x0, u, vs, kap, sens=False)[0]
+        step = c["rate_max"] * dt
+        delta = float(min(max(u[0], max(-dmax, d0 - step)), min(dmax, d0 + step)))
+        length = ahead + dist_end
+        rho_path = self._slip(c, L, xs[1:, 2])[2]
+        s_rel = ctrl.s_grid - ahead
+        on_path = np.interp(s_rel, dist, rho_path)
+        beyond = line.curvature(sp + dist_end + np.maximum(s_rel - dist_end, 0.0))
+        kappa = np.where(s_rel < 0.0, self._slip1(c["lr"] / L, L, d0)[2],
+                         np.where(ctrl.s_grid < length, on_path, beyond))
+        return kappa, self._slip1(c["lr"] / L, L, delta)[2], delta, {
+            "lookahead_m": length, "mpc_offset_m": n0, "mpc_first_command": float(u[0])}
+
+
+for _t in (PurePursuit(), Clothoid(), Stanley(), MAP(), MPC()):
     register_twin(_t)

@@ -118,6 +118,10 @@ register("controller", "stanley", "rrjax.control.stanley:Stanley", label="Stanle
 register("controller", "map", "rrjax.control.map:MAP", label="MAP",
          source="Becker et al., Model- and Acceleration-based Pursuit Controller for "
                 "High-Performance Autonomous Racing, ICRA 2023 (ForzaETH race_stack)")
+register("controller", "mpc", "rrjax.control.mpc:MPC", label="MPC",
+         source="a nonlinear single-track path-tracking MPC (Gauss-Newton RTI, OSQP's ADMM: "
+                "Stellato et al., Math. Prog. Comp. 2020); the differentiable MPC of "
+                "Amos et al., NeurIPS 2018")
 register("steering", "kinematic", None, label="kinematic", paper=True,
          source="the tracker's own steering law (PP, CL: atan(rho L))")
 register("steering", "msnn", None, label="MS-NN", paper=True, source="the paper, Sec. III-C")
