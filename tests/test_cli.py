@@ -141,7 +141,7 @@ def test_export_writes_a_bundle_rrdeploy_loads(tmp_path, capsys):
     assert cl.stack["controller"] == "cl"
     cmd = cl.step((float(x), float(y), float(psi), 2.5, 2.5 * float(k), 0.0, 0.0))
     assert not cmd.diagnostics["held"] and "clothoid_length_m" in cmd.diagnostics
-    assert cli.main(["export", "--stack", "mpc-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
+    assert cli.main(["export", "--stack", "lqr-msnn-fbga", "--out", str(tmp_path / "x")]) == 2
     assert "unknown stack" in capsys.readouterr().err
 
 

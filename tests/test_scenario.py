@@ -146,8 +146,8 @@ def test_build_one_setup_switch_stacks_and_clear_errors(tmp_path):
     assert float(p_car.vehicle.mu) == pytest.approx(float(car.mu))
     # the same words give the same reference (solved once): a second build reuses it
     assert build("A", "pp-kinematic-raceline", "cautious").ref64 is sc.ref64
-    with pytest.raises(ValueError, match="unknown stack 'mpc-kinematic-fbga'"):
-        build("A", "mpc-kinematic-fbga")
+    with pytest.raises(ValueError, match="unknown stack 'lqr-kinematic-fbga'"):
+        build("A", "lqr-kinematic-fbga")
     with pytest.raises(ValueError, match="MS-NN steering needs an MS-NN"):
         build("A", "pp-msnn-raceline")
     with pytest.raises(FileNotFoundError, match="no MS-NN parameter file"):

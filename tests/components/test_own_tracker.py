@@ -130,21 +130,21 @@ def test_own_tracker_exported_and_driven_by_rrdeploy(carrot, tmp_path):
 
 
 def test_every_tracker_laps_track_b_in_one_compiled_switch():
-    """PP, CL, Stanley and MAP with kinematic steering and FBGA, the paper preset, Track B's
-    nominal envelope: one program (a controller switch over the four), no crash."""
+    """PP, CL, Stanley, MAP and the MPC with kinematic steering and FBGA, the paper preset,
+    Track B's nominal envelope: one program (a controller switch over the five), no crash."""
     from rrjax.scenario import build, offline_precision
     from rrjax.stack import cast_floats
     from rrjax.stack.batch import batched_runner, stack_params
 
     offline_precision()
-    names = ("pp", "cl", "stanley", "map")
+    names = ("pp", "cl", "stanley", "map", "mpc")
     sc = build("B", [f"{c}-kinematic-fbga" for c in names], "nominal", "paper", laps=1)
     assert sc.config.controller == names
     ps = stack_params([sc.params_for(f"{c}-kinematic-fbga") for c in names])
-    assert [int(i) for i in ps.controller_id] == [0, 1, 2, 3]
+    assert [int(i) for i in ps.controller_id] == [0, 1, 2, 3, 4]
     run = batched_runner(sc.config, sc.n_ticks())
-    m, _ = run(sc.ref, ps, jax.random.split(jax.random.PRNGKey(0), 4), sc.s0)
+    m, _ = run(sc.ref, ps, jax.random.split(jax.random.PRNGKey(0), 5), sc.s0)
     lap = np.asarray(m["lap_time_s"])[:, 0]
     assert not np.asarray(m["crashed"]).any(), dict(zip(names, np.asarray(m["crashed"])))
     assert np.all((lap > 0.95 * float(sc.ref64.lap_time)) & (lap < 1.15 * float(sc.ref64.lap_time)))
-    assert len(set(np.round(lap, 4))) == 4       # four different trackers really ran
+    assert len(set(np.round(lap, 4))) == 5       # five different trackers really ran

@@ -86,9 +86,10 @@ def test_commands_match_rrjax_step(tmp_path, controller, steering, velocity):
 
 @pytest.mark.parametrize("controller,steering,velocity", [
     ("stanley", "kinematic", "fbga"), ("stanley", "msnn", "raceline"),
-    ("map", "kinematic", "fbga")])
+    ("map", "kinematic", "fbga"), ("mpc", "kinematic", "fbga")])
 def test_new_trackers_match_rrjax_step_over_two_laps(tmp_path, controller, steering, velocity):
-    """Stanley and MAP (components, rrjax.control.stanley / .map) against their numpy twins
+    """Stanley, MAP and the MPC (components, rrjax.control.stanley / .map / .mpc) against
+    their numpy twins
     (rrdeploy.trackers), tick by tick on the same estimates, for two laps of Track A."""
     own = None
     if controller == "map":
@@ -103,7 +104,8 @@ def test_new_trackers_match_rrjax_step_over_two_laps(tmp_path, controller, steer
     ref, p, cfg = _stack(steering, velocity, controller, components=own)
     write_bundle(tmp_path / "b", ref, p, cfg)
     ctrl = rrdeploy.load(tmp_path / "b")
-    assert type(ctrl.tracker).__name__ == {"stanley": "Stanley", "map": "MAP"}[controller]
+    assert type(ctrl.tracker).__name__ == {"stanley": "Stanley", "map": "MAP",
+                                       "mpc": "MPC"}[controller]
     n = int(2 * float(ref.lap_time) * 150)
     s0 = straight_start(ref)
     final, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0),

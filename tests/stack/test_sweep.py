@@ -68,7 +68,7 @@ def test_interrupted_sweep_resumes_to_the_same_database(tmp_path):
 
 
 @pytest.mark.parametrize("text,match", [
-    ("grid:\n  controller: [pp, mpc]\n", r"grid.controller: 'mpc'"),
+    ("grid:\n  controller: [pp, lqr]\n", r"grid.controller: 'lqr'"),
     ("grid:\n  lookahead_scale: [0]\n", "must be > 0"),
     ("laps: zero\n", "laps must be a whole number"),
     ("laps: 1.7\n", "laps must be a whole number, got 1.7"),
