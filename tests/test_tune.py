@@ -217,3 +217,60 @@ def test_held_out_plants_are_never_training_plants():
             lambda t, h: h.at[1].set(t[2]), train, held))
     # the plants are the robust randomisation's: the speed loop varies too
     assert np.std(np.asarray(held.speed_kp)) > 0 and np.std(np.asarray(held.accel_tau)) > 0
+
+
+@pytest.mark.parametrize("controller,params", [
+    ("stanley", ("stanley",)), ("map", ("map.m_l1", "map.q_l1")), ("mpc", ("mpc",))])
+def test_tune_reaches_a_tracker_components_own_numbers(tmp_path, controller, params):
+    """``rrjax tune --controller NAME --params NAME[.FIELD]``: the gradient through the closed
+    loop reaches Stanley's gains, MAP's look-ahead and the MPC's weights (each finite, and
+    each field moves the objective); the MPC's against finite differences; the tuned values
+    are what the stack runs and what ``rrjax export --from`` writes into the bundle."""
+    st = _small(controller=controller, params=params)
+    st.check()
+    prob = _problem(st, None)
+    names = prob.t0.names()
+    from rrjax.components import registry
+
+    fields = registry.component("controller", controller).tunable if "." not in params[0] \
+        else tuple(p.split(".")[1] for p in params)
+    assert names == [f"{controller}.{k}" for k in sorted(fields)]
+    key = step_key(st, 0)
+    th = jnp.asarray(prob.theta0) + 0.05 * jnp.cos(jnp.arange(len(names), dtype=jnp.float32))
+    j, aux, g = prob.value_and_grad()(th, key)
+    g = np.asarray(g)
+    assert np.all(np.isfinite(g)) and np.all(np.abs(g) > 0), dict(zip(names, g))
+    if controller == "mpc":
+        f = jax.jit(lambda t: prob.objective(t, key)[0])
+        h = 1e-2
+        fd = np.array([(float(f(th.at[i].add(h))) - float(f(th.at[i].add(-h)))) / (2 * h)
+                       for i in range(len(names))])
+        np.testing.assert_allclose(g, fd, rtol=0.15, atol=0.05 * np.abs(fd).max())
+    p = prob.unravel(th).apply(prob.base)
+    own = p.components[controller]
+    for i, n in enumerate(names):
+        assert float(getattr(own, n.split(".")[1])) == pytest.approx(float(np.exp(th[i])),
+                                                                    rel=1e-6)
+    from rrjax.train.tune import _describe, _ellipse_limits
+
+    doc = {"settings": {"track": "B", "ggv": "reproduce", "params": list(params),
+                        "steering": "kinematic", "controller": controller},
+           "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
+           "final": _describe(p, params, controller, st.component_fields())}
+    (tmp_path / "tune.json").write_text(json.dumps(doc))
+    export(tmp_path / "bundle", "B", f"{controller}-kinematic-fbga", from_dir=tmp_path,
+           progress=False)
+    a, _ = _bundle(tmp_path / "bundle")
+    for k, v in doc["final"][controller].items():
+        np.testing.assert_allclose(a[f"{controller}_{k}"], v, rtol=1e-6)
+
+
+def test_tune_refuses_another_trackers_numbers():
+    with pytest.raises(ValueError, match="lookahead is PP's and CL's"):
+        _small(controller="stanley", params=("lookahead",)).check()
+    with pytest.raises(ValueError, match="tunable fields are"):
+        _small(controller="stanley", params=("stanley.nope",)).check()
+    with pytest.raises(ValueError, match="--params must be"):
+        _small(controller="pp", params=("stanley",)).check()
+    with pytest.raises(ValueError, match="no MS-NN"):
+        _small(controller="mpc", params=("mpc",), steering="msnn").check()

@@ -201,6 +201,11 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         f64 = lambda k: jnp.asarray(np.asarray(t[k], dtype=float), jnp.float64)
         p = p.replace(ggv=p.ggv.replace(v_grid=f64("v_grid"), ax_max=f64("ax_max"),
                                         ax_min=f64("ax_min"), ay_max=f64("ay_max")))
+    if tuned is not None and tuned["own"] and tuned["controller"] in p.components:
+        # the tracker's tuned gains or weights (rrjax tune --params NAME)
+        own = p.components[tuned["controller"]]
+        p = p.replace(components={**p.components, tuned["controller"]: own.replace(
+            **{k: jnp.asarray(float(v), jnp.float64) for k, v in tuned["own"].items()})})
     return write_bundle(out, sc.ref, p, sc.config, meta)
 
 
@@ -240,6 +245,15 @@ def _read_tune(path: Path) -> dict:
             raise ValueError(f"{path}: final.ggv_knots (v_grid, ax_max, ax_min, ay_max of the "
                              f"tuned speed table): {e}") from None
     steering = str(st.get("steering", "msnn" if "msnn" in names else "kinematic"))
+    controller = str(st.get("controller", "pp"))
+    own = final.get(controller) if controller not in ("ggv", "lookahead", "preview") else None
+    if own is not None:
+        if not isinstance(own, dict):
+            raise ValueError(f"{path}: final.{controller} must be a mapping of its tuned fields")
+        for f, v in own.items():
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or not v > 0:
+                raise ValueError(f"{path}: final.{controller}.{f} must be a positive number, "
+                                 f"got {v!r}")
     envelope = ggv
     if ggv == "reproduce":              # the reproduce envelope the run resolved, as written
         from rrjax.fbga_jax import GGV
@@ -252,7 +266,7 @@ def _read_tune(path: Path) -> dict:
             raise ValueError(f"{path}: raceline_envelope (ax_max, ax_min, ay_max, v_max) is "
                              f"needed with settings.ggv 'reproduce': {err}") from None
     return {"track": track, "ggv": ggv, "envelope": envelope, "final": final,
-            "stack": f"pp-{steering}-fbga",
+            "stack": f"{controller}-{steering}-fbga", "controller": controller, "own": own,
             "preset": str(st.get("preset", "paper")), "v_max": st.get("v_max")}
 
 

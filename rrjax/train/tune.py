@@ -57,6 +57,7 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
+from rrjax.components import registry
 from rrjax.dynamics.randomize import sample_plants
 from rrjax.scenario import Stack, build
 from rrjax.stack import cast_floats, rollout
@@ -95,7 +96,8 @@ OUTSIDE_PROBLEM = ("steps", "baselines", "baseline_budget_s", "es_std", "search_
 class TuneSettings:
     track: str = "B"
     params: tuple = ("ggv", "lookahead", "msnn", "preview")
-    steering: str = "msnn"        # the stack is PP + <steering> + FBGA
+    steering: str = "msnn"        # the stack is <controller> + <steering> + FBGA
+    controller: str = "pp"        # a registered path tracker (rrjax.components.registry)
     ggv: str = "reproduce"        # the raceline's envelope and the starting FBGA envelope:
                                   # a name, a TUM ggv.csv, or "reproduce" (the reference's)
     reference: str = ""           # a rrjax reproduce directory (its extended envelope) or ""
@@ -135,10 +137,29 @@ class TuneSettings:
         return cls(**kw)
 
     def check(self) -> None:
-        bad = [n for n in self.params if n not in KNOWN]
+        if self.controller not in registry.names("controller"):
+            raise ValueError(f"tune: controller must be one of "
+                             f"{registry.names('controller')}, got {self.controller!r}")
+        groups = KNOWN + (self.controller,)
+        bad = [n for n in self.params if n.split(".")[0] not in groups]
         if bad or not self.params:
-            raise ValueError(f"tune: --params must be a comma list of {KNOWN}, got "
-                             f"{','.join(self.params)}")
+            raise ValueError(f"tune: --params must be a comma list of {KNOWN}, the "
+                             f"controller's name {self.controller!r} (its tunable fields "
+                             f"{_tunable(self.controller)}) or {self.controller}.FIELD, "
+                             f"got {','.join(self.params)}")
+        for n in self.params:
+            if "." in n and n.split(".", 1)[1] not in _tunable(self.controller):
+                raise ValueError(f"tune: {n}: {self.controller}'s tunable fields are "
+                                 f"{_tunable(self.controller)}")
+        if self.controller in self.params and not _tunable(self.controller):
+            raise ValueError(f"tune: {self.controller} declares no tunable fields")
+        if "lookahead" in self.params and self.controller not in ("pp", "cl"):
+            raise ValueError("tune: lookahead is PP's and CL's look-ahead schedule; "
+                             f"{self.controller}'s own numbers are --params {self.controller}")
+        if self.steering == "msnn" and not registry.component(
+                "controller", self.controller).msnn:
+            raise ValueError(f"tune: {self.controller} steers by its own law (no MS-NN): "
+                             "use --steering kinematic")
         if "ggv_knots" in self.params and self.ggv_knots < 2:
             raise ValueError(f"tune: ggv_knots needs >= 2 speed knots, got {self.ggv_knots}")
         if "msnn" in self.params and self.steering != "msnn":
@@ -156,7 +177,21 @@ class TuneSettings:
             raise ValueError(f"tune: unknown baseline(s) {bad}, expected {search.METHODS}")
 
     def stack(self) -> Stack:
-        return Stack("pp", self.steering, "fbga")
+        return Stack(self.controller, self.steering, "fbga")
+
+    def component_fields(self) -> tuple:
+        """The controller's fields tuned (``--params NAME`` all of its ``tunable``,
+        ``NAME.FIELD`` one)."""
+        out = []
+        for n in self.params:
+            head, _, field = n.partition(".")
+            if head == self.controller and head not in KNOWN:
+                out += [field] if field else list(_tunable(head))
+        return tuple(dict.fromkeys(out))
+
+
+def _tunable(controller: str) -> tuple:
+    return tuple(registry.component("controller", controller).tunable)
 
     def fingerprint(self) -> str:
         """Identifies the optimisation problem (``steps``, the baselines and the held-out
@@ -184,9 +219,10 @@ class Tunables:
     lookahead: dict | None = None
     msnn: dict | None = None
     preview: dict | None = None
+    components: dict | None = None     # {tracker: {field: log value}}
 
     @classmethod
-    def of(cls, p, names) -> "Tunables":
+    def of(cls, p, names, controller: str = "pp", fields: tuple = ()) -> "Tunables":
         """The current values of ``names`` (a subset of :data:`KNOWN`) in ``p``."""
         f32 = lambda a: jnp.asarray(a, jnp.float32)
         return cls(
@@ -200,7 +236,8 @@ class Tunables:
             else None,
             msnn={"hd": f32(p.msnn.hd), "taps": f32(p.msnn.taps)} if "msnn" in names else None,
             preview={"speed_preview": jnp.log(f32(p.speed_preview))} if "preview" in names
-            else None)
+            else None,
+            components=_component_logs(p, controller, fields) if fields else None)
 
     def apply(self, p):
         """``p`` with these values."""
@@ -219,6 +256,13 @@ class Tunables:
             p = p.replace(msnn=p.msnn.replace(hd=self.msnn["hd"], taps=self.msnn["taps"]))
         if self.preview is not None:
             p = p.replace(speed_preview=jnp.exp(self.preview["speed_preview"]))
+        if self.components is not None:
+            comps = dict(p.components)
+            for name, vals in self.components.items():
+                own = comps[name]
+                comps[name] = own.replace(**{k: jnp.exp(v).astype(jnp.asarray(
+                    getattr(own, k)).dtype) for k, v in vals.items()})
+            p = p.replace(components=comps)
         return p
 
     def step_scale(self) -> "Tunables":
@@ -227,7 +271,7 @@ class Tunables:
         ones = lambda d: jax.tree_util.tree_map(jnp.ones_like, d)
         return Tunables(
             ggv=ones(self.ggv), ggv_knots=ones(self.ggv_knots), lookahead=ones(self.lookahead),
-            preview=ones(self.preview),
+            preview=ones(self.preview), components=ones(self.components),
             msnn=jax.tree_util.tree_map(lambda w: 0.05 * (jnp.abs(w) + 0.01), self.msnn))
 
     def names(self) -> list:
@@ -239,11 +283,29 @@ class Tunables:
                 size = int(np.size(d[k]))
                 out += [f"{field}.{k}"] if field in ("ggv", "lookahead", "preview") else \
                     [f"{field}.{k}[{i}]" for i in range(size)]
+        for name in sorted(self.components or {}):
+            out += [f"{name}.{k}" for k in sorted(self.components[name])]
         return out
 
 
-def _describe(p, names) -> dict:
+def _component_logs(p, controller: str, fields: tuple) -> dict:
+    """The logs of a tracker's tuned fields (each must be > 0: tuned in log space)."""
+    own = p.components.get(controller)
+    vals = {}
+    for k in fields:
+        v = float(np.asarray(getattr(own, k)))
+        if not v > 0:
+            raise ValueError(f"tune: {controller}.{k} is {v:g}; tuned fields are moved in log "
+                             "space and must start > 0")
+        vals[k] = jnp.log(jnp.asarray(v, jnp.float32))
+    return {controller: vals}
+
+
+def _describe(p, names, controller: str = "pp", fields: tuple = ()) -> dict:
     out = {}
+    if fields:
+        own = p.components[controller]
+        out[controller] = {k: float(np.asarray(getattr(own, k))) for k in fields}
     if "ggv" in names:
         out["ggv"] = {"ax_scale": float(p.ggv.ax_scale), "ay_scale": float(p.ggv.ay_scale)}
     if "ggv_knots" in names:
@@ -313,7 +375,7 @@ class Problem:
         self.cfg_eval = sc.config
         self.cfg_train = dataclasses.replace(sc.config, n_laps=1, freeze_on_crash=False)
         self.base = sc.params
-        self.t0 = Tunables.of(self.base, st.params)
+        self.t0 = Tunables.of(self.base, st.params, st.controller, st.component_fields())
         self.theta0, self.unravel = ravel_pytree(self.t0)
         self.sigma, _ = ravel_pytree(self.t0.step_scale())
         self.n_ticks = int(round(st.horizon_s / self.cfg_train.dt))
@@ -648,6 +710,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
                             recipe=FitConfig.paper())
     prob = _problem(st, msnn)
     names = st.params
+    cf = (st.controller, st.component_fields())
     theta0, desc = prob.theta0, prob.t0.names()
     mode = "forward" if theta0.shape[0] <= FWD_MAX else "reverse"
     say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "
@@ -696,7 +759,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
         "settings": dataclasses.asdict(st), "gradient_mode": mode, "stack": st.stack().name,
         "parameters": desc, "spreads": SPREADS[st.spreads] or "default",
         "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
-        "initial": _describe(prob.base, names), "final": _describe(p_final, names),
+        "initial": _describe(prob.base, names, *cf), "final": _describe(p_final, names, *cf),
         "history": hist,
         "held_out": {**res["gradient"], "plants": st.held_out, "wall_s": tune_wall},
         "reference_extended": {**reference, "envelope": _ellipse_limits(
@@ -705,7 +768,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
                           "generations": r["generations"], "population": r["population"],
                           "train_objective": r["objective"],
                           "final": _describe(prob.unravel(jnp.asarray(finals[m])).apply(
-                              prob.base), names)} for m, r in base.items()},
+                              prob.base), names, *cf)} for m, r in base.items()},
         "grid_best": {**res["grid"], "ggv_scale": gbest[0], "lookahead_scale": gbest[1],
                       "train": gtrain, "configurations": n_grid, "wall_s": grid_wall},
         "initial_held_out": res["initial"],
@@ -734,14 +797,15 @@ def _ellipse_limits(g) -> dict:
 
 
 def _reference_scenario(prob: Problem, track=None, plant: str | None = None):
-    """The hand-found extended stack (PP + MS-NN + FBGA, the reproduce envelope, the paper's
-    look-ahead, the supervised MS-NN) on ``track`` (default the tuning's) with ``plant``;
+    """The hand-found extended stack (the tuned controller + MS-NN + FBGA, the reproduce
+    envelope, the paper's look-ahead or the controller's defaults, the supervised MS-NN) on ``track`` (default the tuning's) with ``plant``;
     None where it is the start."""
     st = prob.st
     if st.ggv == "reproduce" and st.steering == "msnn":
         return None
     return build(prob.track if track is None else track,
-                 Stack("pp", "msnn" if prob.msnn is not None else "kinematic", "fbga"),
+                 Stack(st.controller, "msnn" if prob.msnn is not None else "kinematic",
+                       "fbga"),
                  reference_envelope(st), st.preset, prob.msnn, plant=plant,
                  laps=st.eval_laps, v_max=st.v_max)
 
