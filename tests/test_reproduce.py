@@ -72,8 +72,18 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     assert [v["level"] for v in sens if v["factor"] == "speed-loop gain"] == [0.5, 2.0, 4.0]
     assert all(len(v["table3"]) == 4 and len(v["table4"]) == 8 for v in sens)
     assert "## Sensitivity" in report and (out / "figures" / "sensitivity.png").exists()
+    # beyond the paper: every registered tracker (quick: Track B and ForzaETH's hangar, the
+    # nominal envelope, two plants), outside the findings
+    trk = res["trackers"]
+    assert {r["controller"] for r in trk["rows"]} >= {"pp", "cl", "stanley", "map", "mpc"}
+    assert set(trk["tracks"]) == {"B", "hangar"} and len(trk["rows"]) == 2 * len(trk["stacks"])
+    assert all(0.0 <= r["crash_rate"] <= 1.0 and r["plants"] == 2 for r in trk["rows"])
+    assert not any(r["crash_rate"] for r in trk["rows"] if r["track"] == "B"
+                   and r["steering"] == "kinematic")
+    assert set(trk["rrdeploy_p99_ms"]) == {"pp", "cl", "stanley", "map", "mpc"}
+    assert "## Beyond the paper: every tracker" in report
     for fig in ("fir_taps", "msnn_steering", "table3_boxplots", "table3_steering", "table4_gg",
-                "compute_times", "envelope_search"):
+                "compute_times", "envelope_search", "trackers"):
         assert (out / "figures" / f"{fig}.png").exists(), fig
     # a rerun finds every stage done and only rewrites the report
     t = time.perf_counter()

@@ -56,10 +56,13 @@ SIGMA = 1e-6        # OSQP's proximal term
 ALPHA = 1.6         # OSQP's over-relaxation
 V_FLOOR = 0.3       # [m/s] the model's least speed
 DEN_FLOOR = 0.1     # 1 - kappa n is floored here (the Frenet frame's singularity)
-# the tracking stage's mean compute time on the car is PP's (VehicleParams.compute_track)
-# times this: rrdeploy's measured MPC / PP per-step ratio on one core (benchmarks/RESULTS.md,
-# "MPC")
-COST_RATIO = 6.0
+# The tracking stage's mean compute time on the car's computer, as a multiple of PP's
+# (VehicleParams.compute_track, the paper's 0.5 ms): rrdeploy's MPC tracking stage measured
+# 2.15 ms mean on this project's 2-core CPU, where PP + FBGA take 0.85 ms per step against the
+# paper's 1.9 ms on the car (its computer 2.2x slower): 2.2 x 2.15 / 0.5 = 9.6
+# (benchmarks/RESULTS.md, "The MPC"). With FBGA's 1.4 ms that is 6.2 ms of the 6.67 ms tick:
+# the numpy MPC only just fits 150 Hz on the paper's computer, with frequent overruns.
+COST_RATIO = 9.6
 
 
 @struct.dataclass

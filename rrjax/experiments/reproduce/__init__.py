@@ -29,7 +29,10 @@ interrupted reproduction loses at most the stage in flight):
    (FBGA's curvature, the MS-NN's, FBGA's start speed), the findings read again on every
    variant.
 7. ``compute``: per-module compute time of a stack step on this machine.
-8. ``report.md``, ``results.json`` and the figures.
+8. ``trackers`` (beyond the paper; the findings do not read it): every registered path
+   tracker x steering x speed source on Tracks A, B and two real tracks, both envelopes,
+   randomised plants and the MuJoCo car (:mod:`rrjax.experiments.reproduce.trackers`).
+9. ``report.md``, ``results.json`` and the figures.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import json
 
+from rrjax.experiments.reproduce import trackers
 from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
@@ -45,6 +49,13 @@ from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS,
 from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage_envelopes,
                                                 stage_msnn, stage_sensitivity, stage_sim_to_real,
                                                 stage_table3, stage_table4)
+
+
+def stage_trackers(ctx: Context, env_doc: dict) -> dict:
+    done = ctx.stage("trackers")
+    if done is not None:
+        return done
+    return ctx.save("trackers", trackers.run(ctx, env_doc))
 
 
 def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "paper",
@@ -63,15 +74,17 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     s2r = stage_sim_to_real(ctx, env)
     sens = stage_sensitivity(ctx, env)
     ct = stage_compute(ctx)
+    trk = stage_trackers(ctx, env)
     res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
            "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens,
-           "compute_times": ct, "envelopes": env,
+           "compute_times": ct, "envelopes": env, "trackers": trk,
            "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
            "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
            "raceline_lap_time_s": {"A_cautious": t3["raceline_lap_time_s"],
                                    **{f"B_{k}": v for k, v in
                                       t4["raceline_lap_time_s"].items()}}}
     res["findings"] = findings(res)
+    trackers.plot(trk, ctx.out / "figures" / "trackers.png")
     from rrjax.experiments.reproduce import sensitivity
 
     res["sensitivity_table"] = sensitivity.table(res)

@@ -278,6 +278,10 @@ def write_report(ctx: Context, res: dict) -> None:
       "localisation failures, tyre heating or battery sag; velocity replanning helps where the "
       "car leaves the raceline and the offline speeds become infeasible for the path actually "
       "driven, which on the virtual car happens less often and later than on the real one.\n")
+    if res.get("trackers"):
+        from rrjax.experiments.reproduce import trackers
+
+        trackers.write(w, res["trackers"])
     (ctx.out / "report.md").write_text("\n".join(L) + "\n")
 
 
