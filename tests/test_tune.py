@@ -228,6 +228,7 @@ def test_tune_reaches_a_tracker_components_own_numbers(tmp_path, controller, par
     are what the stack runs and what ``rrjax export --from`` writes into the bundle."""
     st = _small(controller=controller, params=params)
     st.check()
+    assert st.fingerprint() != _small().fingerprint()
     prob = _problem(st, None)
     names = prob.t0.names()
     from rrjax.components import registry

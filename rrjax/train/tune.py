@@ -189,10 +189,6 @@ class TuneSettings:
                 out += [field] if field else list(_tunable(head))
         return tuple(dict.fromkeys(out))
 
-
-def _tunable(controller: str) -> tuple:
-    return tuple(registry.component("controller", controller).tunable)
-
     def fingerprint(self) -> str:
         """Identifies the optimisation problem (``steps``, the baselines and the held-out
         evaluation excluded: a longer run resumes a shorter one)."""
@@ -200,6 +196,10 @@ def _tunable(controller: str) -> tuple:
         for k in OUTSIDE_PROBLEM + ("held_out",):
             d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _tunable(controller: str) -> tuple:
+    return tuple(registry.component("controller", controller).tunable)
 
 
 @struct.dataclass
