@@ -8,7 +8,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rrjax.cli import _check_common, _check_track_args, _show, _track_options
+from rrjax.cli_checks import check_common as _check_common, check_track_args as _check_track_args
+from rrjax.cli_checks import show as _show, track_options as _track_options
 
 
 def _load_track(args):
@@ -230,14 +231,15 @@ def _cmd_msnn_grid(args) -> int:
 
 def _cmd_simulate(args) -> int:
     from rrjax.experiments.simulate import run_scenario, write_run
-    from rrjax.scenario import Stack, build, resolve_msnn, track_label
+    from rrjax.scenario import Stack, build, track_label
+    from rrjax.train.msnn_data import msnn_or_default
 
     _check_common(args)             # --laps: checked by the CLI before any command runs
     track = _load_track(args)
     stack = Stack(args.controller, args.steering, args.velocity)
     msnn = None
     if args.steering == "msnn":
-        msnn = resolve_msnn(args.msnn, train_to=Path(args.out) / "msnn",
+        msnn = msnn_or_default(args.msnn, train_to=Path(args.out) / "msnn",
                             progress=not args.quiet)
     print(f"raceline ({args.ggv}) on {track_label(args.track)} ...", flush=True)
     sc = build(track, stack, args.ggv, args.preset, msnn, plant=args.plant, laps=args.laps,

@@ -199,7 +199,7 @@ def make_windows(logs, config: VehicleConfig, window_s: float, stride_s: float,
 
 
 # ---------------------------------------------------------------------- the model
-def _transform(names, p0: VehicleParams):
+def param_transform(names, p0: VehicleParams):
     """``u -> VehicleParams`` (bounded, log space for positive ones) and its inverse at 0."""
     b = math.log(BOUND)
 
@@ -311,7 +311,7 @@ def _fitter(cfg0, H, W, Dmax, names, p0, sigma, max_steps):
     for every tick)."""
     import optimistix as optx
 
-    apply = _transform(names, p0)
+    apply = param_transform(names, p0)
     sig = jnp.asarray(sigma)
 
     def resid(u, args):

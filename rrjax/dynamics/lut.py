@@ -141,7 +141,7 @@ def fit_lut(path, preset="paper", params=DEFAULT_LUT_PARAMS, max_steps: int = 80
 
     import optimistix as optx
 
-    from rrjax.dynamics.identify import PARAMS, _transform
+    from rrjax.dynamics.identify import PARAMS, param_transform
     from rrjax.dynamics.presets import preset as load_preset
 
     p0, config = load_preset(preset)
@@ -152,7 +152,7 @@ def fit_lut(path, preset="paper", params=DEFAULT_LUT_PARAMS, max_steps: int = 80
     mask = lut_mask(ay, lateral_limit(p0))
     D, V = np.meshgrid(deltas, speeds, indexing="ij")
     d, v, target = (jnp.asarray(a[mask]) for a in (D, V, ay))
-    apply = _transform(tuple(params), p0)
+    apply = param_transform(tuple(params), p0)
     model = config.model
 
     def resid(u, _):

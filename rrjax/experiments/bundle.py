@@ -121,8 +121,8 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
     import jax.numpy as jnp
 
     from rrjax.msnn.io import load as load_msnn
-    from rrjax.scenario import (Stack, build, paper_lookahead, resolve_envelope, resolve_msnn,
-                                resolve_track, track_label)
+    from rrjax.scenario import (Stack, build, paper_lookahead, resolve_envelope, resolve_track,
+                                track_label)
 
     stack = Stack.parse(stack)
     controller, steering = stack.controller, stack.steering
@@ -157,7 +157,7 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
                                              source=f"{src / 'tune.json'} final.msnn vs "
                                                     f"{src / 'msnn'}")
         elif (src / "stages" / "envelopes.json").exists():
-            from rrjax.experiments.reproduce import envelope_at
+            from rrjax.experiments.reproduce.runs import envelope_at
 
             doc = json.loads((src / "stages" / "envelopes.json").read_text())
             env, key = envelope_at(doc["nominal_scale"]), f"scale{doc['nominal_scale']:.4f}"
@@ -176,7 +176,9 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         from rrjax.train.msnn_fit import FitConfig
 
         say("training the default MS-NN on closed-loop logs of the virtual car ...")
-        msnn = resolve_msnn(None, train_to=Path(out) / "msnn_fit", progress=False,
+        from rrjax.train.msnn_data import msnn_or_default
+
+        msnn = msnn_or_default(None, train_to=Path(out) / "msnn_fit", progress=False,
                             recipe=FitConfig.paper())
     say(f"raceline ({key}) on {track_label(track)} ...")
     la = paper_lookahead(controller)

@@ -42,7 +42,7 @@ class Profile(NamedTuple):
     feasible: jax.Array
 
 
-def _cmp_tol(x):
+def cmp_tol(x):
     """The C++ comparison tolerance, widened to a few ulps where the dtype cannot hold 1e-10
     (float32); exactly ``TOL`` in float64."""
     return max(TOL, 16.0 * float(jnp.finfo(jnp.result_type(x)).eps))

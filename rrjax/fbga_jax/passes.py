@@ -8,9 +8,9 @@ import jax
 import jax.numpy as jnp
 
 from rrjax.fbga_jax.common import (BACKWARD, BACKWARD_NAN, FORWARD, FORWARD_NAN, TOL,
-                                   TRANSITION, Profile, _cmp_tol)
+                                   TRANSITION, Profile, cmp_tol)
 from rrjax.fbga_jax.ggv import GGV
-from rrjax.fbga_jax.roots import _boundary_root, _root, compute_vmax, signed_distance
+from rrjax.fbga_jax.roots import boundary_root, bracket_root, compute_vmax, signed_distance
 from rrjax.numerics import once, safe_div, sqrt0 as _sqrt0
 
 def _sqrt_cpp(x):
@@ -75,14 +75,14 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
             v_end = _sqrt_cpp(2.0 * a * L_ + v0_ * v0_)
             return signed_distance(g, a, k1_ * (v_end * v_end), v_end) + TOL
 
-        tol = _cmp_tol(v0)
+        tol = cmp_tol(v0)
         direct = f(axmax0, (ggv, v0, k1, Li)) - TOL <= tol
         a_solver = _solver_start(ggv, v0, k0)
         if solver == "cpp":
-            found, ax_root = _root(f, (ggv, v0, k1, Li), a_solver, axmax0, active=~direct)
+            found, ax_root = bracket_root(f, (ggv, v0, k1, Li), a_solver, axmax0, active=~direct)
         else:
             found = f(a_solver, (ggv, v0, k1, Li)) <= 0.0
-            ax_root = _boundary_root(ggv, w0, two_l, k1, True, newton_steps)
+            ax_root = boundary_root(ggv, w0, two_l, k1, True, newton_steps)
             ax_root = jnp.clip(ax_root, a_solver, axmax0)
         ax0 = jnp.where(direct, axmax0, ax_root)
         # Reaching the cap directly ends at v1t exactly: its recomputed sqrt may round one ulp
@@ -130,7 +130,7 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
 
         params = (ggv, v1, k0, Li)
         sd_b = lambda b: f(b, params) - TOL
-        tol = _cmp_tol(v1)
+        tol = cmp_tol(v1)
         valid = (vb_rad(amean) >= 0) & (sd_b(amean) <= tol)
         vf_fw = _sqrt0(v0 * v0 + two_l * a_f)
         rel = jnp.maximum(1.0, v1) if tol > TOL else 1.0  # float64: the C++ absolute test
@@ -142,14 +142,14 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
         if solver == "cpp":
             a_solver = _bracket_end(lambda b: f(b, jax.lax.stop_gradient(params)),
                                     _solver_start(ggv, v1, k1), lof, upf, need_root)
-            found, ax_root = _root(f, params, lof, a_solver, active=need_root)
+            found, ax_root = bracket_root(f, params, lof, a_solver, active=need_root)
         else:
             # The C++ 100-point scan for a bracket, by its most feasible candidate.
             a_solver = _solver_start(ggv, v1, k1)
             probe = lof + 0.99 * (upf - lof)
             at_solver = f(a_solver, params) <= 0.0
             found = at_solver | (f(probe, params) < 0.0)
-            root = _boundary_root(ggv, w1, two_l, k0, False, newton_steps)
+            root = boundary_root(ggv, w1, two_l, k0, False, newton_steps)
         ok_b = direct | found
         # 0 forward kept, 1 transition, 2 braking limit reached directly, 3 / 4 the root
         # (bracketed by the solver start / by the probe), 5 infeasible

@@ -77,7 +77,7 @@ def cpp_root(f, a, b, active=True, max_iter: int = 200):
     return ok, st[8]
 
 
-def _root(f_of, params, a, b, active=True):
+def bracket_root(f_of, params, a, b, active=True):
     """``cpp_root`` on stopped-gradient inputs, then the IFT step ``x - f(x)/f'(x)``.
 
     Inactive elements skip the iteration (``lax.cond`` unbatched, an inactive mask batched).
@@ -108,7 +108,7 @@ def _lateral_speed(ggv: GGV, abs_k, offset, factor):
     return jnp.min(jnp.where(valid, root, jnp.inf), axis=-1)
 
 
-def _lateral_speedimplicit_root(ggv: GGV, abs_k, offset, factor):
+def _lateral_speed_root(ggv: GGV, abs_k, offset, factor):
     """:func:`_lateral_speed` with its gradient from the implicit function theorem."""
     v = jax.lax.stop_gradient(_lateral_speed(ggv, abs_k, offset, factor))
     finite = jnp.isfinite(v)
@@ -129,7 +129,7 @@ def _lateral_residual(factor: float):
     return res
 
 
-def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
+def boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
     """Exact root of the C++ boundary equation, without iterating like the C++ solver.
 
     The constrained node (end node forward, start node backward) has speed^2 ``w`` with
@@ -143,7 +143,7 @@ def _boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
     Returns ``ax``.
     """
     abs_k = jnp.abs(k)
-    v_b = _lateral_speedimplicit_root(ggv, jnp.where(abs_k > 0, abs_k, 1.0), 0.0, 1.0 - TOL)
+    v_b = _lateral_speed_root(ggv, jnp.where(abs_k > 0, abs_k, 1.0), 0.0, 1.0 - TOL)
     has_b = (abs_k > 0) & jnp.isfinite(v_b)
     w_b = jnp.where(has_b, jnp.where(has_b, v_b, 0.0) ** 2, jnp.inf)
     sgn = 1.0 if forward else -1.0
@@ -205,7 +205,7 @@ def compute_vmax(ggv: GGV, kappa, v_end, solver: str = "cpp"):
     small = jnp.abs(kappa) < K_SMALL
     k_safe = jnp.where(small, 1.0, kappa)
     if solver == "exact":
-        v = _lateral_speedimplicit_root(ggv, jnp.abs(k_safe), TOL, 1.0)
+        v = _lateral_speed_root(ggv, jnp.abs(k_safe), TOL, 1.0)
         vmax = jnp.where(small | ~(v <= top), top, v)
         return vmax.at[-1].set(jnp.minimum(v_end, vmax[-1]))
 
@@ -215,6 +215,6 @@ def compute_vmax(ggv: GGV, kappa, v_end, solver: str = "cpp"):
         return jnp.where(k > 0, k * v * v - g.ay_limit(v) + TOL, k * v * v + g.ay_limit(v) - TOL)
 
     zero = jnp.zeros((), dtype=kappa.dtype)
-    ok, v = jax.vmap(lambda k: _root(f, (ggv, k), zero, top + zero))(k_safe)
+    ok, v = jax.vmap(lambda k: bracket_root(f, (ggv, k), zero, top + zero))(k_safe)
     vmax = jnp.where(small | ~ok, top, jnp.minimum(v, top))
     return vmax.at[-1].set(jnp.minimum(v_end, vmax[-1]))

@@ -8,39 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rrjax.track.io import (RacelineData, write_f1tenth_gym_raceline, write_forzaeth_json,
-                            write_raceline_csv)
-
-
-def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None,
-                      smoothing_rms: float = 0.0, index: bool = True):
-    """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
-    from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
-    from rrjax.fbga_jax import fbga_cyclic
-    from rrjax.track import Track
-
-    p = track.evaluate(result.s)
-    psi = np.asarray(p.psi, dtype=float)
-    x = np.asarray(p.x, dtype=float) - result.n * np.sin(psi)
-    y = np.asarray(p.y, dtype=float) + result.n * np.cos(psi)
-    wl = np.asarray(track.w_left, dtype=float) - result.n
-    wr = np.asarray(track.w_right, dtype=float) + result.n
-    line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
-                             n_knots=n_knots, smoothing_rms=smoothing_rms, index=index,
-                             name=f"{track.name} raceline")
-    s = np.append(np.asarray(line.s, dtype=float), float(line.length))
-    k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
-    prof = fbga_cyclic(s, k, ggv, solver="exact")
-    return line, prof, _line_data(line, prof)
-
-
-def _line_data(line, prof) -> RacelineData:
-    """A line (Track) and its cyclic FBGA profile as exportable rows."""
-    return RacelineData(s=np.asarray(line.s, dtype=float), x=np.asarray(line.x, dtype=float),
-                        y=np.asarray(line.y, dtype=float), psi=np.asarray(line.psi, dtype=float),
-                        kappa=np.asarray(line.kappa, dtype=float),
-                        v=np.asarray(prof.v, dtype=float)[:-1],
-                        ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
+from rrjax.raceline.pipeline import line_data, raceline_from_ocp  # noqa: F401 (was here)
+from rrjax.track.io import write_f1tenth_gym_raceline, write_forzaeth_json, write_raceline_csv
 
 
 def write_raceline(out, track, result, ggv, envelope_name: str = ""):
@@ -68,7 +37,7 @@ def write_raceline(out, track, result, ggv, envelope_name: str = ""):
     write_f1tenth_gym_raceline(out / "raceline_f1tenth_gym.csv", rl.data)
     sp_line, sp_prof = qp_line(rl.track, ggv, "shortest_path")   # on the re-based track
     write_forzaeth_json(out / "global_waypoints.json", track, rl.data,
-                        float(rl.profile.lap_time), _line_data(sp_line, sp_prof))
+                        float(rl.profile.lap_time), line_data(sp_line, sp_prof))
     res = rl.result
     info = {
         "track": track.name,

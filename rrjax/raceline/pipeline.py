@@ -25,6 +25,38 @@ import warnings
 import numpy as np
 
 from rrjax.raceline.ocp import FOLD_EPS, OCPResult, fold_clipped_bounds, solve_min_time
+from rrjax.track.io import RacelineData
+
+
+def raceline_from_ocp(track, result, ggv, ds: float = 0.05, n_knots: int | None = None,
+                      smoothing_rms: float = 0.0, index: bool = True):
+    """``(line, profile, data)``: the line as a :class:`~rrjax.track.Track` (bounds measured
+    from the line), FBGA's cyclic profile on it, and the TUM-exportable :class:`RacelineData`."""
+    from rrjax.fbga_jax import fbga_cyclic
+    from rrjax.track import Track
+
+    p = track.evaluate(result.s)
+    psi = np.asarray(p.psi, dtype=float)
+    x = np.asarray(p.x, dtype=float) - result.n * np.sin(psi)
+    y = np.asarray(p.y, dtype=float) + result.n * np.cos(psi)
+    wl = np.asarray(track.w_left, dtype=float) - result.n
+    wr = np.asarray(track.w_right, dtype=float) + result.n
+    line = Track.from_points(np.c_[x, y], np.maximum(wl, 1e-3), np.maximum(wr, 1e-3), ds=ds,
+                             n_knots=n_knots, smoothing_rms=smoothing_rms, index=index,
+                             name=f"{track.name} raceline")
+    s = np.append(np.asarray(line.s, dtype=float), float(line.length))
+    k = np.append(np.asarray(line.kappa, dtype=float), float(line.kappa[0]))
+    prof = fbga_cyclic(s, k, ggv, solver="exact")
+    return line, prof, line_data(line, prof)
+
+
+def line_data(line, prof) -> RacelineData:
+    """A line (Track) and its cyclic FBGA profile as exportable rows."""
+    return RacelineData(s=np.asarray(line.s, dtype=float), x=np.asarray(line.x, dtype=float),
+                        y=np.asarray(line.y, dtype=float), psi=np.asarray(line.psi, dtype=float),
+                        kappa=np.asarray(line.kappa, dtype=float),
+                        v=np.asarray(prof.v, dtype=float)[:-1],
+                        ax=np.asarray(prof.ax, dtype=float), length=float(line.length))
 
 
 class RacelineWarning(UserWarning):
@@ -154,7 +186,6 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
 
     ``progress``: optional callable taking a one-line message per stage.
     """
-    from rrjax.raceline.export import raceline_from_ocp
     from rrjax.track import Track
     from rrjax.track.rebase import rebase
 

@@ -65,11 +65,10 @@ def reference(track, ggv, *, n_knots: int | None = None, vehicle=None):
 
 
 # ---------------------------------------------------------------------- MS-NN
-def resolve_msnn(spec, *, train_to=None, progress: bool = True, recipe=None):
+def resolve_msnn(spec):
     """An :class:`~rrjax.msnn.MSNN` from itself or an MS-NN directory / ``params.json``
-    (:func:`rrjax.msnn.io.load`). ``None``: with ``train_to`` (a directory), the default
-    MS-NN fitted on closed-loop logs of the virtual car there (reused if already fitted,
-    :func:`rrjax.train.msnn_data.default_msnn`); without, ``None``."""
+    (:func:`rrjax.msnn.io.load`); ``None`` stays ``None`` (training a default one is
+    :func:`rrjax.train.msnn_data.msnn_or_default`, a higher floor)."""
     from rrjax.msnn.io import load
     from rrjax.msnn.model import MSNN
 
@@ -77,11 +76,4 @@ def resolve_msnn(spec, *, train_to=None, progress: bool = True, recipe=None):
         return spec
     if spec is not None:
         return load(spec)
-    if train_to is None:
-        return None
-    from rrjax.train.msnn_data import default_msnn
-
-    if progress:
-        print("no MS-NN given: training the default one on closed-loop logs of PP on Track B "
-              "(nominal raceline) ...", flush=True)
-    return default_msnn(train_to, progress=progress, recipe=recipe)
+    return None

@@ -78,3 +78,17 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
     if out_dir is not None and progress:
         print(json.dumps({k: m[k] for k in ("train", "val")}, indent=1), flush=True)
     return msnn
+
+
+def msnn_or_default(spec, *, train_to=None, progress: bool = True, recipe=None):
+    """:func:`rrjax.scenario.resolve_msnn`, and for ``None`` with ``train_to`` (a directory)
+    the default MS-NN fitted on closed-loop logs of the virtual car there (reused if already
+    fitted, :func:`default_msnn`)."""
+    from rrjax.scenario.resolve import resolve_msnn
+
+    if spec is not None or train_to is None:
+        return resolve_msnn(spec)
+    if progress:
+        print("no MS-NN given: training the default one on closed-loop logs of PP on Track B "
+              "(nominal raceline) ...", flush=True)
+    return default_msnn(train_to, progress=progress, recipe=recipe)

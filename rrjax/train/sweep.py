@@ -50,7 +50,7 @@ import numpy as np
 
 from rrjax.dynamics import preset as vehicle_preset
 from rrjax.dynamics.randomize import check_spreads, sample_plants
-from rrjax.scenario import build, resolve_msnn, track_label
+from rrjax.scenario import build, track_label
 from rrjax.stack import CHOICES, CRASH_REASONS, LAP_METRICS, Stack
 from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.stack.config import MAX_LAPS
@@ -298,7 +298,9 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
                          dict(spec.spreads) if spec.spreads else None)
     msnn = None
     if "msnn" in spec.steering:
-        msnn = resolve_msnn(spec.msnn, train_to=out / "msnn", progress=progress)
+        from rrjax.train.msnn_data import msnn_or_default
+
+        msnn = msnn_or_default(spec.msnn, train_to=out / "msnn", progress=progress)
     db = _open_db(db_path, spec)
     done = {r[0] for r in db.execute("SELECT row_key FROM done")}
     stacks = [Stack(c, s, v) for c in spec.controller for s in spec.steering

@@ -702,11 +702,11 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True) -> dict:
     t_all = time.perf_counter()
     msnn = None
     if st.steering == "msnn":
-        from rrjax.scenario import resolve_msnn
+        from rrjax.train.msnn_data import msnn_or_default
         from rrjax.train.msnn_fit import FitConfig
 
         say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
-        msnn = resolve_msnn(None, train_to=out / "msnn", progress=False,
+        msnn = msnn_or_default(None, train_to=out / "msnn", progress=False,
                             recipe=FitConfig.paper())
     prob = _problem(st, msnn)
     names = st.params

@@ -40,15 +40,29 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from rrjax.experiments.reproduce import trackers
+from rrjax.experiments.reproduce import sensitivity, trackers
 from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
-                                              Settings, _json_default, base_envelope,
+                                              Settings, json_default, base_envelope,
                                               envelope_at, run_batch, search)
-from rrjax.experiments.reproduce.stages import (_load_msnn, stage_compute, stage_envelopes,
-                                                stage_msnn, stage_sensitivity, stage_sim_to_real,
+from rrjax.experiments.reproduce.stages import (load_msnn, stage_compute, stage_envelopes,
+                                                stage_msnn, stage_sim_to_real,
                                                 stage_table3, stage_table4)
+
+
+def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
+    """Table III and IV stacks on the car with each imperfection at 0 / preset / 2x (see
+    :mod:`rrjax.experiments.reproduce.sensitivity`)."""
+    done = ctx.stage("sensitivity")
+    if done is not None:
+        return done
+    names = ctx.settings.sensitivity_factors or (tuple(sensitivity.FACTORS)
+                                                 + tuple(sensitivity.DETAILS))
+    ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x, "
+            f"the speed loop's gain at 0.5x, 2x and 4x, stack details at other values "
+            f"({', '.join(names)}) ...")
+    return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
 
 
 def stage_trackers(ctx: Context, env_doc: dict) -> dict:
@@ -67,7 +81,7 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     ctx.check_settings()
     env = stage_envelopes(ctx)
     if ctx.msnn is None:
-        ctx.msnn = _load_msnn(ctx)
+        ctx.msnn = load_msnn(ctx)
     ms = stage_msnn(ctx)
     t3 = stage_table3(ctx)
     t4 = stage_table4(ctx, env)
@@ -85,11 +99,9 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
                                       t4["raceline_lap_time_s"].items()}}}
     res["findings"] = findings(res)
     trackers.plot(trk, ctx.out / "figures" / "trackers.png")
-    from rrjax.experiments.reproduce import sensitivity
-
     res["sensitivity_table"] = sensitivity.table(res)
     sensitivity.plot(res["sensitivity_table"], ctx.out / "figures" / "sensitivity.png")
-    (ctx.out / "results.json").write_text(json.dumps(res, indent=2, default=_json_default))
+    (ctx.out / "results.json").write_text(json.dumps(res, indent=2, default=json_default))
     write_report(ctx, res)
     ctx.say(f"wrote {ctx.out}/report.md, results.json, figures/")
     return res

@@ -7,7 +7,7 @@ import numpy as np
 from rrjax.experiments.reproduce.runs import MAX_DEV_M
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -15,8 +15,8 @@ def _plt():
     return plt
 
 
-def _plot_search(ctx, doc):
-    plt = _plt()
+def plot_search(ctx, doc):
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 3.4))
     for key, mark in (("data_stack", "o"), ("nominal", "s"), ("extended", "^")):
         rows = doc["search"][key]
@@ -37,8 +37,8 @@ def _plot_search(ctx, doc):
     plt.close(fig)
 
 
-def _plot_table3(ctx, logs, rows):
-    plt = _plt()
+def plot_table3(ctx, logs, rows):
+    plt = pyplot()
     names = list(logs)
     dev = [100 * np.abs(logs[k]["n"]) for k in names]
     verr = [logs[k]["v"] - logs[k]["v_ref"] for k in names]
@@ -72,10 +72,10 @@ def _plot_table3(ctx, logs, rows):
     plt.close(fig)
 
 
-def _plot_table4(ctx, rows, logs, refs):
+def plot_table4(ctx, rows, logs, refs):
     from rrjax.experiments.simulate import plot_trajectory
 
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 4, figsize=(11, 5.5), sharex=True, sharey=True)
     for ax, ((name, rep, env), log) in zip(axes.ravel(), logs.items()):
         ok = ~log["crashed"].astype(bool)

@@ -53,7 +53,7 @@ def slug(name: str) -> str:
             .replace(")", "").replace(" ", "_"))
 
 
-def _pct(a, b):
+def pct(a, b):
     return None if (a is None or b is None or b == 0) else 100.0 * (a - b) / b
 
 
@@ -83,7 +83,7 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
                     "rrjax": ours, "holds": bool(holds), "unit": unit})
 
     def pair(id_, table, text, ours_a, ours_b, pap_a, pap_b):
-        o, p = _pct(ours_a, ours_b), _pct(pap_a, pap_b)
+        o, p = pct(ours_a, ours_b), pct(pap_a, pap_b)
         if p is None:
             return
         add(id_, table, text, round(p, 2), None if o is None else round(o, 2), _agrees(o, p))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from rrjax.experiments import paper
-from rrjax.experiments.reproduce.findings import _pct
+from rrjax.experiments.reproduce.findings import pct
 from rrjax.experiments.reproduce.runs import MAX_DEV_M, MAX_RMS_V_ERR, Context
 
 
@@ -168,10 +168,10 @@ def write_report(ctx: Context, res: dict) -> None:
             w(f"| {label} | {kind} | {m['rmse']:.4f} | {pp_['rmse']:.4f} | {m['fvu']:.4f} | "
               f"{pp_['fvu']:.4f} |")
     for part in ("train", "val"):
-        ours_r = _pct(t2["extended"][part]["rmse"], t2["baseline"][part]["rmse"])
-        ours_f = _pct(t2["extended"][part]["fvu"], t2["baseline"][part]["fvu"])
-        pr = _pct(paper.TABLE2["extended"][part]["rmse"], paper.TABLE2["baseline"][part]["rmse"])
-        pf = _pct(paper.TABLE2["extended"][part]["fvu"], paper.TABLE2["baseline"][part]["fvu"])
+        ours_r = pct(t2["extended"][part]["rmse"], t2["baseline"][part]["rmse"])
+        ours_f = pct(t2["extended"][part]["fvu"], t2["baseline"][part]["fvu"])
+        pr = pct(paper.TABLE2["extended"][part]["rmse"], paper.TABLE2["baseline"][part]["rmse"])
+        pf = pct(paper.TABLE2["extended"][part]["fvu"], paper.TABLE2["baseline"][part]["fvu"])
         w(f"\nExtended vs baseline ({part}): RMSE {_fmt(ours_r, '+.1f')} % (paper "
           f"{_fmt(pr, '+.1f')} %), FVU {_fmt(ours_f, '+.1f')} % (paper {_fmt(pf, '+.1f')} %).")
     ds = env.get("data_scale")
@@ -249,7 +249,7 @@ def write_report(ctx: Context, res: dict) -> None:
             lt_a = "crash" if a["crashed"] else _fmt(a["lap_time_s"])
             lt_b = "crash" if r["lap_time_s"] is None else _fmt(r["lap_time_s"])
             ch = None if (a["crashed"] or r["lap_time_s"] is None) else \
-                _pct(r["lap_time_s"], a["lap_time_s"])
+                pct(r["lap_time_s"], a["lap_time_s"])
             w(f"| {r['controller']} | {r['replanning']} | {r['ggv']} | {lt_a} | {lt_b} | "
               f"{_fmt(ch, '+.1f') + ' %' if ch is not None else '-'} | {a['mean_dev_cm']:.2f} | "
               f"{r['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | {r['crash_rate']:.2f} |")

@@ -71,7 +71,7 @@ def envelope_at(scale: float) -> GGV:
                        v_max=float(b.v_max))
 
 
-def _limits(g: GGV) -> dict:
+def envelope_limits(g: GGV) -> dict:
     return {"ay_max": float(g.ay_max[0] * g.ay_scale * g.grip),
             "ax_max": float(g.ax_max[0] * g.ax_scale * g.grip),
             "ax_min": float(g.ax_min[0] * g.ax_scale * g.grip), "v_max": float(g.v_max)}
@@ -98,7 +98,7 @@ class Context:
         """A rerun reuses finished stages only with the same settings: ``DIR/stages/
         settings.json`` holds them; other settings are refused (nothing is overwritten)."""
         p = self.out / "stages" / "settings.json"
-        mine = json.loads(json.dumps(dataclasses.asdict(self.settings), default=_json_default))
+        mine = json.loads(json.dumps(dataclasses.asdict(self.settings), default=json_default))
         if p.exists():
             theirs = json.loads(p.read_text())
             diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
@@ -115,7 +115,7 @@ class Context:
     def save(self, name, doc):
         p = self.out / "stages" / f"{name}.json"
         tmp = p.with_suffix(".tmp")
-        tmp.write_text(json.dumps(doc, indent=2, default=_json_default))
+        tmp.write_text(json.dumps(doc, indent=2, default=json_default))
         tmp.replace(p)
         return doc
 
@@ -128,7 +128,7 @@ class Context:
                      **dict(self.settings.details))
 
 
-def _json_default(o):
+def json_default(o):
     if isinstance(o, (np.floating, np.integer)):
         return o.item()
     if isinstance(o, np.ndarray):
@@ -193,7 +193,7 @@ def search(ctx: Context, scales, stacks, label: str):
         worst = max(float(np.max(j["metrics"]["max_dev_cm"])) for j in mine)
         lt = [float(np.nanmean(j["metrics"]["lap_time_s"])) for j in mine
               if j["metrics"]["completed"].any()]
-        rows.append({"scale": float(s), **_limits(envs[i]), "healthy": ok,
+        rows.append({"scale": float(s), **envelope_limits(envs[i]), "healthy": ok,
                      "crashed": any(bool(j["metrics"]["crashed_any"]) for j in mine),
                      "max_dev_cm": worst, "raceline_lap_time_s": float(refs[i].lap_time),
                      "lap_time_s": float(np.mean(lt)) if lt else None})
@@ -203,7 +203,7 @@ def search(ctx: Context, scales, stacks, label: str):
     if best is None:
         best = float(scales[0])
         ctx.say(f"{label}: even the smallest scale failed; using it")
-    ctx.say(f"{label}: scale {best:g} ({_limits(envelope_at(best))})")
+    ctx.say(f"{label}: scale {best:g} ({envelope_limits(envelope_at(best))})")
     return best, rows
 
 
@@ -223,7 +223,7 @@ def _flying_max(per_lap, completed) -> float:
     return max(best)
 
 
-def _lap_summary(m, log=None) -> dict:
+def lap_summary(m, log=None) -> dict:
     done = m["completed"]
     lt = m["lap_time_s"][done]
     return {"lap_time_s": float(np.mean(lt)) if lt.size else None,

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rrjax.experiments.reproduce.findings import findings
-from rrjax.experiments.reproduce.runs import Context, _lap_summary, run_batch
+from rrjax.experiments.reproduce.runs import Context, lap_summary, run_batch
 from rrjax.experiments.reproduce.stages import (T3_STACKS, table3_scenario, table4_row,
                                                 table4_scenarios)
 
@@ -132,9 +132,9 @@ def run(ctx: Context, env_doc: dict) -> dict:
                 for v in variants]
     for job in run_batch(ctx, [cfg(sc3)], vehicles=veh, details=values(sc3)):
         name = T3_STACKS[job["stack"]][0]
-        rows[job["vehicle"]]["table3"][name] = _lap_summary(job["metrics"])
+        rows[job["vehicle"]]["table3"][name] = lap_summary(job["metrics"])
     for job in run_batch(ctx, [cfg(sc) for sc in sc4], vehicles=veh, details=values(sc4[0])):
-        rows[job["vehicle"]]["table4"].append(table4_row(job, **_lap_summary(job["metrics"])))
+        rows[job["vehicle"]]["table4"].append(table4_row(job, **lap_summary(job["metrics"])))
     return {"factors": {k: (list(v) if isinstance(v, tuple) else [v]) for k, v in
                         FACTORS.items() if any(x[0] == k for x in variants)},
             "levels": list(LEVELS),
@@ -196,9 +196,9 @@ def nearest_to_paper(paper, values, tol=0.05):
 
 def plot(tab: dict, path) -> None:
     """A map of the changed findings (rows) over the variants (columns): holds or not."""
-    from rrjax.experiments.reproduce.figures import _plt
+    from rrjax.experiments.reproduce.figures import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     rows = tab["rows"]
     if not rows:
         return

@@ -10,9 +10,9 @@ import jax
 import numpy as np
 
 from rrjax.experiments import paper
-from rrjax.experiments.reproduce.figures import _plot_search, _plot_table3, _plot_table4
-from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, Context, _lap_summary,
-                                              _limits, base_envelope, envelope_at, run_batch,
+from rrjax.experiments.reproduce.figures import plot_search, plot_table3, plot_table4
+from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, Context, lap_summary,
+                                              envelope_limits, base_envelope, envelope_at, run_batch,
                                               search)
 
 
@@ -26,7 +26,7 @@ def stage_envelopes(ctx: Context) -> dict:
     st = ctx.settings
     done = ctx.stage("envelopes")
     if done is not None:
-        ctx.msnn = _load_msnn(ctx)
+        ctx.msnn = load_msnn(ctx)
         return done
     first, rows0 = search(ctx, st.nominal_scales, [("pp", "kinematic", "raceline")],
                           "nominal (PP + kinematic, data stack)")
@@ -62,20 +62,20 @@ def stage_envelopes(ctx: Context) -> dict:
     ext_scales = tuple(np.round(nominal * np.asarray(st.extended_factors), 4))
     extended, rows2 = search(ctx, ext_scales, [("pp", "msnn", "fbga")],
                              "extended (PP + MS-NN + FBGA)")
-    doc = {"base": _limits(base_envelope()), "data_scale": data_scale,
+    doc = {"base": envelope_limits(base_envelope()), "data_scale": data_scale,
            "data_stack_scale": first, "data_rounds": rounds,
            "data_within_nominal": data_scale <= nominal, "nominal_scale": nominal,
-           "extended_scale": extended, "nominal": _limits(envelope_at(nominal)),
-           "extended": _limits(envelope_at(extended)),
+           "extended_scale": extended, "nominal": envelope_limits(envelope_at(nominal)),
+           "extended": envelope_limits(envelope_at(extended)),
            "criteria": {"max_dev_m": MAX_DEV_M, "max_rms_v_err_mps": MAX_RMS_V_ERR,
                         "crash": "footprint outside the bounds", "laps": st.search_laps,
                         "seeds": st.search_seeds},
            "search": {"data_stack": rows0, "nominal": rows1, "extended": rows2}}
-    _plot_search(ctx, doc)
+    plot_search(ctx, doc)
     return ctx.save("envelopes", doc)
 
 
-def _load_msnn(ctx):
+def load_msnn(ctx):
     from rrjax.msnn.io import load
 
     return load(ctx.out / "msnn" / "extended_n1_w9")
@@ -157,9 +157,9 @@ def stage_table3(ctx: Context) -> dict:
     rows = {}
     logs = {}
     for (name, _), job in zip(T3_STACKS, jobs):
-        rows[name] = _lap_summary(job["metrics"])
+        rows[name] = lap_summary(job["metrics"])
         logs[name] = job["log"]
-    _plot_table3(ctx, logs, rows)
+    plot_table3(ctx, logs, rows)
     return ctx.save("table3", {"rows": rows, "raceline_lap_time_s": float(ref.lap_time)})
 
 
@@ -195,29 +195,13 @@ def stage_table4(ctx: Context, env_doc: dict) -> dict:
     jobs = run_batch(ctx, scs)
     rows, logs = [], {}
     for job in jobs:
-        r = table4_row(job, **_lap_summary(job["metrics"]))
+        r = table4_row(job, **lap_summary(job["metrics"]))
         rows.append(r)
         logs[(r["controller"], r["replanning"], r["ggv"])] = job["log"]
-    _plot_table4(ctx, rows, logs, refs)
+    plot_table4(ctx, rows, logs, refs)
     return ctx.save("table4", {"rows": rows,
                                "raceline_lap_time_s": {"nominal": float(refs[0].lap_time),
                                                        "extended": float(refs[1].lap_time)}})
-
-
-def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
-    """Table III and IV stacks on the car with each imperfection at 0 / preset / 2x (see
-    :mod:`rrjax.experiments.reproduce.sensitivity`)."""
-    from rrjax.experiments.reproduce import sensitivity
-
-    done = ctx.stage("sensitivity")
-    if done is not None:
-        return done
-    names = ctx.settings.sensitivity_factors or (tuple(sensitivity.FACTORS)
-                                                 + tuple(sensitivity.DETAILS))
-    ctx.say("sensitivity: Tables III and IV with each imperfection of the car at 0 and 2x, "
-            f"the speed loop's gain at 0.5x, 2x and 4x, stack details at other values "
-            f"({', '.join(names)}) ...")
-    return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
 
 
 def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
@@ -244,7 +228,7 @@ def stage_sim_to_real(ctx: Context, env_doc: dict) -> dict:
     rows = []
     for (i, j) in sorted({(job["ref"], job["stack"]) for job in jobs}):
         mine = [job for job in jobs if job["ref"] == i and job["stack"] == j]
-        per = [_lap_summary(job["metrics"]) for job in mine]
+        per = [lap_summary(job["metrics"]) for job in mine]
         times = [r["lap_time_s"] for r in per if r["lap_time_s"] is not None and not r["crashed"]]
         rows.append(table4_row(mine[0],
                                lap_time_s=float(np.mean(times)) if times else None,

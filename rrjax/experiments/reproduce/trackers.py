@@ -23,7 +23,7 @@ import numpy as np
 import jax
 
 from rrjax.components import registry
-from rrjax.experiments.reproduce.runs import Context, _lap_summary, envelope_at, run_batch
+from rrjax.experiments.reproduce.runs import Context, lap_summary, envelope_at, run_batch
 
 REAL_TRACKS = {"JFR_racingv6": "JFR_racingv6/global_waypoints.json",
                "hangar": "hangar/global_waypoints.json"}
@@ -110,7 +110,7 @@ def run(ctx: Context, env_doc: dict) -> dict:
     rows = []
     for i, (tname, e) in enumerate(labels):
         for j, name in enumerate(stacks):
-            per = [_lap_summary(job["metrics"]) for job in jobs
+            per = [lap_summary(job["metrics"]) for job in jobs
                    if job["ref"] == i and job["stack"] == j]
             done = [r["lap_time_s"] for r in per if r["lap_time_s"] is not None
                     and not r["crashed"]]
@@ -146,7 +146,7 @@ def _mjx_rows(ctx: Context, env_doc: dict, stacks, envs) -> dict:
     jobs = run_batch(ctx, scs)
     rows = []
     for job in jobs:
-        r = _lap_summary(job["metrics"])
+        r = lap_summary(job["metrics"])
         c, s, v = stacks[job["stack"]].split("-")
         rows.append({"track": "B", "ggv": envs[job["ref"]], "controller": c, "steering": s,
                      "velocity": v, "lap_time_s": None if r["crashed"] else r["lap_time_s"],
