@@ -21,7 +21,8 @@ p.add_argument("--batch", type=int, default=16384)
 p.add_argument("--quick", action="store_true")
 ARGS = p.parse_args()
 
-import rrjax  # noqa: E402  (first: it sets XLA's flags)
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 from _timing import timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

@@ -32,6 +32,8 @@ ARGS = p.parse_args()
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 
 jax.config.update("jax_num_cpu_devices", ARGS.devices)   # before the backend starts

@@ -28,6 +28,8 @@ p.add_argument("--plant", default="mf", choices=["mf", "mjx"],
                help="the car that drives the logs (default: the single track, altered)")
 ARGS = p.parse_args()
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

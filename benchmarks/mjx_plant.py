@@ -20,6 +20,8 @@ p.add_argument("--steps", type=int, default=150, help="ticks per timed rollout")
 p.add_argument("--reps", type=int, default=3)
 a = p.parse_args()
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from _timing import timeit  # noqa: E402

@@ -23,6 +23,8 @@ ARGS = p.parse_args()
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 
 from rrjax.msnn import MSNNConfig, make_windows  # noqa: E402

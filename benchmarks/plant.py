@@ -25,6 +25,8 @@ if ARGS.devices > 1:
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
                                f" --xla_force_host_platform_device_count={ARGS.devices}")
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 from _timing import timeit  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

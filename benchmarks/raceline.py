@@ -15,6 +15,8 @@ import os
 import time
 
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 from rrjax.fbga_jax import GGV
 from rrjax.raceline import solve_min_time
 from rrjax.raceline.export import raceline_from_ocp

@@ -34,6 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
+import rrjax  # noqa: E402
+
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
+
 DEFAULT_F1TENTH = ("Oschersleben", "IMS", "Spielberg", "YasMarina", "Spa", "Monza")
 FORZAETH = ("JFR_racingv6", "hangar")
 

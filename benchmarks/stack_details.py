@@ -10,6 +10,8 @@ without FBGA on Track B at the nominal envelope of rrjax reproduce, per switch v
 read, ``raceline_speed``) against the default FBGA stack; ``--side gain`` scales the car's
 speed-loop gain (``speed_kp`` and ``speed_ki``, 0.5x-4x) under both stacks.
 """
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax; jax.config.update("jax_enable_x64", True)
 import dataclasses, json, sys, numpy as np, jax.numpy as jnp
 from rrjax.experiments.reproduce import envelope_at

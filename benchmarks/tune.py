@@ -18,6 +18,8 @@ from pathlib import Path
 # package the exported bundle is driven with
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
+import rrjax  # noqa: E402
+rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)       # the offline raceline

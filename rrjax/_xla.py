@@ -9,7 +9,8 @@ one loop kernel. Measured on the 2-core CI machine (benchmarks/RESULTS.md, "G2 c
 a float32 G2 clothoid fit runs 4.7-5.0 -> 1.05-1.18 us, float64 5.2-5.6 -> 2.8-3.2 us. Dots
 keep YNNPACK.
 
-``configure()`` runs when ``rrjax`` is imported. It appends
+``configure()`` runs when a user opts in (``rrjax.use_fast_cpu_reductions()``; the ``rrjax``
+command and the test suite do, importing rrjax alone does not). It appends
 ``--xla_cpu_experimental_ynn_fusion_type=-reduce`` to ``XLA_FLAGS``, which is XLA's default
 list less reductions, for the whole process. Three exceptions:
 

@@ -14,7 +14,9 @@ import os
 import jax
 import pytest
 
-import rrjax  # noqa: F401  (first: it sets XLA's flags before any test computes, rrjax/_xla.py)
+import rrjax  # noqa: E402  (first: its XLA setting before any test computes, rrjax/_xla.py)
+
+rrjax.use_fast_cpu_reductions()
 
 jax.config.update("jax_enable_x64", True)
 

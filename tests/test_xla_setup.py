@@ -34,3 +34,20 @@ def test_configure_keeps_the_users_choice_and_warns_when_late(monkeypatch):
     with pytest.warns(RuntimeWarning, match="imported after JAX had started"):
         assert _xla.configure() == "late"
     assert "ynn" not in __import__("os").environ["XLA_FLAGS"]   # nothing appended in vain
+
+
+def test_importing_rrjax_leaves_xla_flags_alone_until_asked():
+    """A library import changes nothing in the process; ``rrjax.use_fast_cpu_reductions()``
+    (what the CLI calls) sets the flag."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os; import rrjax, rrjax.stack, rrjax.control.mpc; "
+            "print(os.environ.get('XLA_FLAGS', ''), rrjax.XLA_SETUP); "
+            "print(rrjax.use_fast_cpu_reductions(), os.environ.get('XLA_FLAGS', ''))")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "RRJAX_XLA_DEFAULTS")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         timeout=300, check=True).stdout.splitlines()
+    assert out[0].strip() == "off"
+    assert out[1].startswith("set ") and _xla.FLAG in out[1]
