@@ -94,17 +94,26 @@ def run(ctx: Context, env_doc: dict) -> dict:
     stacks = tracker_stacks()
     tracks = _tracks(quick)
     envs = ENVELOPES if not quick else ("nominal",)
-    n_plants = 2 if quick else 6
+    n_plants = 2 if quick else 4
     laps = 1 if quick else 2
     cars = sample_plants(ctx.vp, jax.random.PRNGKey(40), n_plants, ROBUST_SPREADS)
     vehicles = [jax.tree_util.tree_map(lambda a: a[i], cars) for i in range(n_plants)]
     ctx.say(f"trackers (beyond the paper): {len(stacks)} stacks x {len(tracks)} tracks x "
             f"{len(envs)} envelopes x {n_plants} plants ...")
     t0 = time.perf_counter()
-    scs, labels = [], []
+    scs, labels, skipped = [], [], {}
     for tname, spec in tracks.items():
         for e in envs:
-            scs.append(ctx.scenario(spec, envelope_at(env_doc[f"{e}_scale"]), stacks, laps))
+            try:
+                scs.append(ctx.scenario(spec, envelope_at(env_doc[f"{e}_scale"]), stacks,
+                                        laps))
+            except (RuntimeError, ValueError) as err:
+                if tname in ("A", "B"):
+                    raise
+                # a real track whose raceline does not solve under this envelope: said so
+                skipped[f"{tname} {e}"] = str(err).splitlines()[0][:300]
+                ctx.say(f"trackers: {tname} with the {e} envelope skipped: {err}")
+                continue
             labels.append((tname, e))
     jobs = run_batch(ctx, scs, vehicles=vehicles)
     rows = []
@@ -128,6 +137,7 @@ def run(ctx: Context, env_doc: dict) -> dict:
     calls = 300 if not quick else 100
     p99 = _p99(ctx, envelope_at(env_doc["nominal_scale"]), stacks, calls)
     return {"rows": rows, "mjx": mjx, "rrdeploy_p99_ms": p99, "p99_calls": calls, "wall_s": wall,
+            "skipped": skipped,
             "stacks": stacks, "tracks": list(tracks), "envelopes": list(envs),
             "plants": n_plants, "laps": laps}
 
@@ -169,6 +179,8 @@ def write(w, doc: dict) -> None:
       "max of their max; steering rate: mean RMS [rad/s]. Hand-set gains and weights (each "
       "tracker's defaults); `rrjax tune --controller NAME --params NAME` tunes them. The "
       "paper's findings do not read this table.\n")
+    for k, why in (doc.get("skipped") or {}).items():
+        w(f"Skipped: {k} (its raceline did not solve: {why}).\n")
     p99 = doc.get("rrdeploy_p99_ms") or {}
     w("| track | ggv | tracker | steering | speed | lap [s] | mean dev [cm] | max dev [cm] | "
       "steer rate | crash rate | rrdeploy p99 [ms] |")
