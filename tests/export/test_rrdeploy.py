@@ -222,7 +222,7 @@ def test_tampering_refused(tmp_path):
     from rrdeploy.bundle import manifest_sha256
 
     m["schema_version"] = schema.SCHEMA_VERSION
-    m["stack"]["controller"] = "mpc"
+    m["stack"]["controller"] = "lqr"
     m["manifest_sha256"] = manifest_sha256(m)
     (tmp_path / "c" / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError, match="not supported"):
