@@ -14,9 +14,11 @@ XLA_SETUP = "off"   # "off" until use_fast_cpu_reductions(): then "set", "user",
 def use_fast_cpu_reductions() -> str:
     """Append rrjax's XLA flag to ``XLA_FLAGS`` for this process where it can still take
     effect (see :mod:`rrjax._xla` for when it does not); returns (and stores in
-    :data:`XLA_SETUP`) ``"set"``, ``"user"``, ``"defaults"`` or ``"late"``."""
+    :data:`XLA_SETUP`) ``"set"``, ``"user"``, ``"defaults"`` or ``"late"``. Calling it again
+    returns the first call's answer (the flag it appended is not "the user's")."""
     global XLA_SETUP
-    XLA_SETUP = _configure_xla()
+    if XLA_SETUP == "off":
+        XLA_SETUP = _configure_xla()
     return XLA_SETUP
 
 

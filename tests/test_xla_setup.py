@@ -45,9 +45,11 @@ def test_importing_rrjax_leaves_xla_flags_alone_until_asked():
 
     code = ("import os; import rrjax, rrjax.stack, rrjax.control.mpc; "
             "print(os.environ.get('XLA_FLAGS', ''), rrjax.XLA_SETUP); "
-            "print(rrjax.use_fast_cpu_reductions(), os.environ.get('XLA_FLAGS', ''))")
+            "print(rrjax.use_fast_cpu_reductions(), os.environ.get('XLA_FLAGS', '')); "
+            "print(rrjax.use_fast_cpu_reductions())")
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "RRJAX_XLA_DEFAULTS")}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          timeout=300, check=True).stdout.splitlines()
     assert out[0].strip() == "off"
     assert out[1].startswith("set ") and _xla.FLAG in out[1]
+    assert out[2] == "set"            # a second call (the CLI's after a script's) keeps it
