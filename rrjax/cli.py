@@ -28,8 +28,7 @@ import os
 import sys
 from pathlib import Path
 
-from rrjax.cli_checks import check_laps as _check_laps, check_out as _check_out
-from rrjax.cli_checks import rounded as _rounded  # noqa: F401 (tests read cli._rounded)
+from rrjax.cli_checks import check_laps, check_out
 from rrjax.components.registry import entry, names
 
 
@@ -326,8 +325,8 @@ def main(argv: list[str] | None = None) -> int:
     rrjax.use_fast_cpu_reductions()     # the command's XLA setting (a library import has none)
     try:
         args = build_parser().parse_args(argv)
-        _check_out(args)
-        _check_laps(args)
+        check_out(args)
+        check_laps(args)
         _cpu_devices()
         from rrjax.scenario import offline_precision
 

@@ -8,8 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rrjax.cli_checks import check_common as _check_common, check_track_args as _check_track_args
-from rrjax.cli_checks import show as _show, track_options as _track_options
+from rrjax.cli_checks import check_common, check_track_args, show, track_options
 
 
 def _load_track(args):
@@ -17,8 +16,8 @@ def _load_track(args):
     global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64)."""
     from rrjax.scenario import resolve_track
 
-    _check_track_args(args)
-    return resolve_track(args.track, **_track_options(args))
+    check_track_args(args)
+    return resolve_track(args.track, **track_options(args))
 
 
 def _load_ggv(args):
@@ -48,7 +47,7 @@ def _track_summary(track) -> dict:
 
 
 def _cmd_track_info(args) -> int:
-    print(_show(_track_summary(_load_track(args))))
+    print(show(_track_summary(_load_track(args))))
     return 0
 
 
@@ -87,7 +86,7 @@ def _cmd_plant_report(args) -> int:
 
         config = dataclasses.replace(config, model=args.plant)
     report = plant_report(params, config, args.out)
-    print(_show(report))
+    print(show(report))
     return 0
 
 
@@ -98,7 +97,7 @@ def _cmd_raceline(args) -> int:
     from rrjax.raceline.export import write_raceline
     from rrjax.raceline.pipeline import RacelineWarning, solve_raceline, vehicle_limits
 
-    _check_common(args)
+    check_common(args)
     ggv = _load_ggv(args)
     track = _load_track(args)
     vp, _ = preset(args.preset)
@@ -109,7 +108,7 @@ def _cmd_raceline(args) -> int:
         rl = solve_raceline(track, ggv, **vehicle_limits(vp),
                             progress=None if args.quiet else (lambda m: print(m, flush=True)))
     info = write_raceline(args.out, track, rl, ggv, args.ggv)
-    print(_show(info))
+    print(show(info))
     print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
           "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
     if not info["feasible"]:
@@ -175,7 +174,7 @@ def _cmd_identify(args) -> int:
             pre = preset_document(lut["vehicle"], lut["config"], f"{args.preset} + {args.lut}",
                                   f"rrjax identify --lut {args.lut}")
             (out / "preset.json").write_text(json.dumps(pre, indent=2))
-            print(_show(doc))
+            print(show(doc))
             print(f"wrote {out}/identified.json, preset.json")
             return 0
         start = (lut["vehicle"], lut["config"])
@@ -188,7 +187,7 @@ def _cmd_identify(args) -> int:
         res["params"].update({k: v for k, v in lut_doc["params"].items()
                               if k not in res["params"]})
     write_outputs(args.out, res, args.logs)
-    print(_show({k: res[k] for k in ("params", "std", "val")}))
+    print(show({k: res[k] for k in ("params", "std", "val")}))
     print(f"wrote {args.out}/identified.json, preset.json, fit.json, predictions.png, "
           "residuals.png, handling.png")
     return 0
@@ -210,7 +209,7 @@ def _cmd_msnn_train(args) -> int:
     trn, val = _load_logs(args.train), _load_logs(args.val)
     m, _ = train_one(cfg, trn, val, _recipe(args), args.out, progress=not args.quiet,
                      target=args.target)
-    print(_show({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
+    print(show({k: m[k] for k in ("model", "n", "w", "n_params", "train", "val",
                               "epochs_run")}))
     print(f"wrote {args.out}/metrics.json, params.json, params.npz, fir_taps.png, steering.png")
     return 0
@@ -234,7 +233,7 @@ def _cmd_simulate(args) -> int:
     from rrjax.scenario import Stack, build, track_label
     from rrjax.train.msnn_data import msnn_or_default
 
-    _check_common(args)             # --laps: checked by the CLI before any command runs
+    check_common(args)             # --laps: checked by the CLI before any command runs
     track = _load_track(args)
     stack = Stack(args.controller, args.steering, args.velocity)
     msnn = None
@@ -254,7 +253,7 @@ def _cmd_simulate(args) -> int:
                                     "ggv": args.ggv, "preset": args.preset,
                                     "plant": cfg.vehicle.model, "seed": args.seed,
                                     "label": label})
-    print(_show(doc["laps"]))
+    print(show(doc["laps"]))
     print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
           + (f"crashed at t = {res.crash_time_s:.2f} s ({res.crash_reason})" if res.crashed
              else "no crash"))
@@ -277,7 +276,7 @@ def _cmd_reproduce(args) -> int:
 
     from rrjax.stack.config import parse_details
 
-    _check_common(args)
+    check_common(args)
     details = parse_details(args.detail)
     reproduce(args.out, quick=args.quick, progress=not args.quiet, preset=args.preset,
               details=details, msnn_target=args.msnn_target)
@@ -291,13 +290,13 @@ def _cmd_tune(args) -> int:
 
     from rrjax.scenario import is_builtin
 
-    _check_common(args)
+    check_common(args)
     names = tuple(p.strip() for p in args.params.split(",") if p.strip())
     kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
           "params": names, "ggv": args.ggv, "preset": args.preset, "v_max": args.v_max,
           "steering": args.steering, "reference": args.reference,
           "controller": args.controller,
-          "track_options": tuple(sorted(_track_options(args).items()))}
+          "track_options": tuple(sorted(track_options(args).items()))}
     for k in ("steps", "w_risk", "risk_alpha", "ggv_knots"):
         if getattr(args, k) is not None:
             kw[k] = getattr(args, k)
@@ -309,7 +308,7 @@ def _cmd_tune(args) -> int:
     doc = tune(args.out, st, progress=not args.quiet)
     keys = ("final", "held_out", "reference_extended", "baselines", "grid_best",
             "held_out_track", "held_out_mjx", "msnn_gain")
-    print(_show({k: doc[k] for k in keys if k in doc}))
+    print(show({k: doc[k] for k in keys if k in doc}))
     print(f"wrote {args.out}/tune.json, learning_curve.png, vs_wall_clock.png")
     return 0
 
@@ -318,13 +317,13 @@ def _cmd_export(args) -> int:
     from rrjax.experiments.bundle import export
     from rrjax.scenario import is_builtin
 
-    _check_common(args)
+    check_common(args)
     if is_builtin(args.track):
         args.track = args.track.upper()
 
     m = export(args.out, args.track, args.stack, args.from_dir, args.ggv,
                progress=not args.quiet, preset=args.preset, v_max=args.v_max,
-               track_options=_track_options(args))
+               track_options=track_options(args))
     print(f"wrote {args.out}/manifest.json, arrays.npz ({len(m['arrays'])} arrays, stack "
           f"{m['stack']['controller']} + {m['stack']['steering']} + {m['stack']['velocity']})")
     return 0

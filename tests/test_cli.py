@@ -189,7 +189,9 @@ def test_out_help_interrupt_and_printing_speak_one_vocabulary(tmp_path, capsys, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "interrupted" in err
     # printed numbers are rounded (the files keep full precision)
-    assert cli._rounded({"a": [7.3500000000000005, 1]}) == {"a": [7.35, 1]}
+    from rrjax.cli_checks import rounded
+
+    assert rounded({"a": [7.3500000000000005, 1]}) == {"a": [7.35, 1]}
 
 
 def test_a_corrupted_bundle_is_a_bundle_error(tmp_path):

@@ -259,19 +259,9 @@ class MPC(Twin):
         ctrl.mpc_v = ctrl.line.v.tolist()           # the profile, for scalar reads
 
     @staticmethod
-    def _slip(c, L, d):
-        """(arrays) the slip angle, its derivative, yaw rate per speed and its derivative."""
-        tan_d = np.tan(d)
-        k = c["lr"] / L
-        beta = np.arctan(k * tan_d)
-        sec2 = 1.0 + tan_d * tan_d
-        beta_d = k * sec2 / (1.0 + k * k * tan_d * tan_d)
-        cb, sb = np.cos(beta), np.sin(beta)
-        return beta, beta_d, cb * tan_d / L, (cb * sec2 - sb * beta_d * tan_d) / L
-
-    @staticmethod
     def _slip1(k, L, d):
-        """``_slip`` of one float (the hot path)."""
+        """The slip angle at ``k = lr / L``, its derivative, the yaw rate per speed and its
+        derivative, for one float (rrjax's ``mpc._slip``)."""
         tan_d = math.tan(d)
         beta = math.atan(k * tan_d)
         sec2 = 1.0 + tan_d * tan_d
@@ -354,7 +344,9 @@ class MPC(Twin):
         tp = c["preview"]
         psi_p = psi + r * tp
         psi_m = psi + 0.5 * r * tp
-        beta0 = self._slip1(c["lr"] / L, L, d0)[0]
+        ka = c["lr"] / L
+        slip0 = self._slip1(ka, L, d0)
+        beta0 = slip0[0]
         xp = x + v * tp * math.cos(psi_m + beta0)
         yp = y + v * tp * math.sin(psi_m + beta0)
         ahead = v * tp
@@ -386,13 +378,13 @@ class MPC(Twin):
         step = c["rate_max"] * dt
         delta = float(min(max(u[0], max(-dmax, d0 - step)), min(dmax, d0 + step)))
         length = ahead + dist_end
-        rho_path = self._slip(c, L, xs[1:, 2])[2]
+        rho_path = np.array([self._slip1(ka, L, d)[2] for d in xs[1:, 2].tolist()])
         s_rel = ctrl.s_grid - ahead
         on_path = np.interp(s_rel, dist, rho_path)
         beyond = line.curvature(sp + dist_end + np.maximum(s_rel - dist_end, 0.0))
-        kappa = np.where(s_rel < 0.0, self._slip1(c["lr"] / L, L, d0)[2],
+        kappa = np.where(s_rel < 0.0, slip0[2],
                          np.where(ctrl.s_grid < length, on_path, beyond))
-        return kappa, self._slip1(c["lr"] / L, L, delta)[2], delta, {
+        return kappa, self._slip1(ka, L, delta)[2], delta, {
             "lookahead_m": length, "mpc_offset_m": n0, "mpc_first_command": float(u[0])}
 
 

@@ -29,9 +29,9 @@ dual) with a fixed step ``rho`` scaled to the Hessian. 30 iterations at rho 0.03
 command that is sent (the first, clipped to its limits) within 1e-5 rad of the exact QP's
 (quadprog) with and without active limits in ``tests/control/test_mpc.py``, and within
 1.3e-3 rad at worst over ``benchmarks/mpc_solvers.py``'s 64 random states (43 far off the
-line, limits active); the rest of the plan converges more slowly where limits are active (rho 0.01 / 0.03 / 0.1 / 0.3 were
-measured: the smaller favour the unconstrained case, the usual one on a lap, the larger the
-constrained). Why this and not a library: the car's runtime (``rrdeploy``, numpy
+line, limits active); the rest of the plan converges more slowly where limits are active
+(rho 0.01 / 0.03 / 0.1 / 0.3 were measured: the smaller favour the unconstrained case, the
+usual one on a lap, the larger the constrained). Why this and not a library: the car's runtime (``rrdeploy``, numpy
 only) must reproduce the command to 1e-6 tick by tick, so the solver has to be a few lines
 that can be written twice; measured against qpax and jaxopt's OSQP in
 ``benchmarks/mpc_solvers.py`` (see ``benchmarks/RESULTS.md``).
@@ -206,7 +206,8 @@ class MPC(Tracker):
         tp = c.preview
         psi_p = est.psi + est.r * tp
         psi_m = est.psi + 0.5 * est.r * tp
-        beta0 = _slip(c, L, d0)[0]
+        slip0 = _slip(c, L, d0)           # (beta, beta', yaw rate per speed, ...) now
+        beta0 = slip0[0]
         xp = est.x + v * tp * jnp.cos(psi_m + beta0)
         yp = est.y + v * tp * jnp.sin(psi_m + beta0)
         ahead = v * tp
@@ -238,7 +239,7 @@ class MPC(Tracker):
         s_rel = ctx.s_grid - ahead
         on_path = jnp.interp(s_rel, dist, rho_path)
         beyond = ref.line.curvature(fp.s + dist_end + jnp.maximum(s_rel - dist_end, 0.0))
-        kappa = jnp.where(s_rel < 0.0, _slip(c, L, d0)[2],
+        kappa = jnp.where(s_rel < 0.0, slip0[2],
                           jnp.where(ctx.s_grid < length, on_path, beyond))
         return TrackOut(CurvatureHorizon(ctx.s_grid, kappa, _slip(c, L, delta)[2], length), delta)
 

@@ -248,7 +248,7 @@ def _read_tune(path: Path) -> dict:
                              f"tuned speed table): {e}") from None
     steering = str(st.get("steering", "msnn" if "msnn" in names else "kinematic"))
     controller = str(st.get("controller", "pp"))
-    own = final.get(controller) if controller not in ("ggv", "lookahead", "preview") else None
+    own = final.get(controller)
     if own is not None:
         if not isinstance(own, dict):
             raise ValueError(f"{path}: final.{controller} must be a mapping of its tuned fields")

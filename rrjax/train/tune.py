@@ -185,7 +185,7 @@ class TuneSettings:
         out = []
         for n in self.params:
             head, _, field = n.partition(".")
-            if head == self.controller and head not in KNOWN:
+            if head == self.controller:
                 out += [field] if field else list(_tunable(head))
         return tuple(dict.fromkeys(out))
 

@@ -133,7 +133,6 @@ def test_every_tracker_laps_track_b_in_one_compiled_switch():
     """PP, CL, Stanley, MAP and the MPC with kinematic steering and FBGA, the paper preset,
     Track B's nominal envelope: one program (a controller switch over the five), no crash."""
     from rrjax.scenario import build, offline_precision
-    from rrjax.stack import cast_floats
     from rrjax.stack.batch import batched_runner, stack_params
 
     offline_precision()
