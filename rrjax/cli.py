@@ -15,6 +15,10 @@
     rrjax export --track B --stack pp-msnn-raceline [--from DIR] --out BUNDLE   deploy bundle
     rrjax identify --logs LOG.csv... [--val V.csv] [--lut LUT.csv] --preset paper --out DIR
 
+Exit status: 0 done, 1 ``raceline`` wrote a line that is not feasible or that the car does not
+lap, 2 bad input or a failed run (one ``rrjax: error:`` line), 3 ``simulate`` finished and
+wrote its files but the car crashed, 130 interrupted.
+
 Heavy imports (jax, matplotlib) happen inside the commands, so ``rrjax --help`` is instant.
 This module is the vocabulary (the options every command shares, their checks, rounded
 printing, the parser); the commands themselves are in :mod:`rrjax.commands`.
@@ -28,7 +32,7 @@ import os
 import sys
 from pathlib import Path
 
-from rrjax.cli_checks import check_laps, check_out
+from rrjax.cli_checks import check_laps, check_out, inspect_map
 from rrjax.components.registry import entry, names
 
 
@@ -64,7 +68,10 @@ def _add_map_args(p) -> None:
                    help="map.yaml imports: start near this point [m] (default the map origin)")
     p.add_argument("--smoothing", type=float, default=None, metavar="M",
                    help="RMS smoothing of the centre line [m] (default: interpolate; maps: "
-                        "a tenth of a pixel)")
+                        "a tenth of a pixel after a 3-pixel low-pass)")
+    p.add_argument("--inspect", default=None, metavar="PNG",
+                   help="map.yaml imports: draw the extracted corridor and centre line over "
+                        "the map image to this PNG (to check the extraction)")
 
 
 def _add_scenario_args(p, track_default, ggv_default) -> None:
@@ -149,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     rl = _sub(sub, "raceline", help="offline minimum-time raceline (point mass, g-g-v)")
     _add_scenario_args(rl, track_default=None, ggv_default="cautious")
     rl.add_argument("--quiet", action="store_true", help="no progress output")
+    rl.add_argument("--no-drive-check", action="store_true",
+                    help="write the OCP's line without driving it (default: PP + FBGA drive it "
+                         "2 laps on the preset car, and where it crashes the line is solved "
+                         "again on a track narrowed there)")
     rl.add_argument("--out", required=True, help="output directory")
     rl.set_defaults(func=C._cmd_raceline)
 
@@ -173,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--velocity", default="raceline", choices=names("velocity"),
                      help="speed: the offline profile or FBGA re-planned every tick")
     sim.add_argument("--laps", type=int, default=3, help="laps to drive (>= 1)")
+    sim.add_argument("--no-drive-check", action="store_true",
+                     help="drive the OCP's line even if the car crashes on it (default: a "
+                          "crash re-solves the line on a track narrowed where it crashed, "
+                          "then drives again)")
     sim.add_argument("--msnn", default=None,
                      help="MS-NN params.json (rrjax msnn train); default: train one")
     sim.add_argument("--plant", default=None, choices=PLANTS,
@@ -317,20 +332,42 @@ def _os_error(e: OSError) -> str:
     return f"{where}: {what}{hint}" if where else f"{what}{hint}"
 
 
+VALUE_OPTIONS = ("--start",)    # options whose value may begin with a minus (map coordinates)
+
+
+def _negative_values(argv: list) -> list:
+    """``--start -4.5,-2.7`` as ``--start=-4.5,-2.7``: argparse reads a value that begins with
+    a minus and is not a plain number as an option (most ROS maps have negative coordinates)."""
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1][:1] == "-" \
+                and argv[i + 1][1:2] in "0123456789.":
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """The CLI: exit 0 on success, 2 with one ``rrjax: error:`` line for bad input or a
-    failed run (a file system error names the path), 130 on Ctrl-C, anywhere."""
+    failed run (a file system error names the path), 3 when ``simulate``'s car crashed
+    (:data:`~rrjax.cli_checks.EXIT_CRASHED`), 130 on Ctrl-C, anywhere."""
     import rrjax
 
     rrjax.use_fast_cpu_reductions()     # the command's XLA setting (a library import has none)
     try:
-        args = build_parser().parse_args(argv)
+        args = build_parser().parse_args(_negative_values(sys.argv[1:] if argv is None
+                                                          else list(argv)))
         check_out(args)
         check_laps(args)
         _cpu_devices()
         from rrjax.scenario import offline_precision
 
         offline_precision()         # offline work (tracks, racelines) in float64
+        inspect_map(args)
         return args.func(args)
     except KeyboardInterrupt:
         print("rrjax: interrupted (finished stages and files are kept; run again to resume "

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
+
+
+EXIT_CRASHED = 3   # rrjax simulate: the run finished and its files are written, but the car crashed
 
 
 def rounded(obj, digits: int = 4):
@@ -80,6 +84,22 @@ def track_options(args) -> dict:
             "start": parse_start(getattr(args, "start", None)),
             "smoothing_rms": getattr(args, "smoothing", None)}
     return {k: v for k, v in opts.items() if v is not None}
+
+
+def inspect_map(args) -> None:
+    """``--inspect PNG``: the map import's corridor and centre line drawn over its image."""
+    out = getattr(args, "inspect", None)
+    if out is None:
+        return
+    from rrjax.scenario import resolve_track
+    from rrjax.track.plot import plot_track
+
+    spec = getattr(args, "track", None)
+    if spec is None or Path(str(spec)).suffix.lower() not in (".yaml", ".yml"):
+        raise ValueError(f"--inspect draws a map.yaml import; --track is {spec!r}")
+    check_track_args(args)
+    plot_track(resolve_track(spec, **track_options(args)), out, map_yaml=spec)
+    print(f"wrote {out} (the extracted corridor over {spec})", file=sys.stderr)
 
 
 def check_track_args(args) -> None:

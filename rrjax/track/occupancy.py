@@ -2,13 +2,15 @@
 map_server write them.
 
 The free space (pixels whose occupancy is below ``free_thresh``, honouring ``negate``) is cut
-to the connected region around the start point; its medial axis (scikit-image) is pruned of
-spurs until one closed loop is left, ordered into a polyline from the start point in the
-chosen direction, and the distance transform (scipy) gives the distance to the nearest wall
-at each centre-line pixel: the half-width on both sides (``w_left = w_right``). The polyline
-is fitted with :meth:`rrjax.track.Track.from_points` (smoothed by about a pixel), then each
-point is moved along its normal to the middle between the walls (rays through the free
-space), where the widths are measured, and the line is fitted again.
+to the connected region around the start point, its specks filled. The obstacles around it
+are its walls: the outer wall (every obstacle reached from the image border) and the inner
+walls (the enclosed holes: the infield and any islands in it). The centre line is the closed
+line equidistant from both, the zero level of the difference of their distance transforms
+(scipy), traced by marching squares (scikit-image) to sub-pixel precision; the widths are
+the distances to each wall along it, so they never reach across the corridor at a hairpin
+tighter than the half-width. Nothing is random: the same map gives the same track. The line
+is fitted with :meth:`rrjax.track.Track.from_points` (smoothed by a pixel), and the widths are
+read again at the fitted line's knots.
 
 Image rows run downwards: pixel ``(row, col)`` is at ``x = origin_x + (col + 0.5) res``,
 ``y = origin_y + (H - row - 0.5) res`` (map_server's convention; the origin's yaw must be 0).
@@ -78,61 +80,88 @@ def free_space(meta: dict) -> np.ndarray:
     return occ < meta["free_thresh"]
 
 
-def _neighbours(mask, r, c):
-    out = []
-    for dr in (-1, 0, 1):
-        for dc in (-1, 0, 1):
-            if (dr or dc) and 0 <= r + dr < mask.shape[0] and 0 <= c + dc < mask.shape[1] \
-                    and mask[r + dr, c + dc]:
-                out.append((r + dr, c + dc))
-    return out
+def _walls(region):
+    """The obstacles around the free ``region`` (padded by one pixel): the outer wall (every
+    obstacle reached from the image border) and the inner walls (enclosed holes)."""
+    from scipy.ndimage import label
+
+    obst = np.pad(~region, 1, constant_values=True)
+    lab, _ = label(obst, structure=np.ones((3, 3), int))     # 8-connected obstacles
+    outer = lab == lab[0, 0]
+    return outer, obst & ~outer
 
 
-def _prune(skel):
-    """Remove spurs: repeatedly delete end points (one neighbour) until none is left."""
-    from scipy.ndimage import convolve
+def _other_images(meta: dict, yaml_path) -> list:
+    """Images beside the map whose free space has a closed corridor (an enclosed wall)."""
+    from scipy.ndimage import label
 
-    k = np.ones((3, 3), int)
-    k[1, 1] = 0
-    skel = skel.copy()
-    while True:
-        n = convolve(skel.astype(int), k, mode="constant") * skel
-        ends = skel & (n <= 1)
-        if not ends.any():
-            return skel
-        skel[ends] = False
-
-
-def _walk_loop(skel, start):
-    """The skeleton loop through ``start`` as an ordered list of pixels."""
-    path, prev, cur = [start], None, start
-    seen = {start}
-    for _ in range(skel.sum() + 1):
-        nxt = [p for p in _neighbours(skel, *cur) if p != prev and p not in seen]
-        if not nxt:
-            break
-        # prefer 4-connected steps (the skeleton's diagonal corners have both kinds)
-        nxt.sort(key=lambda p: abs(p[0] - cur[0]) + abs(p[1] - cur[1]))
-        prev, cur = cur, nxt[0]
-        path.append(cur)
-        seen.add(cur)
-    return path
+    found = []
+    folder = Path(meta["image"]).parent
+    for img in sorted(folder.iterdir()):
+        if img.suffix.lower() not in (".png", ".pgm", ".bmp", ".jpg", ".jpeg", ".tif") \
+                or img.resolve() == Path(meta["image"]).resolve():
+            continue
+        try:
+            free = free_space({**meta, "image": img})
+        except Exception:                    # not an image we can read: not a candidate
+            continue
+        lab, n = label(free)
+        if n == 0:
+            continue
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        _, inner = _walls(lab == int(np.argmax(sizes)))
+        if inner.sum() * meta["resolution"] ** 2 > HOLE_AREA:
+            found.append(img.name)
+    return found
 
 
-def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: int = 3,
-                   smoothing_rms: float | None = None, ds: float = 0.05):
+def _centre_contour(outer, inner, res):
+    """The closed line midway between the outer and the inner walls (the zero level of
+    ``d_outer - d_inner``, marching squares: sub-pixel and deterministic), as (row, col) of
+    the padded image, and the two distance fields [m]."""
+    from scipy.ndimage import distance_transform_edt
+    from skimage.measure import find_contours
+
+    d_out = distance_transform_edt(~outer) * res
+    d_in = distance_transform_edt(~inner) * res
+    lines = [c for c in find_contours(d_out - d_in, 0.0) if len(c) > 3
+             and np.allclose(c[0], c[-1])]
+    if not lines:
+        return None, d_in, d_out
+    rc = max(lines, key=lambda c: float(np.sum(np.hypot(*np.diff(c, axis=0).T))))[:-1]
+    return rc, d_in, d_out
+
+
+def _wall_distance(d, rows, cols, res):
+    """A distance field read at sub-pixel (row, col) [m]: the values are to the walls' pixel
+    centres, and a wall's face is half a pixel nearer."""
+    from scipy.ndimage import map_coordinates
+
+    return map_coordinates(d, np.stack([rows, cols]), order=1, mode="nearest") - 0.5 * res
+
+
+def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: int = 1,
+                   smoothing_rms: float | None = None, ds: float = 0.05,
+                   filter_m: float | None = None):
     """A :class:`~rrjax.track.Track` from ``map.yaml`` + image: the centre line of the free
     corridor through ``start`` (x, y in the map frame; the nearest centre-line point starts the
-    lap), driven ``direction`` = ``"ccw"`` or ``"cw"``; every ``every``-th skeleton pixel.
+    lap), driven ``direction`` = ``"ccw"`` or ``"cw"``; every ``every``-th contour point.
 
-    ``smoothing_rms`` [m]: of the final centre line (default a tenth of a pixel: the re-centred
-    points carry pixel noise that an interpolating spline turns into curvature spikes). A
-    line whose curvature is still noise (:func:`curvature_noise` above :data:`NOISE_LIMIT`)
-    is refused, saying what to change."""
-    from scipy.ndimage import distance_transform_edt, label
-    from skimage.morphology import medial_axis
+    The corridor's walls are the obstacles around the free region: the outer one (reached
+    from the image border) and the inner ones (enclosed: the infield, islands). The centre line
+    is the closed line equidistant from both (the zero level of the difference of their
+    distance transforms), and the widths are the distances to each wall along it: they never
+    reach across the corridor, however tight a hairpin. The line is low-passed along its length
+    (a periodic Gaussian of ``filter_m`` [m], default :data:`FILTER_PX` pixels: the digital
+    walls' staircase and the kinks where the nearest wall point jumps), then fitted with
+    ``smoothing_rms`` [m] (default a tenth of a pixel); the widths are measured again where
+    the fitted line runs. A line whose curvature is still noise
+    (:func:`curvature_noise` above :data:`NOISE_LIMIT`) is refused, saying what to change."""
+    from scipy.ndimage import label
 
     from rrjax.track import Track
+    from rrjax.track.spline import PeriodicSpline
 
     if direction not in ("ccw", "cw"):
         raise ValueError(f"direction must be 'ccw' or 'cw', got {direction!r}")
@@ -140,63 +169,85 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
     free = free_space(meta)
     res, (ox, oy, _) = meta["resolution"], meta["origin"]
     H = free.shape[0]
-    to_px = lambda x, y: (int(round(H - 0.5 - (y - oy) / res)), int(round((x - ox) / res - 0.5)))
     lab, _ = label(free)
-    r0, c0 = to_px(*start)
+    r0 = int(round(H - 0.5 - (start[1] - oy) / res))
+    c0 = int(round((start[0] - ox) / res - 0.5))
     if 0 <= r0 < H and 0 <= c0 < free.shape[1] and lab[r0, c0] > 0:
         region = lab == lab[r0, c0]
+    elif lab.max() == 0:
+        raise FileFormatError(yaml_path, None, f"{meta['image'].name} has no free space "
+                              f"(no pixel below free_thresh {meta['free_thresh']})")
     else:                                    # start off the free space: the largest region
         sizes = np.bincount(lab.ravel())
         sizes[0] = 0
         region = lab == int(np.argmax(sizes))
-    # specks inside the corridor (sensor noise, a cone) would each put a loop in the medial
-    # axis: holes smaller than HOLE_AREA are filled; the track's inner wall is far larger
+    # specks inside the corridor (sensor noise, a cone) would each bend the centre line:
+    # holes smaller than HOLE_AREA are filled; the track's inner wall is far larger
     region = _fill_small_holes(region, max(1, int(HOLE_AREA / res ** 2)))
-    dist = distance_transform_edt(region) * res
-    skel = _prune(medial_axis(region))
-    if skel.sum() < 20:
-        raise FileFormatError(yaml_path, None, "no closed corridor in the free space: the map's "
-                              "free region around the start has no loop (is the track closed?)")
-    rows, cols = np.nonzero(skel)
-    k = int(np.argmin((rows - r0) ** 2 + (cols - c0) ** 2))
-    loop = _walk_loop(skel, (int(rows[k]), int(cols[k])))
-    if len(loop) < 0.8 * skel.sum():
-        raise FileFormatError(yaml_path, None, "the centre line of the free space is not a "
-                              "single loop (several corridors, islands or an open track): pass "
-                              "--start X,Y on the track, erase the islands and close the "
-                              "openings in the map image, or use the track's centre-line file")
-    pr = np.array(loop)[::max(1, every)]
-    x = ox + (pr[:, 1] + 0.5) * res
-    y = oy + (H - pr[:, 0] - 0.5) * res
-    w = dist[pr[:, 0], pr[:, 1]]
+    outer, inner = _walls(region)
+    rc = None
+    if inner.any():
+        rc, d_in, d_out = _centre_contour(outer, inner, res)
+    if rc is None:
+        others = _other_images(meta, yaml_path)
+        hint = (f"; {', '.join(others)} in the same folder has one: point the yaml's "
+                "'image:' at it" if others else
+                ": the free space needs a wall all around the infield (close the openings in "
+                "the map image), or use the track's centre-line file")
+        raise FileFormatError(yaml_path, None, f"no closed corridor in the free space of "
+                              f"{meta['image'].name}: the free region around the start "
+                              f"encloses no wall (is the track closed?){hint}")
+    rc = rc[::max(1, every)]
+    # padded (row, col) <-> map frame
+    to_xy = lambda r, c: (ox + (c - 0.5) * res, oy + (H - r + 0.5) * res)
+    to_rc = lambda x, y: (H + 0.5 - (y - oy) / res, (x - ox) / res + 0.5)
+    x, y = to_xy(rc[:, 0], rc[:, 1])
     area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)     # > 0: counter-clockwise
     if (area > 0) != (direction == "ccw"):
-        x, y, w = x[::-1], y[::-1], w[::-1]
-        x, y, w = np.roll(x, 1), np.roll(y, 1), np.roll(w, 1)          # keep the start first
-    sm = res if smoothing_rms is None else smoothing_rms
-    first = Track.from_points(np.c_[x, y], w, w, ds=ds, smoothing_rms=sm)
-    # re-centre between the walls along the normals (the digital medial axis wanders by a
-    # pixel or two) and measure the two widths there
-    px, py = np.asarray(first.x, float), np.asarray(first.y, float)
-    psi = np.asarray(first.psi, float)
-    nx, ny = -np.sin(psi), np.cos(psi)
-    to_rc = lambda x, y: (np.round(H - 0.5 - (y - oy) / res).astype(int),
-                          np.round((x - ox) / res - 0.5).astype(int))
-    wl = _ray(region, to_rc, px, py, nx, ny, res)
-    wr = _ray(region, to_rc, px, py, -nx, -ny, res)
-    # pixel-quantised ray lengths: averaged over ~0.25 m along the loop
-    k = max(1, int(round(0.25 / float(first.ds))))
-    avg = lambda a: np.convolve(np.r_[a[-k:], a, a[:k]], np.ones(2 * k + 1) / (2 * k + 1),
-                                "valid")
-    shift = avg(0.5 * (wl - wr))
-    half = avg(0.5 * (wl + wr))
-    track = Track.from_points(np.c_[px + shift * nx, py + shift * ny], half, half, ds=ds,
-                              smoothing_rms=0.1 * res if smoothing_rms is None
-                              else smoothing_rms, name=Path(yaml_path).stem)
+        x, y = x[::-1], y[::-1]
+    k = int(np.argmin((x - start[0]) ** 2 + (y - start[1]) ** 2))
+    x, y = np.roll(x, -k), np.roll(y, -k)
+    # the inner walls are enclosed by the line: on its left when it runs counter-clockwise
+    left, right = (d_in, d_out) if direction == "ccw" else (d_out, d_in)
+    widths = lambda x, y: (_wall_distance(left, *to_rc(x, y), res),
+                           _wall_distance(right, *to_rc(x, y), res))
+    x, y = _low_pass(x, y, FILTER_PX * res if filter_m is None else filter_m, 0.5 * res)
+    sm = 0.1 * res if smoothing_rms is None else smoothing_rms
+    first = Track.from_points(np.c_[x, y], *widths(x, y), ds=ds, smoothing_rms=sm,
+                              index=False)
+    # the smoothed line sits up to ``sm`` off the equidistant one: the widths are measured
+    # again where it runs
+    s_k = np.asarray(first.s, float)
+    wl, wr = widths(np.asarray(first.x, float), np.asarray(first.y, float))
+    if min(wl.min(), wr.min()) <= 0:
+        j = int(np.argmin(np.minimum(wl, wr)))
+        raise FileFormatError(yaml_path, None, "the corridor is closed by a wall near "
+                              f"({float(first.x[j]):.2f}, {float(first.y[j]):.2f}) m: no free "
+                              "pixel between the walls there (open the gap in the map image)")
+    spline = PeriodicSpline(float(first.length), np.asarray(first.coef_x, float),
+                            np.asarray(first.coef_y, float), s_k)
+    track = Track.from_spline(spline, s_k, wl, wr, name=Path(yaml_path).stem)
     _check_curvature_noise(yaml_path, track)
     return track
 
 
+def _low_pass(x, y, sigma_m: float, h: float):
+    """The closed line (x, y) resampled every ``h`` [m] of its length and low-passed by a
+    periodic Gaussian of ``sigma_m`` [m]."""
+    from scipy.ndimage import gaussian_filter1d
+
+    px, py = np.r_[x, x[:1]], np.r_[y, y[:1]]
+    s = np.r_[0.0, np.cumsum(np.hypot(np.diff(px), np.diff(py)))]
+    n = max(8, int(np.ceil(s[-1] / h)))
+    q = np.arange(n) * (s[-1] / n)
+    x, y = np.interp(q, s, px), np.interp(q, s, py)
+    if sigma_m > 0:
+        sig = sigma_m / (s[-1] / n)
+        x, y = (gaussian_filter1d(a, sig, mode="wrap") for a in (x, y))
+    return x, y
+
+
+FILTER_PX = 3.0    # the centre line's low-pass along its length [pixels] (see track_from_map)
 HOLE_AREA = 0.05   # [m^2] obstacles in the free space smaller than this are filled
 
 # rms of dkappa/ds [1/m^2] above which an extracted centre line is pixel noise, not a track:
@@ -237,21 +288,3 @@ def _fill_small_holes(region, max_pixels: int):
     small[0] = False
     small[border] = False
     return region | small[holes]
-
-
-def _ray(region, to_rc, x, y, nx, ny, res, max_m=10.0):
-    """Distance [m] from each point along its direction to the edge of ``region``."""
-    steps = np.arange(0.0, max_m, 0.25 * res)
-    out = np.full(len(x), steps[-1])
-    alive = np.ones(len(x), bool)
-    for t in steps:
-        r, c = to_rc(x + t * nx, y + t * ny)
-        inside = (r >= 0) & (r < region.shape[0]) & (c >= 0) & (c < region.shape[1])
-        free = np.zeros(len(x), bool)
-        free[inside] = region[r[inside], c[inside]]
-        hit = alive & ~free
-        out[hit] = t
-        alive &= free
-        if not alive.any():
-            break
-    return out

@@ -385,11 +385,16 @@ def _build_grid(spline: PeriodicSpline, x, y, max_half_width: float):
     # the window: index gap between a relevant cell's knot and its corners' nearest knots
     relevant = dist <= max_half_width
     ci, cj = np.nonzero(relevant)
+    # each lattice corner of a relevant cell is queried once (neighbours share corners)
+    used = np.zeros(tuple(shape + 1), dtype=bool)
+    for a, b in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        used[ci + a, cj + b] = True
+    ui, uj = np.nonzero(used)
+    corner_knot = np.zeros(tuple(shape + 1), dtype=np.int64)
+    corner_knot[ui, uj], _ = _nearest_knot(spline, lo + cell * np.c_[ui, uj], tree=tree)
     gap = np.zeros(len(ci), dtype=np.int64)
     for a, b in ((0, 0), (1, 0), (0, 1), (1, 1)):
-        corner = lo + cell * np.c_[ci + a, cj + b]
-        ck, _ = _nearest_knot(spline, corner, tree=tree)
-        d = np.abs(ck - knot[ci, cj]) % n
+        d = np.abs(corner_knot[ci + a, cj + b] - knot[ci, cj]) % n
         gap = np.maximum(gap, np.minimum(d, n - d))
     worst = int(gap.max()) if len(gap) else 0
     window = int(min(max(worst + 3, 4), n // 2))
