@@ -314,7 +314,6 @@ def test_a_self_intersecting_centre_line_is_refused_with_where(tmp_path, capsys)
 
 
 def test_track_size_is_limited_and_memory_linear(tmp_path, capsys, monkeypatch):
-    from rrjax.track.load import resolve_track
 
     monkeypatch.setattr(io, "MAX_ROWS", 1000)
     t = np.linspace(0, 2 * np.pi, 1001, endpoint=False)

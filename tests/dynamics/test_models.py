@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rrjax.dynamics import Command, VehicleConfig, init, magic_formula, make_params, preset, rollout, step
+from rrjax.dynamics import Command, VehicleConfig, init, magic_formula, make_params, preset, rollout
 from rrjax.dynamics.commonroad import CRParams, f1tenth_rollout, vehicle_dynamics_ks, vehicle_dynamics_st
 from rrjax.dynamics.vehicle import rk4
 

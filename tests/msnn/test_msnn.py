@@ -1,12 +1,10 @@
 """MS-NN models, gates, windows, logs, metrics and fitting against independent numpy code."""
 
-import json
 import math
 
 import numpy as np
 import pytest
 
-import jax
 import jax.numpy as jnp
 
 from rrjax.msnn import (
