@@ -8,7 +8,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from rrjax.cli_checks import check_common, check_track_args, show, track_options
+from rrjax.cli_checks import (EXIT_CRASHED, check_common, check_track_args, show,
+                              track_options)
 
 
 def _load_track(args):
@@ -103,17 +104,45 @@ def _cmd_raceline(args) -> int:
     vp, _ = preset(args.preset)
     print(f"solving the minimum-time raceline on {track.name} ({track.n_knots} nodes, "
           f"{float(track.length):.1f} m, top speed {float(ggv.v_max):.2f} m/s) ...", flush=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RacelineWarning)     # reported below, with the files
-        rl = solve_raceline(track, ggv, **vehicle_limits(vp),
-                            progress=None if args.quiet else (lambda m: print(m, flush=True)))
-    info = write_raceline(args.out, track, rl, ggv, args.ggv)
+    say = None if args.quiet else (lambda m: print(m, flush=True))
+
+    def solve(tr):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RacelineWarning)  # reported below, with the files
+            return solve_raceline(tr, ggv, **vehicle_limits(vp), progress=say)
+
+    rl = solve(track)
+    drive = None
+    if rl.feasible and not args.no_drive_check:
+        import jax.numpy as jnp
+
+        from rrjax.raceline.ocp import SAFETY_MARGIN as SOLVE_MARGIN
+        from rrjax.scenario.drivable import drivable_reference
+        from rrjax.stack.reference import Reference
+
+        def as_ref(tr):
+            r = rl if tr is track else solve(tr)
+            return Reference(r.line, jnp.asarray(r.data.v), jnp.asarray(r.data.ax),
+                             jnp.asarray(float(r.profile.lap_time))), r
+
+        print("driving it (PP + FBGA on the preset car, 2 laps) ...", flush=True)
+        _, drive, rl = drivable_reference(track, ggv, preset=args.preset, v_max=args.v_max,
+                                          solve=as_ref, line_margin=0.5 * float(vp.width)
+                                          + SOLVE_MARGIN, progress=say)
+    info = write_raceline(args.out, track, rl, ggv, args.ggv, drive_check=drive)
     print(show(info))
     print(f"wrote {args.out}/raceline.csv (TUM), raceline_f1tenth_gym.csv, "
           "global_waypoints.json (ForzaETH), raceline.json, raceline.png")
     if not info["feasible"]:
         print("rrjax: warning: the exported line is not feasible: "
               + ("; ".join(info["problems"]) or "FBGA found no feasible profile"),
+              file=sys.stderr)
+        return 1
+    if drive is not None and not drive["laps"]:
+        t = drive["tries"][-1]
+        print(f"rrjax: warning: the car does not lap the line: {drive['stack']} crashed at "
+              f"s = {t['crash_s_m']:.2f} m even with the track narrowed by "
+              f"{100 * t['narrowed_max_m']:.1f} cm there (raceline.json drive_check)",
               file=sys.stderr)
         return 1
     return 0
@@ -247,18 +276,38 @@ def _cmd_simulate(args) -> int:
     print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
           f"{args.steering}, velocity {args.velocity}) ...", flush=True)
     res = run_scenario(sc, seed=args.seed)
+    drive = None
+    if res.crashed and not args.no_drive_check:
+        from rrjax.scenario.drivable import drivable_reference
+
+        print(f"the car crashed at t = {res.crash_time_s:.2f} s on the OCP's line: solving it "
+              "again where the car could not hold it (--no-drive-check: keep it) ...",
+              flush=True)
+        ref, drive, _ = drivable_reference(
+            track, sc.envelope, stack=stack, preset=args.preset, plant=args.plant, msnn=msnn,
+            laps=args.laps, v_max=args.v_max,
+            progress=None if args.quiet else (lambda m: print(m, flush=True)))
+        t = drive["tries"]
+        print(f"drive check: {len(t) - 1} re-solve(s), the track narrowed by up to "
+              f"{100 * max(x['narrowed_max_m'] for x in t):.1f} cm near s = "
+              f"{t[0]['crash_s_m']:.2f} m: "
+              + ("the car laps it" if drive["laps"] else "the car still crashes"), flush=True)
+        if drive["resolved"]:
+            sc = build(ref=ref, stack=stack, ggv=sc.envelope, preset=args.preset, msnn=msnn,
+                       plant=args.plant, laps=args.laps, v_max=args.v_max, log_every=1)
+            res = run_scenario(sc, seed=args.seed)
     label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
     doc = write_run(args.out, res, {"track": track_label(args.track), "controller": args.controller,
                                     "steering": args.steering, "velocity": args.velocity,
                                     "ggv": args.ggv, "preset": args.preset,
                                     "plant": cfg.vehicle.model, "seed": args.seed,
-                                    "label": label})
+                                    "label": label, "drive_check": drive})
     print(show(doc["laps"]))
     print(f"raceline lap time {doc['raceline_lap_time_s']:.3f} s; "
           + (f"crashed at t = {res.crash_time_s:.2f} s ({res.crash_reason})" if res.crashed
              else "no crash"))
     print(f"wrote {args.out}/metrics.json, trajectory.png")
-    return 0
+    return EXIT_CRASHED if res.crashed else 0
 
 
 def _cmd_sweep(args) -> int:

@@ -12,14 +12,15 @@ from rrjax.raceline.pipeline import line_data, raceline_from_ocp  # noqa: F401 (
 from rrjax.track.io import write_f1tenth_gym_raceline, write_forzaeth_json, write_raceline_csv
 
 
-def write_raceline(out, track, result, ggv, envelope_name: str = ""):
+def write_raceline(out, track, result, ggv, envelope_name: str = "", drive_check=None):
     """Write ``raceline.csv`` (TUM), ``raceline_f1tenth_gym.csv``, ``global_waypoints.json``
     (ForzaETH: the raceline, the shortest path as its second line, the centre line) and
     ``raceline.json``; returns the JSON dict.
 
     ``result`` is a :class:`rrjax.raceline.pipeline.Raceline` (checked) or a bare
     :class:`OCPResult` on ``track`` (exported and checked here); ``ggv`` is the envelope it
-    was solved under (the shortest path's speeds and the reported top speed). ``feasible`` in the JSON is true only when FBGA's profile is feasible
+    was solved under (the shortest path's speeds and the reported top speed); ``drive_check``:
+    :func:`rrjax.scenario.drivable.drivable_reference`'s report, kept in the JSON. ``feasible`` in the JSON is true only when FBGA's profile is feasible
     and the export agrees with the OCP (``problems`` says where not).
     """
     from rrjax.raceline.pipeline import Raceline, check_export
@@ -58,6 +59,8 @@ def write_raceline(out, track, result, ggv, envelope_name: str = ""):
         "problems": rl.check["problems"],
         "feasible": rl.feasible,
     }
+    if drive_check is not None:
+        info["drive_check"] = drive_check
     (out / "raceline.json").write_text(json.dumps(info, indent=2))
     _plot(out / "raceline.png", track, rl.data, info["lap_time_s"])
     return info

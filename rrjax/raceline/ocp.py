@@ -121,10 +121,11 @@ def _power(ca, x, p):
     return (ca.fmax(x, 0.0) + e) ** p - e**p
 
 
+SAFETY_MARGIN = 0.05  # [m] the car's side kept from the bounds by default (rrjax raceline)
 FOLD_EPS = 0.05  # the car's inner side keeps 1 - n kappa >= this (5 % of the local radius)
 
 
-def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
+def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = SAFETY_MARGIN,
                    fold_eps: float = FOLD_EPS):
     """``(lo, hi)`` (N,): the admissible lateral offsets of the car's centre at the knots
     (:func:`fold_clipped_bounds` without the masks)."""
@@ -132,7 +133,7 @@ def lateral_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
     return lo, hi
 
 
-def fold_clipped_bounds(track, car_width: float = 0.31, safety_margin: float = 0.05,
+def fold_clipped_bounds(track, car_width: float = 0.31, safety_margin: float = SAFETY_MARGIN,
                         fold_eps: float = FOLD_EPS):
     """``(lo, hi, lo_clipped, hi_clipped)`` (N,): the admissible lateral offsets of the car's
     centre at the knots and where the fold clip tightened each of them.
@@ -175,7 +176,7 @@ def fold_clipped_bounds(track, car_width: float = 0.31, safety_margin: float = 0
     return lo, hi, lo_clipped, hi_clipped
 
 
-def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
+def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float = SAFETY_MARGIN,
                    v_min: float = 0.2, warm_start: OCPResult | None = None,
                    jerk_max: float | None = None, kappa_max: float | None = None,
                    footprint_c: float = 0.0, fold_eps: float = FOLD_EPS, max_iter: int = 1000,

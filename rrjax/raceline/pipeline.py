@@ -24,7 +24,8 @@ import warnings
 
 import numpy as np
 
-from rrjax.raceline.ocp import FOLD_EPS, OCPResult, fold_clipped_bounds, solve_min_time
+from rrjax.raceline.ocp import (FOLD_EPS, SAFETY_MARGIN, OCPResult, fold_clipped_bounds,
+                                solve_min_time)
 from rrjax.track.io import RacelineData
 
 
@@ -176,7 +177,7 @@ def _warm(prev: Raceline, track) -> OCPResult | None:
                      lap_time=0.0, solve_time_s=0.0, status="warm", iterations=0)
 
 
-def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float = 0.05,
+def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float = SAFETY_MARGIN,
                    kappa_max: float | None = None, fold_eps: float = FOLD_EPS,
                    ds: float = 0.05, n_knots: int | None = None, max_rebase: int = 2,
                    scout_every: int = 4, lap_rtol: float = 0.005, warn: bool = True,
