@@ -217,8 +217,21 @@ def _cmd_identify(args) -> int:
                               if k not in res["params"]})
     write_outputs(args.out, res, args.logs)
     print(show({k: res[k] for k in ("params", "std", "val")}))
-    print(f"wrote {args.out}/identified.json, preset.json, fit.json, predictions.png, "
-          "residuals.png, handling.png")
+    rep = res["identifiability"]
+    for k, why in rep["not_identified"].items():
+        print(f"{k}: not identified, kept at the preset ({why})")
+    for k, side in rep["at_bound"].items():
+        print(f"{k}: on its {side} bound: widen the search or check the logs")
+    if not rep["converged"]:
+        print(f"the fit stopped at max_steps ({rep['steps']} steps) before converging")
+    if not res["better_than_preset"]:
+        print(f"rrjax: warning: the fit predicts the validation logs worse than the preset "
+              f"{args.preset!r} (1-s position RMSE {res['val']['pos_rmse_1s_m'] * 100:.2f} vs "
+              f"{res['val']['baseline_pos_rmse_1s_m'] * 100:.2f} cm): no preset.json written "
+              f"(the fit is in {args.out}/fitted_preset.json)", file=sys.stderr)
+    print(f"wrote {args.out}/identified.json, "
+          + ("preset.json" if res["better_than_preset"] else "fitted_preset.json")
+          + ", fit.json, predictions.png, residuals.png, handling.png")
     return 0
 
 

@@ -67,6 +67,16 @@ RTOL, ATOL = 1e-4, 1e-6    # Levenberg-Marquardt termination (Cauchy: step and r
 # residual scales: the preset's sensor noise, floored (a noiseless preset still weighs the
 # five channels sensibly): x, y [m], psi [rad], v [m/s], r [rad/s]
 NOISE_FLOOR = (0.005, 0.005, 0.005, 0.02, 0.02)
+# identifiability: a parameter is "not identified, kept at the preset" when the predictions do
+# not move with it (its Jacobian column below FLAT_REL of the largest), when its standard
+# error in the fit's own coordinates exceeds STD_U_MAX (log space: a 1-sigma band wider than a
+# factor e), or, for the tyres' peak and shape near it, when the logs' lateral acceleration
+# stays below AY_MIN (friction shows only near the limit)
+FLAT_REL = 1e-6
+STD_U_MAX = 1.0
+AY_MIN = 1.0              # [m/s^2]
+PEAK_PARAMS = ("mu", "D_f", "E_f", "D_r", "E_r")
+AT_BOUND = 0.98           # |tanh(u / log BOUND)| past this: the parameter sits on its bound
 
 
 @dataclasses.dataclass(frozen=True)
@@ -378,6 +388,63 @@ def val_metrics(p, config, win: Windows, delay, Dmax, H) -> dict:
 
 
 # ---------------------------------------------------------------------- the job
+def hold_out(logs, st: IdentifySettings, say=lambda m: None):
+    """``(train, val)`` when no validation logs are given: the last quarter of each log where
+    every quarter holds a validation window after its warm-up; else whole logs (every fourth,
+    at least one) when there are several; else a ``ValueError`` saying what is needed."""
+    need = st.warmup_s + st.val_window_s + st.val_stride_s
+    if all(0.25 * lg.duration >= need for lg in logs):
+        split = [(lg.slice_time(lg.t[0], lg.t[0] + 0.75 * lg.duration),
+                  lg.slice_time(lg.t[0] + 0.75 * lg.duration, lg.t[-1] + 1.0)) for lg in logs]
+        say("identify: no validation logs: the last 25 % of each training log is held out")
+        return [a for a, _ in split], [b for _, b in split]
+    long = [lg for lg in logs if lg.duration >= need]
+    if len(logs) >= 2 and long:
+        val = long[::4] if len(long) >= 4 else long[-1:]
+        keep = [lg for lg in logs if all(lg is not v for v in val)]
+        if keep:
+            say(f"identify: no validation logs, and the logs are too short to hold out their "
+                f"last quarter ({need:.2g} s each needed): {len(val)} of {len(logs)} whole logs "
+                "are held out")
+            return keep, val
+    top = max(logs, key=lambda lg: lg.duration)
+    raise ValueError(f"{top.source}: no validation logs (--val) and none can be held out: "
+                     f"{len(logs)} log(s) of {top.duration:.2g} s at most, shorter than one "
+                     f"window of training plus a validation window of {need:.2g} s (warm-up "
+                     f"{st.warmup_s:g} s + {st.val_window_s:g} s); pass --val or more logs")
+
+
+def identifiability(names, u, jac, cost, n_res, ay_max: float) -> dict:
+    """What the data determine: ``not_identified`` (name: why), ``at_bound`` (name: lower or
+    upper), the fit's standard errors in its own coordinates (``std_u``) and the Jacobian
+    columns' norms relative to the largest (``sensitivity``)."""
+    jac = np.asarray(jac, float)
+    col = np.linalg.norm(jac, axis=0)
+    rel = col / max(float(col.max()), 1e-300)
+    dof = max(n_res - len(names), 1)
+    cov = float(cost) / dof * np.linalg.pinv(jac.T @ jac)
+    std_u = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    b = math.log(BOUND)
+    out, bound = {}, {}
+    for i, k in enumerate(names):
+        if k in PEAK_PARAMS and ay_max < AY_MIN:
+            out[k] = (f"the logs' lateral acceleration is at most {ay_max:.2g} m/s^2 "
+                      f"(< {AY_MIN:g}): the tyres never near their peak")
+        elif PARAMS[k] != "lin" and abs(math.tanh(float(u[i]) / b)) > AT_BOUND:
+            # pushed to a bound (there dp/du, so its Jacobian column, vanishes): the data
+            # want it further, which is information, not a flat direction
+            bound[k] = "lower" if u[i] < 0 else "upper"
+        elif rel[i] < FLAT_REL:
+            out[k] = "the predictions do not move with it (a flat direction of the Jacobian)"
+        elif std_u[i] > STD_U_MAX:
+            out[k] = (f"its standard error in the fit's coordinates is {std_u[i]:.2g} "
+                      f"(> {STD_U_MAX:g}: beyond a factor e)")
+    return {"not_identified": out, "at_bound": bound,
+            "std_u": {k: float(std_u[i]) for i, k in enumerate(names)},
+            "sensitivity": {k: float(rel[i]) for i, k in enumerate(names)},
+            "lateral_accel_max": ay_max}
+
+
 def identify(train_logs, val_logs=None, preset="paper", settings: IdentifySettings =
              IdentifySettings(), progress: bool = True) -> dict:
     """Fit the plant of ``preset`` (a name, a preset.json or a ``(VehicleParams,
@@ -397,13 +464,9 @@ def identify(train_logs, val_logs=None, preset="paper", settings: IdentifySettin
         raise ValueError("identify: no training logs")
     for lg in train_logs + list(val_logs or []):
         check_log(lg)
-    if not val_logs:                   # hold out the last quarter of each training log
-        split = [(lg.slice_time(lg.t[0], lg.t[0] + 0.75 * lg.duration),
-                  lg.slice_time(lg.t[0] + 0.75 * lg.duration, lg.t[-1] + 1.0))
-                 for lg in train_logs]
-        train_logs, val_logs = [a for a, _ in split], [b for _, b in split]
-        say("identify: no validation logs: the last 25 % of each training log is held out")
     st = settings
+    if not val_logs:
+        train_logs, val_logs = hold_out(train_logs, st, say)
     Dmax, dt = st.max_delay_ticks, config.dt
     H = int(round(st.warmup_s / dt))
     trn = make_windows(train_logs, config, st.window_s, st.stride_s, st.warmup_s, Dmax)
@@ -477,15 +540,54 @@ def identify(train_logs, val_logs=None, preset="paper", settings: IdentifySettin
     d, u_best, (cost, jac), m, p_best = best
     n_res = trn.size * W * 5
     std = _std(names, p0, np.asarray(u_best), jac, cost, n_res)
+    ay_max = max(float(np.max(np.abs(lg.ay))) for lg in train_logs)
+    report = identifiability(names, np.asarray(u_best), jac, cost, n_res, ay_max)
+    report["converged"] = bool(fits[d][3]["steps"] < st.max_steps)
+    report["steps"] = int(fits[d][3]["steps"])
+    if report["not_identified"]:
+        # kept at the preset: the others fitted again without them (at the same dead time,
+        # warm-started), their errors and the validation read again
+        sub = tuple(k for k in names if k not in report["not_identified"])
+        if sub:
+            run2, apply2 = _fitter(cfg0, H, W, Dmax, sub, p0, sigma, st.max_steps)
+            u0 = jnp.asarray([float(u_best[names.index(k)]) for k in sub])
+            u2, cost2, jac2, steps2 = run2(u0, jnp.asarray(d), *args)
+            p_best = apply2(u2)
+            std = _std(sub, p0, np.asarray(u2), jac2, cost2, n_res)
+            report["converged"] = bool(int(steps2) < st.max_steps)
+            report["steps"] = int(steps2)
+            report["at_bound"] = identifiability(sub, np.asarray(u2), jac2, cost2, n_res,
+                                                 ay_max)["at_bound"]
+            history.append({"steer_delay_ticks": d, "cost": float(cost2),
+                            "steps": int(steps2), "params": list(sub)})
+        else:
+            p_best = p0
+        m = val_metrics(p_best, config, val, d, Dmax, H)
+    for k in report["not_identified"]:
+        std[k] = None
+    for k in report["at_bound"]:
+        std[k] = None                    # dp/du vanishes on a bound: no error to read
     base = val_metrics(p0, config, val, config.steer_delay_ticks, Dmax, H)
     params = {k: float(getattr(p_best, k)) for k in names}
     params["steer_delay_s"] = d * dt
     val_doc = {**m, **{f"baseline_{k}": v for k, v in base.items() if k != "windows"}}
+    better = bool(m["pos_rmse_1s_m"] <= base["pos_rmse_1s_m"])
+    for k, why in report["not_identified"].items():
+        say(f"  {k}: not identified, kept at the preset ({why})")
+    for k, side in report["at_bound"].items():
+        say(f"  {k}: on its {side} bound (a factor {BOUND:g} from the preset): no standard "
+            "error")
+    if not report["converged"]:
+        say(f"  the fit did not converge within {st.max_steps} steps (max_steps)")
+    if not better:
+        say("identify: WARNING: the fit predicts the validation logs worse than the untouched "
+            "preset: it is not a better car (better_than_preset false)")
     new_config = dataclasses.replace(config, steer_delay_ticks=int(d))
     say(f"identify: validation 1-s position RMSE {m['pos_rmse_1s_m'] * 100:.2f} cm "
         f"(untouched preset {base['pos_rmse_1s_m'] * 100:.2f} cm), "
         f"{time.perf_counter() - t_start:.1f} s")
     return {"params": params, "std": std, "val": val_doc,
+            "identifiability": report, "better_than_preset": better,
             "preset": preset if isinstance(preset, str) else "custom",
             "vehicle": p_best, "config": new_config, "start": (p0, config),
             "fit": {"dead_time_scan": costs, "candidates": history,

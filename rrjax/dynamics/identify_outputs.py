@@ -38,15 +38,22 @@ def write_outputs(out, result: dict, sources) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".identify.", dir=out.parent))
     try:
-        doc = {k: result[k] for k in ("params", "std", "val", "preset")}
+        keys = ("params", "std", "val", "preset", "identifiability", "better_than_preset")
+        doc = {k: result[k] for k in keys if k in result}
         (tmp / "identified.json").write_text(json.dumps(doc, indent=2))
         pre = preset_document(result["vehicle"], result["config"],
                               f"identified from {result['preset']}",
                               "rrjax identify on " + ", ".join(map(str, sources)))
-        (tmp / "preset.json").write_text(json.dumps(pre, indent=2))
+        # a fit that predicts worse than the preset is not a car to use: kept for reading
+        # as fitted_preset.json, never as the preset.json commands take
+        name = "preset.json" if result.get("better_than_preset", True) else \
+            "fitted_preset.json"
+        (tmp / name).write_text(json.dumps(pre, indent=2))
         (tmp / "fit.json").write_text(json.dumps(result["fit"], indent=2))
         plot_identification(tmp, result)
         if out.exists():
+            if name != "preset.json" and (out / "preset.json").exists():
+                (out / "preset.json").unlink()      # an earlier run's: not this fit's car
             for f in tmp.iterdir():
                 shutil.move(str(f), out / f.name)
             tmp.rmdir()

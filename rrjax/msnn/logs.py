@@ -10,12 +10,19 @@ starting with ``#`` are comments, comma separated, SI units):
     x, y        m        position (mocap), world frame
     psi         rad      heading, 0 = +x, counter-clockwise positive
     v           m/s      longitudinal speed
-    r           rad/s    yaw rate (IMU)
-    ax, ay      m/s^2    longitudinal and lateral acceleration (IMU, body frame)
+    r           rad/s    yaw rate (IMU); derived when absent (below)
+    ax, ay      m/s^2    longitudinal and lateral acceleration (IMU, body frame); derived
+                         when absent
     steer_cmd   rad      commanded steering angle (the MS-NN's target)
     v_cmd       m/s      optional: commanded speed (needed by ``rrjax identify``)
     steer_meas  rad      optional: measured steering angle (servo feedback)
     ==========  =======  ===========================================================
+
+Logs of cars without an IMU in the log (pose, speed, commands only) may leave out ``r``, ``ax``
+and ``ay``: they are derived (:func:`derive_rates`) by a Savitzky-Golay filter of
+:data:`DERIVE_WINDOW_S` (quadratic) over the log resampled to its median rate: ``r = dpsi/dt``
+(heading unwrapped), ``ax = dv/dt``, ``ay = v r``. Measured columns are always preferred;
+``DriveLog.derived`` names the derived ones.
 
 Windows (as the paper and nnodely align them): the log is resampled to ``Ts`` by linear
 interpolation; sample ``k`` gives the target ``steer_cmd_k`` and the inputs at ``k .. k+w``;
@@ -37,6 +44,29 @@ from rrjax.track.io import FileFormatError
 
 COLUMNS = ("t", "x", "y", "psi", "v", "r", "ax", "ay", "steer_cmd")
 OPTIONAL = ("v_cmd", "steer_meas")
+DERIVABLE = ("r", "ax", "ay")     # derived from pose and speed when a log lacks them
+DERIVE_WINDOW_S = 0.2             # the Savitzky-Golay window of derived rates [s]
+
+
+def derive_rates(t, psi, v, window_s: float = DERIVE_WINDOW_S) -> dict:
+    """``{"r", "ax", "ay"}`` from time stamps, heading and speed (any rate): Savitzky-Golay
+    derivatives (quadratic, ``window_s`` wide, at least 5 samples) on the log resampled to its
+    median rate, read back at the log's own times; ``ay = v r``."""
+    from scipy.signal import savgol_filter
+
+    t, v = np.asarray(t, float), np.asarray(v, float)
+    psi = np.unwrap(np.asarray(psi, float))
+    h = float(np.median(np.diff(t)))
+    n = int(math.floor((t[-1] - t[0]) / h + 1e-9)) + 1
+    tu = t[0] + h * np.arange(n)
+    win = max(5, int(round(window_s / h)) | 1)
+    if win > n:
+        win = n if n % 2 else n - 1
+    order = min(2, win - 1)
+    d = lambda y: np.interp(t, tu, savgol_filter(np.interp(tu, t, y), win, order, deriv=1,
+                                                 delta=h, mode="interp"))
+    r = d(psi)
+    return {"r": r, "ax": d(v), "ay": v * r}
 
 
 @dataclasses.dataclass
@@ -56,6 +86,7 @@ class DriveLog:
     v_cmd: np.ndarray | None = None
     steer_meas: np.ndarray | None = None
     lines: np.ndarray | None = None     # file line of each sample (logs read from a CSV)
+    derived: tuple = ()                 # the columns derived from pose and speed (DERIVABLE)
 
     @property
     def columns(self) -> tuple:
@@ -95,7 +126,8 @@ class DriveLog:
         m = (self.t >= t0) & (self.t < t1)
         return DriveLog(**{c: getattr(self, c)[m] for c in self.columns},
                         source=f"{self.source}[{t0:g}:{t1:g} s]",
-                        lines=None if self.lines is None else self.lines[m])
+                        lines=None if self.lines is None else self.lines[m],
+                        derived=self.derived)
 
     def resample(self, ts: float) -> "DriveLog":
         """Linear interpolation on ``t0 + k ts`` (heading unwrapped first)."""
@@ -106,7 +138,7 @@ class DriveLog:
             y = np.unwrap(self.psi) if c == "psi" else getattr(self, c)
             cols[c] = np.interp(t, self.t, y)
         cols["psi"] = np.angle(np.exp(1j * cols["psi"]))
-        return DriveLog(t=t, **cols, source=self.source)
+        return DriveLog(t=t, **cols, source=self.source, derived=self.derived)
 
 
 def read_log_csv(path) -> DriveLog:
@@ -123,13 +155,15 @@ def read_log_csv(path) -> DriveLog:
             fields = [p.strip() for p in next(csv.reader([s]))]
             if header is None:
                 header, header_line = fields, lineno
-                missing = [c for c in COLUMNS if c not in header]
+                missing = [c for c in COLUMNS if c not in header and c not in DERIVABLE]
                 dup = sorted({c for c in header if header.count(c) > 1})
                 if dup:
                     raise FileFormatError(path, lineno, f"driving log header repeats {dup}")
                 if missing:
                     raise FileFormatError(path, lineno, f"driving log header lacks column(s) {missing}; "
-                        f"expected at least {', '.join(COLUMNS)}")
+                        f"expected at least "
+                        f"{', '.join(c for c in COLUMNS if c not in DERIVABLE)} "
+                        f"({', '.join(DERIVABLE)} are derived when absent)")
                 continue
             if len(fields) != len(header):
                 raise FileFormatError(path, lineno, f"expected {len(header)} fields "
@@ -160,8 +194,16 @@ def read_log_csv(path) -> DriveLog:
         i = bad[0] + 1
         raise FileFormatError(path, rows[i][0], f"time t = {t[i]} is not after the previous "
                               f"row's {t[i - 1]}; t must increase strictly")
-    return DriveLog(**{c: data[:, names.index(c)] for c in names}, source=str(path),
-                    lines=np.array([ln for ln, _ in rows]))
+    cols = {c: data[:, names.index(c)] for c in names}
+    derived = tuple(c for c in DERIVABLE if c not in cols)
+    if derived:
+        if len(t) < 5:
+            raise FileFormatError(path, None, f"{', '.join(derived)} are not in the log and "
+                                  f"need at least 5 rows to be derived, got {len(t)}")
+        got = derive_rates(t, cols["psi"], cols["v"])
+        cols.update({c: got[c] for c in derived})
+    return DriveLog(**cols, source=str(path), lines=np.array([ln for ln, _ in rows]),
+                    derived=derived)
 
 
 def write_log_csv(log: DriveLog, path) -> None:

@@ -43,7 +43,11 @@ def identified(tmp_path_factory):
 def test_synthetic_car_is_recovered(identified):
     out, true, cfg = identified
     doc = json.loads((out / "identified.json").read_text())
-    assert set(doc) == {"params", "std", "val", "preset"} and doc["preset"] == "paper"
+    assert set(doc) == {"params", "std", "val", "preset", "identifiability",
+                        "better_than_preset"} and doc["preset"] == "paper"
+    # a rich drive: everything identified, off its bounds, converged, better than the preset
+    rep = doc["identifiability"]
+    assert not rep["not_identified"] and not rep["at_bound"] and doc["better_than_preset"]
     p = doc["params"]
     assert p["mu"] == pytest.approx(float(true.mu), rel=0.05)
     for k in ("steer_tau", "speed_kp", "B_f", "B_r", "accel_tau"):
@@ -117,3 +121,78 @@ def test_forzaeth_nuc2_matches_its_lookup_table_and_a_table_is_fitted(tmp_path):
     f.write_text("\n".join(sub) + "\n")
     r = fit_lut(f, "forzaeth_nuc2_yaml", max_steps=40, progress=False)
     assert r["max_rel_err"] < 0.05 and r["cells"] > 100
+
+
+
+def test_logs_without_imu_columns_get_derived_rates(tmp_path):
+    """A log of pose, speed and commands only (as real F1TENTH logs are, at 37.5 Hz): r, ax,
+    ay derived by the documented filter, close to what the car's IMU would have said."""
+    jax.config.update("jax_enable_x64", True)
+    p0, c0 = preset("paper")
+    n = int(round(4.0 / c0.dt))
+    t = c0.dt * np.arange(n)
+    lg = simulated_log(p0, c0, 0.15 * np.sin(2 * np.pi * 0.5 * t), np.full(n, 1.5), seed=3,
+                       v0=1.5)
+    cols = ("t", "x", "y", "psi", "v", "steer_cmd", "v_cmd")
+    f = tmp_path / "pose_only.csv"
+    np.savetxt(f, np.stack([getattr(lg, c) for c in cols], 1)[::4], delimiter=",",
+               header=",".join(cols), comments="")
+    got = read_log_csv(f)
+    assert got.derived == ("r", "ax", "ay")
+    inner = slice(10, -10)                        # the filter's ends extrapolate
+    r_true = np.interp(got.t, lg.t, lg.r)
+    assert np.sqrt(np.mean((got.r - r_true)[inner] ** 2)) < 0.1 * np.sqrt(np.mean(r_true ** 2))
+    np.testing.assert_allclose(got.ay, got.v * got.r)
+
+
+def test_derived_rates_on_a_circle_are_exact():
+    from rrjax.msnn.logs import derive_rates
+
+    t = np.linspace(0.0, 5.0, 201)
+    R, v = 2.0, 1.2 + 0.1 * t                        # speeding up on a circle
+    psi = (1.2 * t + 0.05 * t ** 2) / R
+    d = derive_rates(t, np.angle(np.exp(1j * psi)), v)       # a wrapped heading
+    np.testing.assert_allclose(d["r"], v / R, atol=1e-9)
+    np.testing.assert_allclose(d["ax"], 0.1, atol=1e-9)
+    np.testing.assert_allclose(d["ay"], v * v / R, atol=1e-9)
+
+
+def test_validation_is_held_out_by_whole_logs_when_logs_are_short():
+    from rrjax.dynamics.identify import IdentifySettings, hold_out
+    from rrjax.msnn.logs import DriveLog
+
+    def log(T, name):
+        t = np.arange(0.0, T, 0.025)
+        z = np.zeros_like(t)
+        return DriveLog(t=t, x=t, y=z, psi=z, v=z + 1, r=z, ax=z, ay=z, steer_cmd=z,
+                        v_cmd=z + 1, source=name)
+
+    st = IdentifySettings()
+    trn, val = hold_out([log(20.0, "long")], st)                # the last quarter of each
+    assert len(trn) == len(val) == 1 and val[0].duration == pytest.approx(5.0, abs=0.05)
+    short = [log(3.0, f"run{k}") for k in range(9)]
+    trn, val = hold_out(short, st)                              # every fourth whole log
+    assert [v.source for v in val] == ["run0", "run4", "run8"] and len(trn) == 6
+    with pytest.raises(ValueError, match="run0.*shorter than one window"):
+        hold_out([log(1.2, "run0")], st)
+
+
+def test_identifiability_names_what_the_data_cannot_tell():
+    from rrjax.dynamics.identify import BOUND, identifiability
+
+    rng = np.random.default_rng(0)
+    names = ("mu", "B_f", "steer_tau", "speed_kp", "accel_tau")
+    jac = rng.normal(size=(400, 5))
+    jac[:, 1] = 0.0                                       # B_f: the predictions ignore it
+    jac[:, 2] *= 1e-3                                     # steer_tau: barely seen
+    u = np.zeros(5)
+    u[4] = -3.0 * np.log(BOUND)                           # accel_tau: pushed to its bound
+    rep = identifiability(names, u, jac, cost=400.0, n_res=400, ay_max=0.12)
+    assert "lateral acceleration" in rep["not_identified"]["mu"]
+    assert "flat direction" in rep["not_identified"]["B_f"]
+    assert "standard error" in rep["not_identified"]["steer_tau"]
+    assert rep["at_bound"] == {"accel_tau": "lower"}
+    assert "speed_kp" not in rep["not_identified"]
+    # with lateral acceleration, friction is judged by its Jacobian like the rest
+    rep = identifiability(names, u, jac, cost=400.0, n_res=400, ay_max=5.0)
+    assert "mu" not in rep["not_identified"]
