@@ -81,6 +81,9 @@ def _add_scenario_args(p, track_default, ggv_default) -> None:
     else:
         p.add_argument("--track", default=track_default, help=TRACK_HELP)
     _add_map_args(p)
+    p.add_argument("--no-cache", dest="no_cache", action="store_true",
+                   help="solve the raceline again instead of reading it from the reference "
+                        "cache (~/.cache/rrjax/references; RRJAX_REFERENCE_CACHE moves it)")
     p.add_argument("--ggv", default=ggv_default, help=ENVELOPE_HELP)
     p.add_argument("--preset", default="paper",
                    help="vehicle preset: paper, forzaeth, f1tenth_gym")
@@ -363,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
                                                           else list(argv)))
         check_out(args)
         check_laps(args)
+        if getattr(args, "no_cache", False):
+            os.environ["RRJAX_REFERENCE_CACHE"] = "off"
         _cpu_devices()
         from rrjax.scenario import offline_precision
 

@@ -127,6 +127,23 @@ def value_key(*trees) -> str:
     return h.hexdigest()
 
 
+CACHE_FORMAT = 1   # bump when a solved reference's values would change for the same inputs
+
+
+def reference_cache_dir():
+    """Where solved references are kept on disk (``None``: nowhere). ``RRJAX_REFERENCE_CACHE``
+    names a directory, or ``off`` (also ``0``, ``none``, empty) for none; unset, the user's
+    cache folder: ``$XDG_CACHE_HOME/rrjax/references`` (``~/.cache/rrjax/references``)."""
+    import os
+    from pathlib import Path
+
+    env = os.environ.get("RRJAX_REFERENCE_CACHE")
+    if env is not None:
+        return None if env.strip().lower() in ("", "0", "off", "none", "no") else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "rrjax" / "references"
+
+
 def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> Reference:
     """:func:`solve_reference` memoised by *value*: the track's arrays (``track`` is a Track
     or any track spec of :func:`rrjax.track.load.resolve_track`: ``A``, ``B``, a CSV, JSON or
@@ -134,11 +151,15 @@ def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> 
     older callers and ignored: two envelopes of equal values share one solve, two of different
     values never do, whatever they are called.
 
-    With the environment variable ``RRJAX_REFERENCE_CACHE`` (a directory) solved references
-    are also kept there as ``.npz`` (:func:`save_reference`) under the digest of that key, and
-    read back instead of solving: a machine without CasADi (the GPU one) runs what another
-    solved."""
+    Solved references are also kept on disk (:func:`reference_cache_dir`: on by default under
+    the user's cache folder; ``RRJAX_REFERENCE_CACHE`` moves or disables it, the CLI's
+    ``--no-cache`` too) as ``.npz`` (:func:`save_reference`) under the digest of that key and
+    :data:`CACHE_FORMAT`, and read back instead of solved: a second ``rrjax simulate`` on the
+    same track and envelope, or a machine without CasADi (the GPU one), runs what was solved
+    before. A file that does not read back is solved again and replaced; files are written
+    whole (a temporary file renamed) so an interrupted run leaves none half written."""
     del key
+    import hashlib
     import os
 
     from rrjax.track.load import resolve_track
@@ -146,20 +167,26 @@ def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> 
     track = resolve_track(track)
     k = (value_key(track, ggv), n_knots, tuple(sorted(kw.items())))
     if k not in _CACHE:
-        disk = os.environ.get("RRJAX_REFERENCE_CACHE")
+        disk = reference_cache_dir()
         path = None
-        if disk:
-            import hashlib
-            from pathlib import Path
-
-            path = Path(disk) / f"{hashlib.sha1(repr(k).encode()).hexdigest()[:20]}.npz"
+        if disk is not None:
+            digest = hashlib.sha1(repr((CACHE_FORMAT, k)).encode()).hexdigest()[:20]
+            path = disk / f"{digest}.npz"
         if path is not None and path.exists():
-            _CACHE[k] = load_reference(path)
-        else:
+            try:
+                _CACHE[k] = load_reference(path)
+            except Exception:               # a damaged file: solved again below
+                path.unlink(missing_ok=True)
+        if k not in _CACHE:
             _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
             if path is not None:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                save_reference(_CACHE[k], path)
+                try:
+                    path.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
+                    save_reference(_CACHE[k], tmp)
+                    os.replace(tmp, path)
+                except OSError:             # a read-only or full cache: solving still works
+                    pass
     return _CACHE[k]
 
 

@@ -29,3 +29,63 @@ def test_references_are_kept_on_disk_and_read_back(tmp_path, monkeypatch):
     np.testing.assert_array_equal(np.asarray(a.line.x), np.asarray(b.line.x))
     R.cached_reference(line, GGV.ellipse(1.0, -1.0, 4.0))     # another envelope: solved
     assert calls == [3.0, 4.0] and len(list((tmp_path / "refs").glob("*.npz"))) == 2
+
+
+def test_the_cache_is_on_by_default_under_the_users_cache_folder(tmp_path, monkeypatch):
+    monkeypatch.delenv("RRJAX_REFERENCE_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert R.reference_cache_dir() == tmp_path / "rrjax" / "references"
+    for off in ("off", "0", ""):
+        monkeypatch.setenv("RRJAX_REFERENCE_CACHE", off)
+        assert R.reference_cache_dir() is None
+
+
+def test_a_damaged_cache_file_is_solved_again(tmp_path, monkeypatch):
+    line = resolve_track("A")
+    calls = []
+
+    def fake_solve(track, ggv, n_knots=None, **kw):
+        calls.append(1)
+        v = np.full(np.shape(track.s), 2.0)
+        return R.reference_from_profile(track, v, 0.0 * v)
+
+    monkeypatch.setattr(R, "solve_reference", fake_solve)
+    monkeypatch.setattr(R, "_CACHE", {})
+    monkeypatch.setenv("RRJAX_REFERENCE_CACHE", str(tmp_path / "refs"))
+    R.cached_reference(line, GGV.ellipse(1.0, -1.0, 3.0))
+    (f,) = (tmp_path / "refs").glob("*.npz")
+    f.write_bytes(b"not an npz")
+    monkeypatch.setattr(R, "_CACHE", {})
+    b = R.cached_reference(line, GGV.ellipse(1.0, -1.0, 3.0))
+    assert calls == [1, 1] and float(b.v[0]) == 2.0
+    assert not list((tmp_path / "refs").glob(".*"))        # no temporary file left
+
+
+def test_a_second_simulate_reuses_the_raceline(tmp_path, monkeypatch):
+    """Two `rrjax simulate` processes on the same track and envelope: the second reads the
+    first one's raceline (its solver is never called)."""
+    import subprocess
+    import sys
+
+    env = {**__import__("os").environ, "RRJAX_REFERENCE_CACHE": str(tmp_path / "refs")}
+    code = """
+import sys
+import rrjax.stack.reference as R
+calls = []
+solve = R.solve_reference
+R.solve_reference = lambda *a, **k: (calls.append(1), solve(*a, **k))[1]
+from rrjax import cli
+rc = cli.main(["simulate", "--track", "A", "--laps", "1", "--quiet", "--out", sys.argv[1]])
+print("SOLVES", len(calls))
+sys.exit(rc)
+"""
+    got = []
+    for run in ("a", "b"):
+        r = subprocess.run([sys.executable, "-c", code, str(tmp_path / run)], env=env,
+                           capture_output=True, text=True, timeout=900)
+        assert r.returncode == 0, r.stderr[-2000:]
+        got.append(int(r.stdout.split("SOLVES")[-1]))
+    assert got == [1, 0]
+    a = (tmp_path / "a" / "metrics.json").read_text()
+    b = (tmp_path / "b" / "metrics.json").read_text()
+    assert a == b
