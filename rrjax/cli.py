@@ -178,7 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fit_options(mg)
     mg.set_defaults(func=C._cmd_msnn_grid)
 
-    sim = _sub(sub, "simulate", help="one closed-loop run of the stack on the virtual car")
+    sim = _sub(sub, "simulate", help="one closed-loop run of the stack on the virtual car",
+               epilog="exit status: 0 the car lapped, 3 it crashed (the files are written), "
+                      "2 bad input, 130 interrupted")
     _add_scenario_args(sim, track_default="A", ggv_default="cautious")
     sim.add_argument("--controller", default="pp", choices=names("controller"),
                      help="path tracking: " + _labels("controller"))

@@ -187,17 +187,16 @@ def _cmd_identify(args) -> int:
     start = args.preset
     lut_doc = None
     if args.lut is not None:
-        from rrjax.dynamics.lut import DEFAULT_LUT_PARAMS, fit_lut
+        from rrjax.dynamics.lut import LUT_FITTABLE, fit_lut
 
-        lut_names = tuple(n for n in (names or DEFAULT_LUT_PARAMS)
-                          if n in DEFAULT_LUT_PARAMS + ("mu", "D_f", "D_r", "E_f", "E_r"))
-        lut = fit_lut(args.lut, args.preset, lut_names, progress=not args.quiet)
-        lut_doc = {k: lut[k] for k in ("params", "max_rel_err", "rms_rel_err", "cells",
-                                       "lateral_limit")}
+        lut_names = tuple(n for n in names if n in LUT_FITTABLE) if names else None
+        lut = fit_lut(args.lut, args.preset, lut_names or None, progress=not args.quiet)
+        lut_doc = {k: lut[k] for k in ("params", "std", "correlation", "model", "max_rel_err",
+                                       "rms_rel_err", "cells", "domain", "lateral_limit")}
         if not train:                # a table alone: the tyres, written as a preset
             out = Path(args.out)
             out.mkdir(parents=True, exist_ok=True)
-            doc = {"params": lut["params"], "std": {}, "val": {"lut": lut_doc},
+            doc = {"params": lut["params"], "std": lut["std"], "val": {"lut": lut_doc},
                    "preset": args.preset}
             (out / "identified.json").write_text(json.dumps(doc, indent=2))
             pre = preset_document(lut["vehicle"], lut["config"], f"{args.preset} + {args.lut}",

@@ -127,59 +127,161 @@ def lut_mask(ay, a_max: float, share: float = 0.9):
     return fin & (a > 0) & (a < share * a_max)
 
 
-# the shape of the curves below the peak (B, C); the peaks (D, mu) set the car's lateral
-# limit and with it the cells compared, so they stay at the preset's (its source's) values
+# the shape of the curves below the peak (B, C); the peak (mu) joins when the table's own peak
+# lateral acceleration is off the preset car's limit by more than FRICTION_OFF; a table of a
+# linear-tyre car (no saturation) is fitted by the linear single track's cornering stiffnesses
 DEFAULT_LUT_PARAMS = ("B_f", "C_f", "B_r", "C_r")
+LINEAR_LUT_PARAMS = ("C_Sf", "C_Sr")
+LUT_FITTABLE = DEFAULT_LUT_PARAMS + LINEAR_LUT_PARAMS + ("mu", "D_f", "D_r", "E_f", "E_r")
+FRICTION_OFF = 0.15
+OWN_SHARE = 0.9        # cells compared: below this share of the table's own peak at each speed
+LINEAR_SLOPE = 0.995   # every column keeping this share of its first slope: linear tyres (their
+                       # columns only gain slope; MF tables of race_stack lose 3-97 %)
 
 
-def fit_lut(path, preset="paper", params=DEFAULT_LUT_PARAMS, max_steps: int = 80,
-            progress: bool = True) -> dict:
-    """Fit ``params`` of ``preset`` to the steady states of a lookup table (relative error of
-    ay on the cells of :func:`lut_mask`, Levenberg-Marquardt). Returns ``{"params",
-    "vehicle", "config", "max_rel_err", "rms_rel_err", "cells"}``."""
+def table_model(deltas, ay) -> str:
+    """``"linear"`` when no speed column saturates: at every speed with 3 finite cells or
+    more, ``ay / delta`` at the column's last finite cell is at least :data:`LINEAR_SLOPE` of
+    its value over the first cells (linear tyres never lose slope; Magic-Formula tyres bend
+    over towards their peak), else ``"mf"``."""
+    slopes = []
+    for j in range(ay.shape[1]):
+        m = np.isfinite(ay[:, j]) & (deltas > 0)
+        if m.sum() < 3:
+            continue
+        d, a = deltas[m], ay[m, j]
+        slopes.append((a[-1] / d[-1]) / (a[0] / d[0]))
+    return "linear" if slopes and min(slopes) >= LINEAR_SLOPE else "mf"
+
+
+def own_range(ay, share: float = OWN_SHARE):
+    """Cells inside the table's own range: finite, positive, up to the first maximum of their
+    speed's column (ForzaETH's generator keeps each column to there; some tables still hold
+    the falling part past the peak) and below ``share`` of it (the cells near it are where
+    the car still slides)."""
+    ay = np.asarray(ay, float)
+    fin = np.isfinite(ay)
+    out = np.zeros(ay.shape, bool)
+    for j in range(ay.shape[1]):
+        idx = np.flatnonzero(fin[:, j])
+        if not idx.size:
+            continue
+        col = ay[idx, j]
+        down = np.flatnonzero(np.diff(col) < 0)
+        top = int(down[0]) if down.size else int(np.argmax(col))
+        keep = np.arange(len(col)) <= top
+        out[idx[keep & (col > 0) & (col < share * col[top])], j] = True
+    return out
+
+
+def fit_lut(path, preset="paper", params=None, max_steps: int = 80,
+            progress: bool = True, model: str | None = None) -> dict:
+    """Fit the tyres of ``preset`` to the steady states of a lookup table (relative error of
+    ay, pseudo-Huber, Levenberg-Marquardt).
+
+    ``model``: the car's model for the table (default :func:`table_model`: ``linear`` for a
+    table of a linear-tyre car, else the preset's). ``params`` default: ``C_Sf, C_Sr`` for a
+    linear table; ``B_f, C_f, B_r, C_r`` for a Magic-Formula one, plus ``mu`` when the table's
+    peak lateral acceleration is more than :data:`FRICTION_OFF` off the preset car's limit.
+
+    The fit domain: the cells in the table's own range (:func:`own_range`), then, with the
+    fitted car, those below :data:`OWN_SHARE` of its lateral limit (past it the car has no
+    steady state: a Magic-Formula car fitted again on them). Returns ``{"params", "std",
+    "vehicle", "config", "model", "max_rel_err", "rms_rel_err", "cells", "domain",
+    "lateral_limit", "correlation", ...}``; ``domain`` counts the cells used and dropped, and
+    why; ``std`` are Gauss-Newton standard errors and ``correlation`` their correlations (a
+    steady-state table of a linear-tyre car determines its understeer gradient, i.e.
+    ``1 / C_Sf - 1 / C_Sr``, far better than either stiffness: correlation near 1)."""
+    import dataclasses
     import sys
 
     import optimistix as optx
 
-    from rrjax.dynamics.identify import PARAMS, param_transform
+    from rrjax.dynamics.identify import BOUND, LIN_SCALE, PARAMS, param_transform
     from rrjax.dynamics.presets import preset as load_preset
 
     p0, config = load_preset(preset)
+    deltas, speeds, ay = read_lut(path)
+    model = model or ("linear" if table_model(deltas, ay) == "linear" else config.model)
+    peak = float(np.nanmax(np.where(np.isfinite(ay), ay, np.nan)))
+    friction = model != "linear" and abs(peak / lateral_limit(p0) - 1.0) > FRICTION_OFF
+    if params is None:
+        params = LINEAR_LUT_PARAMS if model == "linear" else \
+            DEFAULT_LUT_PARAMS + (("mu",) if friction else ())
+    params = tuple(params)
     bad = [k for k in params if k not in PARAMS]
     if bad:
         raise ValueError(f"fit_lut: unknown parameter(s) {bad}; choose from {', '.join(PARAMS)}")
-    deltas, speeds, ay = read_lut(path)
-    mask = lut_mask(ay, lateral_limit(p0))
+    if "mu" in params and model != "linear":
+        # friction starts where the table's peak puts it (the lateral limit scales with mu)
+        p0 = p0.replace(mu=float(p0.mu) * peak / lateral_limit(p0))
     D, V = np.meshgrid(deltas, speeds, indexing="ij")
-    d, v, target = (jnp.asarray(a[mask]) for a in (D, V, ay))
-    apply = param_transform(tuple(params), p0)
-    model = config.model
+    own = own_range(ay)
+    apply = param_transform(params, p0)
 
-    def resid(u, _):
+    def cells(mask):
+        return (jnp.asarray(a[mask]) for a in (D, V, ay))
+
+    def resid(u, args):
+        d, v, target = args
         a, _ok = steady_state(apply(u), model, d, v)
         e = (a - target) / jnp.maximum(jnp.abs(target), 0.05)
         # pseudo-Huber on the relative error: a cell where a trial car spins out does not
         # swamp the thousands it matches
         return jnp.sign(e) * jnp.sqrt(2.0 * (jnp.sqrt(1.0 + (e / 0.05) ** 2) - 1.0)) * 0.05
 
+    solve = jax.jit(lambda u, args: optx.least_squares(
+        dense_jacobian(resid), optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u, args=args,
+        max_steps=max_steps, throw=False, options={"jac": "fwd"}).value)
     t0 = time.perf_counter()
-    u_fit = jax.jit(lambda u: optx.least_squares(
-        dense_jacobian(resid), optx.LevenbergMarquardt(rtol=1e-8, atol=1e-10), u,
-        max_steps=max_steps,
-        throw=False, options={"jac": "fwd"}).value)(jnp.zeros((len(params),)))
+    u_fit = solve(jnp.zeros((len(params),)), tuple(cells(own)))
     p = apply(u_fit)
-    mask = lut_mask(ay, lateral_limit(p))           # checked on the fitted car's own limit
-    d, v, target = (jnp.asarray(a[mask]) for a in (D, V, ay))
+    limit = lateral_limit(p) if model != "linear" else np.inf
+    mask = own & (np.where(np.isfinite(ay), ay, 0.0) < OWN_SHARE * limit)
+    if model != "linear" and mask.sum() < own.sum():        # fitted again on its own domain
+        u_fit = solve(u_fit, tuple(cells(mask)))
+        p = apply(u_fit)
+        limit = lateral_limit(p)
+        mask = own & (np.where(np.isfinite(ay), ay, 0.0) < OWN_SHARE * limit)
+    d, v, target = cells(mask)
     a_fit, ok = steady_state(p, model, d, v)
     rel_all = np.full(ay.shape, np.nan)
     rel_all[mask] = np.abs(np.asarray(a_fit) - ay[mask]) / ay[mask]
     rel = np.abs(np.asarray(a_fit) - np.asarray(target)) / np.abs(np.asarray(target))
+    # standard errors by the Gauss-Newton Hessian of the relative errors at the optimum
+    jac = np.asarray(jax.jacfwd(lambda u: resid(u, (d, v, target)))(u_fit), float)
+    r = np.asarray(resid(u_fit, (d, v, target)), float)
+    cov = float(r @ r) / max(len(r) - len(params), 1) * np.linalg.pinv(jac.T @ jac)
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.maximum(np.outer(sd, sd), 1e-300)
+    b = math.log(BOUND)
+    std = {}
+    for i, k in enumerate(params):
+        su = math.sqrt(max(cov[i, i], 0.0))
+        if PARAMS[k] == "lin":
+            std[k] = LIN_SCALE[k] * su
+        else:                    # p = p0 exp(b tanh(u / b)): dp/du = p (1 - tanh^2)
+            t = math.tanh(float(u_fit[i]) / b)
+            std[k] = abs(float(getattr(p, k)) * (1 - t * t)) * su
+    fin = np.isfinite(ay)
+    domain = {"cells": int(ay.size), "used": int(mask.sum()),
+              "no_steady_state_in_table": int((~fin).sum()),
+              "not_positive": int((fin & ~(np.where(fin, ay, 0.0) > 0)).sum()),
+              "near_the_tables_own_peak": int((fin & (np.where(fin, ay, 0.0) > 0)
+                                               & ~own).sum()),
+              "beyond_the_fitted_cars_limit": int((own & ~mask).sum()),
+              "own_share": OWN_SHARE, "table_peak_ay": peak}
     if progress:
-        print(f"fit_lut: {int(mask.sum())} cells of {path}: max relative error "
-              f"{rel.max() * 100:.2f} %, RMS {np.sqrt(np.mean(rel ** 2)) * 100:.2f} % "
-              f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
-    return {"params": {k: float(getattr(p, k)) for k in params}, "vehicle": p,
-            "config": config, "max_rel_err": float(rel.max()),
-            "rms_rel_err": float(np.sqrt(np.mean(rel ** 2))), "cells": int(mask.sum()),
-            "converged_cells": int(np.asarray(ok).sum()), "lateral_limit": lateral_limit(p),
-            "table": (deltas, speeds, ay), "rel_err": rel_all}
+        print(f"fit_lut: {path}: {model} tyres, {', '.join(params)}; {int(mask.sum())} of "
+              f"{ay.size} cells: max relative error {rel.max() * 100:.2f} %, RMS "
+              f"{np.sqrt(np.mean(rel ** 2)) * 100:.2f} % ({time.perf_counter() - t0:.1f} s)",
+              file=sys.stderr, flush=True)
+    return {"params": {k: float(getattr(p, k)) for k in params}, "std": std,
+            "correlation": {f"{a}:{c}": float(corr[i, j]) for i, a in enumerate(params)
+                            for j, c in enumerate(params) if i < j},
+            "vehicle": p,
+            "config": dataclasses.replace(config, model=model), "model": model,
+            "max_rel_err": float(rel.max()), "rms_rel_err": float(np.sqrt(np.mean(rel ** 2))),
+            "cells": int(mask.sum()), "domain": domain,
+            "converged_cells": int(np.asarray(ok).sum()),
+            "lateral_limit": float(limit), "table": (deltas, speeds, ay), "rel_err": rel_all}

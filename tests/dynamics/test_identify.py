@@ -120,7 +120,32 @@ def test_forzaeth_nuc2_matches_its_lookup_table_and_a_table_is_fitted(tmp_path):
     f = tmp_path / "lut.csv"
     f.write_text("\n".join(sub) + "\n")
     r = fit_lut(f, "forzaeth_nuc2_yaml", max_steps=40, progress=False)
-    assert r["max_rel_err"] < 0.05 and r["cells"] > 100
+    assert r["max_rel_err"] < 0.05 and r["cells"] > 100 and r["model"] == "mf"
+    dom = r["domain"]
+    assert dom["used"] == r["cells"] and dom["used"] + dom["no_steady_state_in_table"] + \
+        dom["not_positive"] + dom["near_the_tables_own_peak"] + \
+        dom["beyond_the_fitted_cars_limit"] == dom["cells"]
+    assert all(np.isfinite(v) and v > 0 for v in r["std"].values())
+
+
+def test_a_linear_tyre_table_gives_forzaeth_understeer_gradient(tmp_path):
+    """ForzaETH's NUC2_linear table is recognised as a linear-tyre car and fitted by the
+    cornering stiffnesses; a steady-state table determines the understeer gradient
+    1/C_Sf - 1/C_Sr, which matches the one of ForzaETH's own model (NUC2_linear.txt)."""
+    from rrjax.dynamics.lut import fit_lut
+
+    jax.config.update("jax_enable_x64", True)
+    rows = open("tests/data/forzaeth/NUC2_linear_lookup_table.csv").read().splitlines()
+    f = tmp_path / "lin.csv"
+    f.write_text("\n".join(",".join(r.rstrip(",").split(",")[::4]) for r in rows[::3]) + "\n")
+    r = fit_lut(f, "forzaeth_nuc2_yaml", max_steps=40, progress=False)
+    assert r["model"] == "linear" and set(r["params"]) == {"C_Sf", "C_Sr"}
+    k = 1 / r["params"]["C_Sf"] - 1 / r["params"]["C_Sr"]
+    assert k == pytest.approx(1 / 5.035741752330491 - 1 / 9.618871913816136, rel=0.03)
+    assert r["correlation"]["C_Sf:C_Sr"] > 0.9          # the stiffnesses only together
+    # within 6 %: the worst cells are at large steering, where ForzaETH's model leaves out
+    # the cos(delta) of the front tyre's force (presets.py, NUC2_LUT_FIT)
+    assert r["max_rel_err"] < 0.06 and r["rms_rel_err"] < 0.02
 
 
 
