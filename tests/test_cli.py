@@ -48,6 +48,10 @@ def test_raceline_command_writes_csv_json_and_plot(tmp_path, capsys):
     assert cli.main(["raceline", "--track", "A", "--ggv", "cautious", "--out", str(out)]) == 0
     info = json.loads((out / "raceline.json").read_text())
     assert info["solver_status"] == "Solve_Succeeded" and info["lap_time_s"] > 0
+    # driven by default: PP + FBGA lap the written line (the OCP's 5-cm line on Track A does
+    # not lap: re-solved where the car ran out of margin)
+    chk = info["drive_check"]
+    assert chk["laps"] and not chk["tries"][-1]["crashed"] and chk["tries"][-1]["min_margin_m"] > 0
     line = io.read_raceline_csv(out / "raceline.csv")
     assert abs(line.length - info["length_m"]) < 1e-9
     assert (out / "raceline.png").read_bytes()[:4] == b"\x89PNG"
