@@ -114,16 +114,13 @@ def _cmd_raceline(args) -> int:
     rl = solve(track)
     drive = None
     if rl.feasible and not args.no_drive_check:
-        import jax.numpy as jnp
-
         from rrjax.raceline.ocp import SAFETY_MARGIN as SOLVE_MARGIN
         from rrjax.scenario.drivable import drivable_reference
-        from rrjax.stack.reference import Reference
+        from rrjax.stack.reference import reference_of
 
         def as_ref(tr):
             r = rl if tr is track else solve(tr)
-            return Reference(r.line, jnp.asarray(r.data.v), jnp.asarray(r.data.ax),
-                             jnp.asarray(float(r.profile.lap_time))), r
+            return reference_of(r), r
 
         print("driving it (PP + FBGA on the preset car, 2 laps) ...", flush=True)
         _, drive, rl = drivable_reference(track, ggv, preset=args.preset, v_max=args.v_max,

@@ -350,12 +350,17 @@ def _fitter(cfg0, H, W, Dmax, names, p0, sigma, max_steps):
     return run, apply
 
 
-def _std(names, p0, u, jac, cost, n_res) -> dict:
-    """Standard errors by the Gauss-Newton Hessian, in the parameters' own units."""
+def gauss_newton_cov(jac, cost, n_res: int):
+    """Covariance of the fit's own coordinates by the Gauss-Newton Hessian ``J^T J``, scaled
+    by the residual variance ``cost / (n_res - n_params)``."""
     jac = np.asarray(jac, float)
-    dof = max(n_res - len(names), 1)
-    s2 = float(cost) / dof
-    cov = s2 * np.linalg.pinv(jac.T @ jac)
+    dof = max(n_res - jac.shape[1], 1)
+    return float(cost) / dof * np.linalg.pinv(jac.T @ jac)
+
+
+def std_errors(names, p0, u, cov) -> dict:
+    """Standard errors in the parameters' own units from the covariance ``cov`` of the fit's
+    coordinates ``u`` (:func:`param_transform` around ``p0``)."""
     b = math.log(BOUND)
     out = {}
     for i, k in enumerate(names):
@@ -367,6 +372,11 @@ def _std(names, p0, u, jac, cost, n_res) -> dict:
             t = math.tanh(float(u[i]) / b)
             out[k] = abs(v0 * math.exp(b * t) * (1 - t * t)) * su
     return out
+
+
+def _std(names, p0, u, jac, cost, n_res) -> dict:
+    """Standard errors by the Gauss-Newton Hessian, in the parameters' own units."""
+    return std_errors(names, p0, u, gauss_newton_cov(jac, cost, n_res))
 
 
 def val_metrics(p, config, win: Windows, delay, Dmax, H) -> dict:
@@ -421,9 +431,7 @@ def identifiability(names, u, jac, cost, n_res, ay_max: float) -> dict:
     jac = np.asarray(jac, float)
     col = np.linalg.norm(jac, axis=0)
     rel = col / max(float(col.max()), 1e-300)
-    dof = max(n_res - len(names), 1)
-    cov = float(cost) / dof * np.linalg.pinv(jac.T @ jac)
-    std_u = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    std_u = np.sqrt(np.maximum(np.diag(gauss_newton_cov(jac, cost, n_res)), 0.0))
     b = math.log(BOUND)
     out, bound = {}, {}
     for i, k in enumerate(names):

@@ -197,13 +197,15 @@ def fit_lut(path, preset="paper", params=None, max_steps: int = 80,
 
     import optimistix as optx
 
-    from rrjax.dynamics.identify import BOUND, LIN_SCALE, PARAMS, param_transform
+    from rrjax.dynamics.identify import PARAMS, gauss_newton_cov, param_transform, std_errors
     from rrjax.dynamics.presets import preset as load_preset
 
     p0, config = load_preset(preset)
     deltas, speeds, ay = read_lut(path)
     model = model or ("linear" if table_model(deltas, ay) == "linear" else config.model)
-    peak = float(np.nanmax(np.where(np.isfinite(ay), ay, np.nan)))
+    fin = np.isfinite(ay)
+    a0 = np.where(fin, ay, 0.0)            # NaN cells (no steady state) as 0 for comparisons
+    peak = float(np.nanmax(ay))
     friction = model != "linear" and abs(peak / lateral_limit(p0) - 1.0) > FRICTION_OFF
     if params is None:
         params = LINEAR_LUT_PARAMS if model == "linear" else \
@@ -237,38 +239,28 @@ def fit_lut(path, preset="paper", params=None, max_steps: int = 80,
     u_fit = solve(jnp.zeros((len(params),)), tuple(cells(own)))
     p = apply(u_fit)
     limit = lateral_limit(p) if model != "linear" else np.inf
-    mask = own & (np.where(np.isfinite(ay), ay, 0.0) < OWN_SHARE * limit)
+    mask = own & (a0 < OWN_SHARE * limit)
     if model != "linear" and mask.sum() < own.sum():        # fitted again on its own domain
         u_fit = solve(u_fit, tuple(cells(mask)))
         p = apply(u_fit)
         limit = lateral_limit(p)
-        mask = own & (np.where(np.isfinite(ay), ay, 0.0) < OWN_SHARE * limit)
+        mask = own & (a0 < OWN_SHARE * limit)
     d, v, target = cells(mask)
     a_fit, ok = steady_state(p, model, d, v)
     rel_all = np.full(ay.shape, np.nan)
     rel_all[mask] = np.abs(np.asarray(a_fit) - ay[mask]) / ay[mask]
     rel = np.abs(np.asarray(a_fit) - np.asarray(target)) / np.abs(np.asarray(target))
     # standard errors by the Gauss-Newton Hessian of the relative errors at the optimum
-    jac = np.asarray(jax.jacfwd(lambda u: resid(u, (d, v, target)))(u_fit), float)
+    jac = jax.jacfwd(lambda u: resid(u, (d, v, target)))(u_fit)
     r = np.asarray(resid(u_fit, (d, v, target)), float)
-    cov = float(r @ r) / max(len(r) - len(params), 1) * np.linalg.pinv(jac.T @ jac)
+    cov = gauss_newton_cov(jac, float(r @ r), len(r))
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
     corr = cov / np.maximum(np.outer(sd, sd), 1e-300)
-    b = math.log(BOUND)
-    std = {}
-    for i, k in enumerate(params):
-        su = math.sqrt(max(cov[i, i], 0.0))
-        if PARAMS[k] == "lin":
-            std[k] = LIN_SCALE[k] * su
-        else:                    # p = p0 exp(b tanh(u / b)): dp/du = p (1 - tanh^2)
-            t = math.tanh(float(u_fit[i]) / b)
-            std[k] = abs(float(getattr(p, k)) * (1 - t * t)) * su
-    fin = np.isfinite(ay)
+    std = std_errors(params, p0, np.asarray(u_fit), cov)
     domain = {"cells": int(ay.size), "used": int(mask.sum()),
               "no_steady_state_in_table": int((~fin).sum()),
-              "not_positive": int((fin & ~(np.where(fin, ay, 0.0) > 0)).sum()),
-              "near_the_tables_own_peak": int((fin & (np.where(fin, ay, 0.0) > 0)
-                                               & ~own).sum()),
+              "not_positive": int((fin & ~(a0 > 0)).sum()),
+              "near_the_tables_own_peak": int((fin & (a0 > 0) & ~own).sum()),
               "beyond_the_fitted_cars_limit": int((own & ~mask).sum()),
               "own_share": OWN_SHARE, "table_peak_ay": peak}
     if progress:

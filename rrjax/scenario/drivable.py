@@ -7,7 +7,7 @@ hairpin's inside by about ``l_d^2 kappa / 2`` (10 cm at ForzaETH's JFR_racingv5 
 hairpin, where its raceline passes a wall's tip), and the car's rectangle turns out with the
 heading error. :func:`drivable_reference` drives the line on the car (the given stack, two
 laps from a flying start, as ``rrjax simulate`` does), reads the car's margin to the bounds at
-every tick (:func:`rrjax.stack.loop.bound_margin`'s rectangle). If the car crashed, each
+every tick (:func:`rrjax.stack.loop.bound_margins`, the crash test's rectangle). If the car crashed, each
 side of the track is narrowed where the car's margin on that side fell below :data:`BUFFER`,
 so far that the OCP must put the line the shortfall further from that bound than it was
 (spread over :data:`SPREAD_M` of the track: the deviation builds up over the corner; cut
@@ -55,18 +55,17 @@ def drive_check(track, ref, vehicle, log: dict, crashed: bool, line_margin: floa
     import jax.numpy as jnp
 
     from rrjax.raceline.pipeline import footprint_coefficient
+    from rrjax.stack.loop import bound_margins
 
     x, y, psi = (jnp.asarray(log[k], jnp.float64) for k in ("x", "y", "psi"))
     line = ref.line
     fp = line.project(x, y, psi)
     wl, wr = (np.asarray(a, float) for a in line.bounds_width(fp.s))
-    n, he = np.asarray(fp.n, float), np.asarray(fp.heading_error, float)
-    half = 0.5 * float(vehicle.length) * np.abs(np.sin(he)) + \
-        0.5 * float(vehicle.width) * np.abs(np.cos(he))
-    m_left, m_right = wl - (n + half), wr - (half - n)
+    m_left, m_right = (np.asarray(m, float) for m in bound_margins(ref, fp, vehicle))
     ok = np.isfinite(m_left) & np.isfinite(m_right)
+    j = int(np.argmax(np.asarray(log["crashed"]))) if crashed else None
     if crashed:                          # the ticks up to the crash (the car is frozen after)
-        ok[int(np.argmax(np.asarray(log["crashed"]))) + 1:] = False
+        ok[j + 1:] = False
     held = line_margin + footprint_coefficient(vehicle) * \
         np.abs(np.asarray(line.curvature(fp.s), float))
     on = np.asarray(track.project(x, y).s, float)
@@ -83,21 +82,9 @@ def drive_check(track, ref, vehicle, log: dict, crashed: bool, line_margin: floa
             k = np.max(np.where(d <= SPREAD_M, np.maximum(cut, 0.0)[None, :], 0.0), axis=1)
         need.append(k)
     margin = np.minimum(m_left, m_right)
-    j = int(np.argmax(np.asarray(log["crashed"]))) if crashed else None
     return DriveCheck(bool(crashed), None if j is None else float(on[j]),
                       None if j is None else (float(x[j]), float(y[j])),
                       float(np.min(margin[ok])) if ok.any() else float("nan"), *need)
-
-
-def _narrowed(track, extra_left, extra_right):
-    from rrjax.track import Track
-    from rrjax.track.spline import PeriodicSpline
-
-    s = np.asarray(track.s, float)
-    spline = PeriodicSpline(float(track.length), np.asarray(track.coef_x, float),
-                            np.asarray(track.coef_y, float), s)
-    return Track.from_spline(spline, s, np.asarray(track.w_left, float) - extra_left,
-                             np.asarray(track.w_right, float) - extra_right, name=track.name)
 
 
 def _widths_to(track, ref, extra_left, extra_right):
@@ -106,8 +93,6 @@ def _widths_to(track, ref, extra_left, extra_right):
     import jax.numpy as jnp
 
     from rrjax.stack.reference import Reference
-    from rrjax.track import Track
-    from rrjax.track.spline import PeriodicSpline
 
     line = ref.line
     on = np.asarray(track.project(line.x, line.y).s, float)
@@ -115,11 +100,8 @@ def _widths_to(track, ref, extra_left, extra_right):
     knots = np.asarray(track.s, float)
     el = np.interp(on, knots, extra_left, period=per)
     er = np.interp(on, knots, extra_right, period=per)
-    s = np.asarray(line.s, float)
-    spline = PeriodicSpline(float(line.length), np.asarray(line.coef_x, float),
-                            np.asarray(line.coef_y, float), s)
-    out = Track.from_spline(spline, s, np.asarray(line.w_left, float) + el,
-                            np.asarray(line.w_right, float) + er, name=line.name)
+    out = line.with_widths(np.asarray(line.w_left, float) + el,
+                           np.asarray(line.w_right, float) + er)
     return Reference(out, ref.v, ref.ax, jnp.asarray(ref.lap_time))
 
 
@@ -182,7 +164,8 @@ def drivable_reference(track, env, *, stack="pp-kinematic-fbga", preset="paper",
             break
         extra_l = np.maximum(extra_l, chk.need_left)
         extra_r = np.maximum(extra_r, chk.need_right)
-        solved = _narrowed(track, extra_l, extra_r)
+        solved = track.with_widths(np.asarray(track.w_left, float) - extra_l,
+                                   np.asarray(track.w_right, float) - extra_r)
     report = {"stack": name, "laps": best is not None, "tries": tries,
               "resolved": best is not None and best[2] > 0}
     if best is None:

@@ -223,13 +223,19 @@ def _windows(plan: Plan, cfg: StackConfig, t0):
     return rho, v, rho * v * v, ax
 
 
-def bound_margin(ref: Reference, fp, vehicle: VehicleParams):
-    """Distance [m] from the car's rectangle (length x width at the heading error) to the
-    nearer bound, at the foot point; negative once a corner is outside (the crash test)."""
+def bound_margins(ref: Reference, fp, vehicle: VehicleParams):
+    """``(left, right)``: distances [m] from the car's rectangle (length x width at the
+    heading error) to the left and the right bound, at the foot point."""
     wl, wr = ref.line.bounds_width(fp.s)
     c, s = jnp.abs(jnp.cos(fp.heading_error)), jnp.abs(jnp.sin(fp.heading_error))
     half = 0.5 * vehicle.length * s + 0.5 * vehicle.width * c
-    return jnp.minimum(wl - (fp.n + half), wr - (half - fp.n))
+    return wl - (fp.n + half), wr - (half - fp.n)
+
+
+def bound_margin(ref: Reference, fp, vehicle: VehicleParams):
+    """Distance [m] from the car's rectangle to the nearer bound (:func:`bound_margins`);
+    negative once a corner is outside (the crash test)."""
+    return jnp.minimum(*bound_margins(ref, fp, vehicle))
 
 
 def _empty_laps(n_laps, dtype):

@@ -81,6 +81,12 @@ def solve_reference(track: Track, ggv, ds: float = 0.05, safety_margin: float = 
 
     rl = solve_raceline(track, ggv, safety_margin=safety_margin, ds=ds, n_knots=n_knots,
                         **ocp_kw)
+    return reference_of(rl)
+
+
+def reference_of(rl) -> Reference:
+    """The :class:`Reference` of a solved :class:`~rrjax.raceline.pipeline.Raceline`: its
+    line, exported speeds and accelerations, and its profile's lap time."""
     return Reference(rl.line, jnp.asarray(rl.data.v), jnp.asarray(rl.data.ax),
                      jnp.asarray(float(rl.profile.lap_time)))
 

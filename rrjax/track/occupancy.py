@@ -91,6 +91,13 @@ def _walls(region):
     return outer, obst & ~outer
 
 
+def _largest(lab):
+    """The largest labelled region of ``lab`` (label 0, the background, left out)."""
+    sizes = np.bincount(lab.ravel())
+    sizes[0] = 0
+    return lab == int(np.argmax(sizes))
+
+
 def _other_images(meta: dict, yaml_path) -> list:
     """Images beside the map whose free space has a closed corridor (an enclosed wall)."""
     from scipy.ndimage import label
@@ -108,9 +115,7 @@ def _other_images(meta: dict, yaml_path) -> list:
         lab, n = label(free)
         if n == 0:
             continue
-        sizes = np.bincount(lab.ravel())
-        sizes[0] = 0
-        _, inner = _walls(lab == int(np.argmax(sizes)))
+        _, inner = _walls(_largest(lab))
         if inner.sum() * meta["resolution"] ** 2 > HOLE_AREA:
             found.append(img.name)
     return found
@@ -161,7 +166,6 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
     from scipy.ndimage import label
 
     from rrjax.track import Track
-    from rrjax.track.spline import PeriodicSpline
 
     if direction not in ("ccw", "cw"):
         raise ValueError(f"direction must be 'ccw' or 'cw', got {direction!r}")
@@ -178,9 +182,7 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
         raise FileFormatError(yaml_path, None, f"{meta['image'].name} has no free space "
                               f"(no pixel below free_thresh {meta['free_thresh']})")
     else:                                    # start off the free space: the largest region
-        sizes = np.bincount(lab.ravel())
-        sizes[0] = 0
-        region = lab == int(np.argmax(sizes))
+        region = _largest(lab)
     # specks inside the corridor (sensor noise, a cone) would each bend the centre line:
     # holes smaller than HOLE_AREA are filled; the track's inner wall is far larger
     region = _fill_small_holes(region, max(1, int(HOLE_AREA / res ** 2)))
@@ -214,19 +216,16 @@ def track_from_map(yaml_path, start=(0.0, 0.0), direction: str = "ccw", every: i
     x, y = _low_pass(x, y, FILTER_PX * res if filter_m is None else filter_m, 0.5 * res)
     sm = 0.1 * res if smoothing_rms is None else smoothing_rms
     first = Track.from_points(np.c_[x, y], *widths(x, y), ds=ds, smoothing_rms=sm,
-                              index=False)
+                              index=False, name=Path(yaml_path).stem)
     # the smoothed line sits up to ``sm`` off the equidistant one: the widths are measured
     # again where it runs
-    s_k = np.asarray(first.s, float)
     wl, wr = widths(np.asarray(first.x, float), np.asarray(first.y, float))
     if min(wl.min(), wr.min()) <= 0:
         j = int(np.argmin(np.minimum(wl, wr)))
         raise FileFormatError(yaml_path, None, "the corridor is closed by a wall near "
                               f"({float(first.x[j]):.2f}, {float(first.y[j]):.2f}) m: no free "
                               "pixel between the walls there (open the gap in the map image)")
-    spline = PeriodicSpline(float(first.length), np.asarray(first.coef_x, float),
-                            np.asarray(first.coef_y, float), s_k)
-    track = Track.from_spline(spline, s_k, wl, wr, name=Path(yaml_path).stem)
+    track = first.with_widths(wl, wr)
     _check_curvature_noise(yaml_path, track)
     return track
 

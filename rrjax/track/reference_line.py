@@ -167,11 +167,16 @@ class Track:
         """This track with its projection index (built if it was made with ``index=False``)."""
         if self.has_index:
             return self
+        return self.with_widths(self.w_left, self.w_right)
+
+    def with_widths(self, w_left, w_right, *, index: bool = True) -> "Track":
+        """The same line with other widths [m] at its knots (``index``: as in
+        :meth:`from_points`)."""
+        s = np.asarray(self.s, float)
         spline = PeriodicSpline(float(self.length), np.asarray(self.coef_x, float),
-                                np.asarray(self.coef_y, float), np.asarray(self.s, float))
-        return Track.from_spline(spline, np.asarray(self.s, float),
-                                 np.asarray(self.w_left, float), np.asarray(self.w_right, float),
-                                 name=self.name)
+                                np.asarray(self.coef_y, float), s)
+        return Track.from_spline(spline, s, np.asarray(w_left, float),
+                                 np.asarray(w_right, float), name=self.name, index=index)
 
     def astype(self, dtype) -> "Track":
         """The same track with floating leaves cast to ``dtype`` (e.g. float32 for GPU batches)."""
