@@ -86,6 +86,20 @@ class RacelineError(RuntimeError):
     """The raceline could not be computed (bad track or envelope, or the solver failed)."""
 
 
+class MissingCasadi(RuntimeError):
+    """A raceline must be solved and CasADi (its NLP solver) is not installed."""
+
+
+def casadi_module():
+    """``casadi``, or :class:`MissingCasadi` saying how to get it (one line, no traceback)."""
+    try:
+        import casadi
+    except ImportError:
+        raise MissingCasadi("solving a raceline needs CasADi, which is not installed here: "
+                            "pip install casadi") from None
+    return casadi
+
+
 def _ggv_casadi(ggv, ca, v, sx=None, sy=None):
     """Symbolic ``(ax_max(v), ax_min(v), ay_lim(v))`` of a GGV (piecewise-linear in v); the
     scales may be CasADi parameters."""
@@ -197,7 +211,7 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     Raises :class:`RacelineError` with IPOPT's status when the solve fails, and before solving
     when the track is narrower than the car plus margins.
     """
-    import casadi as ca
+    ca = casadi_module()
 
     s = np.asarray(track.s, dtype=float)
     N = len(s)

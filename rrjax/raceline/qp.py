@@ -37,7 +37,9 @@ def _solve_lsq(A, b, lo, hi, what):
     """``min |A a - b|^2`` subject to ``lo <= a <= hi``: the QP with the sparse Hessian
     ``2 A^T A``, solved by IPOPT through CasADi (sparse: O(N) per iteration for the banded
     Hessians of lines on knots; the dense bounded least squares took 16 s at N = 1000)."""
-    import casadi as ca
+    from rrjax.raceline.ocp import casadi_module
+
+    ca = casadi_module()
     import scipy.sparse as sp
 
     A = sp.csr_matrix(A)

@@ -91,8 +91,9 @@ def reference_of(rl) -> Reference:
                      jnp.asarray(float(rl.profile.lap_time)))
 
 
-def save_reference(ref: Reference, path) -> None:
-    """Store a reference as ``.npz`` (every leaf, plus the line's static fields)."""
+def save_reference(ref: Reference, path, **extra) -> None:
+    """Store a reference as ``.npz`` (every leaf, plus the line's static fields; ``extra``
+    arrays beside them)."""
     import numpy as np
 
     line = ref.line
@@ -101,7 +102,7 @@ def save_reference(ref: Reference, path) -> None:
                "length", "grid_origin", "grid_cell", "grid_knot")}
     np.savez(path, **leaves, v=np.asarray(ref.v), ax=np.asarray(ref.ax),
              lap_time=np.asarray(ref.lap_time), window=np.asarray(line.window),
-             name=np.asarray(line.name))
+             name=np.asarray(line.name), **extra)
 
 
 def load_reference(path) -> Reference:
@@ -133,7 +134,32 @@ def value_key(*trees) -> str:
     return h.hexdigest()
 
 
-CACHE_FORMAT = 1   # bump when a solved reference's values would change for the same inputs
+def rounded_key(*trees, digits: int = 12) -> str:
+    """:func:`value_key` of values rounded to ``digits`` significant digits (and to 0 below
+    1e-12): equal for the same inputs on every machine (a float computed on a GPU or by another jax version may differ
+    from the CPU's in the last bits)."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for tree in trees:
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        h.update(str(treedef).encode())
+        for leaf in leaves:
+            a = np.asarray(leaf)
+            h.update(str(a.shape).encode())
+            if np.issubdtype(a.dtype, np.floating):
+                a = a.astype(np.float64)
+                # below 1e-12 (and -0) is 0: a computed zero may come out as a few ulps
+                a = np.where(np.abs(a) < 1e-12, 0.0, a) + 0.0
+                a = np.char.mod(f"%.{digits}g", a)
+            h.update(" ".join(np.ravel(a).astype(str)).encode())
+    return h.hexdigest()
+
+
+# bump when a solved reference's values would change for the same inputs (a file of another
+# format is not read); 2: keyed by the inputs' content, the centre line stored for checking
+CACHE_FORMAT = 2
+CENTRE_ATOL = 1e-6   # [m] a cached line is used only where its centre line is this close
 
 
 def reference_cache_dir():
@@ -150,46 +176,86 @@ def reference_cache_dir():
     return Path(base) / "rrjax" / "references"
 
 
+def _centre_arrays(track) -> dict:
+    return {f"centre_{f}": np.asarray(getattr(track, f), dtype=float)
+            for f in ("s", "x", "y", "w_left", "w_right")}
+
+
+def _same_centre(path, track) -> bool:
+    """Whether the cache file at ``path`` was solved on (nearly, :data:`CENTRE_ATOL`) this
+    centre line: a content key names the inputs, and this catches a track loader that changed
+    since."""
+    want = _centre_arrays(track)
+    with np.load(path) as z:
+        return all(k in z.files and z[k].shape == v.shape and
+                   np.allclose(z[k], v, rtol=0.0, atol=CENTRE_ATOL) for k, v in want.items())
+
+
+def reference_key(track, ggv, n_knots=None, **kw) -> tuple:
+    """The reference cache's key: the track's content (:func:`rrjax.track.load.track_source`:
+    the built-in's name, or the file's bytes and its import options) or, for a track made in
+    memory, its values; the envelope's leaves and the options rounded to 12 digits; and
+    ``n_knots``. The same inputs give the same key on every machine."""
+    from rrjax.track.load import track_source
+
+    src = track_source(track)
+    tk = ("content",) + tuple(src) if src is not None else ("values", value_key(track))
+    opts = tuple(sorted((name, rounded_key(v)) for name, v in kw.items()))
+    return (CACHE_FORMAT, tk, rounded_key(ggv), n_knots, opts)
+
+
 def cached_reference(track, ggv, key=None, n_knots: int | None = None, **kw) -> Reference:
-    """:func:`solve_reference` memoised by *value*: the track's arrays (``track`` is a Track
-    or any track spec of :func:`rrjax.track.load.resolve_track`: ``A``, ``B``, a CSV, JSON or
-    map.yaml), the envelope's leaves, ``n_knots`` and the options. ``key`` is accepted for
-    older callers and ignored: two envelopes of equal values share one solve, two of different
-    values never do, whatever they are called.
+    """:func:`solve_reference` memoised by the content of its inputs (:func:`reference_key`):
+    ``track`` is a Track or any track spec of :func:`rrjax.track.load.resolve_track` (``A``,
+    ``B``, a CSV, JSON or map.yaml); the envelope's leaves, ``n_knots`` and the options. ``key``
+    is accepted for older callers and ignored: two envelopes of equal values share one solve,
+    two of different values never do, whatever they are called.
 
     Solved references are also kept on disk (:func:`reference_cache_dir`: on by default under
     the user's cache folder; ``RRJAX_REFERENCE_CACHE`` moves or disables it, the CLI's
-    ``--no-cache`` too) as ``.npz`` (:func:`save_reference`) under the digest of that key and
-    :data:`CACHE_FORMAT`, and read back instead of solved: a second ``rrjax simulate`` on the
-    same track and envelope, or a machine without CasADi (the GPU one), runs what was solved
-    before. A file that does not read back is solved again and replaced; files are written
-    whole (a temporary file renamed) so an interrupted run leaves none half written."""
+    ``--no-cache`` too) as ``.npz`` (:func:`save_reference`, plus the centre line it was solved
+    on) under the key's digest, and read back instead of solved: a second ``rrjax simulate`` on
+    the same track and envelope, or another machine given the folder (the GPU one, without
+    CasADi), runs what was solved before. A file that does not read back, or whose centre
+    line is not the track's, is solved again and replaced; files are written whole (a
+    temporary file renamed) so an interrupted run leaves none half written. Without CasADi and
+    without a cached line: :class:`~rrjax.raceline.ocp.MissingCasadi`, one line naming the
+    cache."""
     del key
     import hashlib
     import os
 
+    from rrjax.raceline.ocp import MissingCasadi
     from rrjax.track.load import resolve_track
 
     track = resolve_track(track)
-    k = (value_key(track, ggv), n_knots, tuple(sorted(kw.items())))
+    k = reference_key(track, ggv, n_knots, **kw)
     if k not in _CACHE:
         disk = reference_cache_dir()
         path = None
         if disk is not None:
-            digest = hashlib.sha1(repr((CACHE_FORMAT, k)).encode()).hexdigest()[:20]
+            digest = hashlib.sha1(repr(k).encode()).hexdigest()[:20]
             path = disk / f"{digest}.npz"
         if path is not None and path.exists():
             try:
-                _CACHE[k] = load_reference(path)
+                if _same_centre(path, track):
+                    _CACHE[k] = load_reference(path)
             except Exception:               # a damaged file: solved again below
                 path.unlink(missing_ok=True)
         if k not in _CACHE:
-            _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
+            try:
+                _CACHE[k] = solve_reference(track, ggv, n_knots=n_knots, **kw)
+            except MissingCasadi as e:
+                where = (f"the reference cache of a machine that solved it into {disk}"
+                         if disk is not None else "a reference cache (it is off here)")
+                raise MissingCasadi(f"{e}; or copy {where} (RRJAX_REFERENCE_CACHE names the "
+                                    "folder): none is cached for this track, envelope and "
+                                    "car") from None
             if path is not None:
                 try:
                     path.parent.mkdir(parents=True, exist_ok=True)
                     tmp = path.with_name(f".{path.stem}.{os.getpid()}.npz")
-                    save_reference(_CACHE[k], tmp)
+                    save_reference(_CACHE[k], tmp, **_centre_arrays(track))
                     os.replace(tmp, path)
                 except OSError:             # a read-only or full cache: solving still works
                     pass

@@ -77,8 +77,19 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
 
         track = _load_track_file(Path(spec), direction, start, smoothing_rms)
         check_track_geometry(track, str(spec))
+    # what the track was made from, the same on every machine (its arrays are computed
+    # floats, which differ in the last bits across devices and jax versions): the reference
+    # cache's key. On this object only: a track derived from it (Track.replace, with_widths,
+    # a tree map) is a new object without it, keyed by its values.
+    object.__setattr__(track, "_source", (key[0],) if is_builtin(spec) else key[1:])
     _TRACKS[key] = track
     return track
+
+
+def track_source(track):
+    """The content key :func:`resolve_track` gave ``track`` (the built-in's name, or the file's
+    digest and the import options), or ``None`` for a track made otherwise."""
+    return getattr(track, "_source", None)
 
 
 def track_digest(spec) -> str:

@@ -89,3 +89,66 @@ sys.exit(rc)
     a = (tmp_path / "a" / "metrics.json").read_text()
     b = (tmp_path / "b" / "metrics.json").read_text()
     assert a == b
+
+
+def _fake_solver(monkeypatch, calls):
+    def fake_solve(track, ggv, n_knots=None, **kw):
+        calls.append(1)
+        v = np.full(np.shape(track.s), 2.0)
+        return R.reference_from_profile(track, v, 0.0 * v)
+
+    monkeypatch.setattr(R, "solve_reference", fake_solve)
+
+
+def test_the_key_is_the_inputs_content_so_another_machine_finds_it(tmp_path, monkeypatch):
+    """The same track and envelope resolved on another machine (every computed float one ulp
+    off, as a GPU or another jax version gives) finds the file; a track made in memory is keyed
+    by its values; a loader that now gives another centre line does not read the old file."""
+    import jax
+
+    from rrjax.track.load import track_source
+
+    calls = []
+    _fake_solver(monkeypatch, calls)
+    monkeypatch.setattr(R, "_CACHE", {})
+    monkeypatch.setenv("RRJAX_REFERENCE_CACHE", str(tmp_path / "refs"))
+    line, ggv = resolve_track("A"), GGV.ellipse(1.0, -1.0, 3.0)
+    assert track_source(line) == ("A",)
+    R.cached_reference(line, ggv)
+
+    def ulp(a):
+        a = np.asarray(a)
+        return np.nextafter(a, np.inf) if np.issubdtype(a.dtype, np.floating) else a
+
+    other, other_ggv = jax.tree_util.tree_map(ulp, line), jax.tree_util.tree_map(ulp, ggv)
+    assert float(other.x[3]) != float(line.x[3]) and track_source(other) is None
+    object.__setattr__(other, "_source", track_source(line))     # as resolve_track there
+    monkeypatch.setattr(R, "_CACHE", {})
+    R.cached_reference(other, other_ggv)
+    assert calls == [1]                              # found, not solved
+
+    # made in memory (no source): keyed by its values, so another line is another solve
+    R.cached_reference(line.with_widths(line.w_left - 0.05, line.w_right), ggv)
+    assert calls == [1, 1]
+    # the same source but a centre line 1 cm away (the loader changed): solved again
+    moved = line.replace(x=line.x + 0.01)
+    object.__setattr__(moved, "_source", track_source(line))
+    monkeypatch.setattr(R, "_CACHE", {})
+    R.cached_reference(moved, ggv)
+    assert calls == [1, 1, 1]
+
+
+def test_without_casadi_and_without_a_cached_line_one_line_says_what_to_do(tmp_path, monkeypatch,
+                                                                          capsys):
+    import sys
+
+    from rrjax import cli
+
+    monkeypatch.setitem(sys.modules, "casadi", None)      # import casadi -> ImportError
+    monkeypatch.setattr(R, "_CACHE", {})
+    monkeypatch.setenv("RRJAX_REFERENCE_CACHE", str(tmp_path / "refs"))
+    rc = cli.main(["simulate", "--track", "B", "--laps", "1", "--quiet",
+                   "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1, err
+    assert "pip install casadi" in err and str(tmp_path / "refs") in err
