@@ -249,6 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--baselines", default=None,
                     help="comma list of cmaes, random_dense, or 'none' (default both)")
     tn.add_argument("--steps", type=int, default=None, help="optimiser steps")
+    tn.add_argument("--batch", type=int, default=None,
+                    help="randomised plants per step (default 8, --quick 4; >= 1024 on a GPU)")
     tn.add_argument("--quick", action="store_true", help="fewer steps and plants")
     tn.add_argument("--quiet", action="store_true", help="no progress output")
     tn.add_argument("--out", required=True, help="output directory")

@@ -14,7 +14,9 @@ Config (YAML)::
     plants: 4                   # randomised cars per configuration (the first is nominal)
     spreads: {mu: 0.05, steer_tau: 0.15}  # relative spreads (default: dynamics.randomize)
     seed: 0
-    batch: 64                   # rollouts per compiled batch (rounded up to the devices)
+    batch: auto                 # rollouts per compiled batch (rounded up to the devices);
+                                # auto: AUTO_BATCH of the device kind (CPU 64, GPU
+                                # 65536, at most the rows)
     preset: paper
     plant: mf                   # vehicle model (default: the preset's); mjx = MuJoCo car
 
@@ -71,7 +73,7 @@ class SweepSpec:
     plants: int = 1
     spreads: tuple = ()
     seed: int = 0
-    batch: int = 64
+    batch: int | str = "auto"
     preset: str = "paper"
     msnn: str | None = None
     plant: str | None = None      # the preset's vehicle model unless given ("mjx": MuJoCo car)
@@ -113,6 +115,27 @@ def _content_digest(spec: str) -> str:
         h.update(str(f.relative_to(path)).encode())
         h.update(f.read_bytes())
     return h.hexdigest()
+
+
+# rollouts per compiled batch and device where a sweep says ``batch: auto``: a GPU is
+# launch-bound below tens of thousands of cars (benchmarks/closed_loop.py: car-steps/s still
+# rise from 4096 to 262144 cars); a CPU's car-steps/s are flat from 64 to 4096 (2 cores,
+# benchmarks/RESULTS.md, "Closed loop": 9.8e4 / 9.5e4 / 9.9e4), and a small batch loses less
+# to padding (64 was the fixed default before "auto")
+AUTO_BATCH = {"gpu": 65536, "tpu": 16384, "cpu": 64}
+
+
+def sweep_batch(batch, rows: int, n_dev: int) -> int:
+    """The chunk size: ``batch``, or for ``"auto"`` :data:`AUTO_BATCH` of the default device's
+    platform per device, on an accelerator at most ``rows`` (the largest envelope group; chunks
+    are padded to the batch; a CPU keeps 64, the numbers of the fixed default before "auto");
+    rounded up to a multiple of the devices."""
+    if batch == "auto":
+        platform = jax.default_backend()
+        batch = AUTO_BATCH.get(platform, AUTO_BATCH["cpu"]) * n_dev
+        if platform != "cpu":
+            batch = min(batch, max(int(rows), 1))
+    return int(math.ceil(int(batch) / n_dev) * n_dev)
 
 
 def load_spec(path) -> SweepSpec:
@@ -164,6 +187,9 @@ def load_spec(path) -> SweepSpec:
                    ("batch", int), ("preset", str), ("msnn", str), ("plant", str)):
         if k in doc and doc[k] is not None:
             v = doc[k]
+            if k == "batch" and v == "auto":
+                kw[k] = v
+                continue
             if typ is int:
                 # a whole number, never cut: laps 1.7 is an error, not 1 lap
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or \
@@ -186,7 +212,7 @@ def load_spec(path) -> SweepSpec:
         except (ValueError, FileNotFoundError) as e:
             raise ValueError(f"{path}: track: {e}") from None
     for k in ("laps", "plants", "batch"):
-        if k in kw and kw[k] < 1:
+        if k in kw and kw[k] != "auto" and kw[k] < 1:
             raise ValueError(f"{path}: {k} must be >= 1, got {kw[k]}")
     if kw.get("laps", 1) > MAX_LAPS:
         raise ValueError(f"{path}: laps must be <= {MAX_LAPS}, got {kw['laps']}")
@@ -306,7 +332,8 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
     stacks = [Stack(c, s, v) for c in spec.controller for s in spec.steering
               for v in spec.velocity]
     n_dev = len(jax.devices()) if pcount == 1 else jax.local_device_count()
-    batch = int(math.ceil(spec.batch / n_dev) * n_dev)
+    batch = sweep_batch(spec.batch, max(sum(r["ggv"] == g for r in rows) for g in spec.ggv),
+                        n_dev)
     chunks = []
     for g in spec.ggv:
         grp = [r for r in rows if r["ggv"] == g]

@@ -161,3 +161,22 @@ def test_resume_refuses_changed_inputs_and_bad_configs_leave_no_fingerprint(tmp_
     assert not (tmp_path / "o2" / "results.sqlite").exists()
     with pytest.raises(KeyboardInterrupt):
         run_sweep(load_spec(bad), tmp_path / "o2", progress=False, _stop_after_chunks=0)
+
+
+def test_batch_auto_is_the_devices_size_at_most_the_rows(tmp_path, monkeypatch):
+    import jax
+
+    from rrjax.train import sweep as S
+
+    cfg = tmp_path / "sweep.yaml"
+    cfg.write_text("track: A\nlaps: 1\nbatch: auto\n")
+    assert load_spec(cfg).batch == "auto"
+    assert S.SweepSpec().batch == "auto"
+    assert S.sweep_batch("auto", 10, 1) == S.AUTO_BATCH["cpu"] == 64   # the old default
+    assert S.sweep_batch(100, 10, 3) == 102                     # a number: as given, per device
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert S.sweep_batch("auto", 10 ** 6, 2) == 2 * S.AUTO_BATCH["gpu"]
+    assert S.sweep_batch("auto", 10, 1) == 10            # no padding beyond the rows there
+    cfg.write_text("track: A\nbatch: lots\n")
+    with pytest.raises(ValueError, match="batch must be a whole number"):
+        load_spec(cfg)
