@@ -23,6 +23,8 @@ p.add_argument("--steering", default="msnn")
 p.add_argument("--velocity", default="fbga")
 p.add_argument("--nodes", type=int, default=41, help="FBGA horizon nodes")
 p.add_argument("--reps", type=int, default=3)
+p.add_argument("--unroll", type=int, default=None,
+               help="FBGA's unroll factor (StackConfig.fbga_unroll; default: the device's)")
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +51,7 @@ env, ref64 = track_b_nominal(STACK, MS)
 def scenario(**config):
     """The benchmark's stack on the stored Track B reference (float32 loop)."""
     return build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=ARGS.nodes,
-                 **config)
+                 fbga_unroll=ARGS.unroll, **config)
 
 
 sc3 = scenario()

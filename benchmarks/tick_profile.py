@@ -32,6 +32,8 @@ p.add_argument("--reps", type=int, default=3,
                help="traces per variant, alternating (the median per scope is shown)")
 p.add_argument("--wall-reps", type=int, default=8, help="timed rollouts per variant")
 p.add_argument("--controller", default="pp", choices=("pp", "cl"))
+p.add_argument("--unroll", type=int, default=None,
+               help="FBGA's unroll factor (StackConfig.fbga_unroll; default: the device's)")
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +57,8 @@ SCOPES = ("estimate", "project", "track", "velocity", "steer", "speed_command", 
 MS = MSNN.init()
 STACK = Stack(ARGS.controller, "msnn", "fbga")
 env, ref64 = track_b_nominal(STACK, MS)
-sc = build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=41)
+sc = build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=41,
+           fbga_unroll=ARGS.unroll)
 ref, s0, cfg, B, T = sc.ref, sc.s0, sc.config, ARGS.batch, ARGS.ticks
 cars = sample_plants(sc.vehicle, jax.random.PRNGKey(0), B)
 P = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)), sc.params)

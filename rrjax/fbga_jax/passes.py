@@ -54,7 +54,7 @@ def _decided(case):
 
 
 # ---------------------------------------------------------------------- passes
-def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
+def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4, unroll=False):
     """C++ ``Fb2d::FW``; returns per-segment (v0, a, type) and the updated caps."""
     v0_init = jnp.minimum(v_start, vmax[0])
 
@@ -82,7 +82,7 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
             found, ax_root = bracket_root(f, (ggv, v0, k1, Li), a_solver, axmax0, active=~direct)
         else:
             found = f(a_solver, (ggv, v0, k1, Li)) <= 0.0
-            ax_root = boundary_root(ggv, w0, two_l, k1, True, newton_steps)
+            ax_root = boundary_root(ggv, w0, two_l, k1, True, newton_steps, unroll)
             ax_root = jnp.clip(ax_root, a_solver, axmax0)
         ax0 = jnp.where(direct, axmax0, ax_root)
         # Reaching the cap directly ends at v1t exactly: its recomputed sqrt may round one ulp
@@ -99,12 +99,14 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4):
         seg_type = jnp.where(case == 0, FORWARD_NAN, FORWARD)
         return v_next, (v0, jnp.where(case == 0, 0.0, ax0), seg_type, v_next)
 
-    _, (v0s, a, types, v_next) = jax.lax.scan(step, v0_init, (L, k[:-1], k[1:], vmax[1:]))
+    _, (v0s, a, types, v_next) = jax.lax.scan(step, v0_init, (L, k[:-1], k[1:], vmax[1:]),
+                                              unroll=unroll)
     vmax_fw = jnp.concatenate([v0_init[None], v_next])
     return v0s, a, types, vmax_fw
 
 
-def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", newton_steps=4):
+def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", newton_steps=4,
+                   unroll=False):
     """C++ ``Fb2d::BW``; returns per-segment (v0, a, type)."""
     vf_last = _sqrt0(v0s[-1] ** 2 + 2.0 * a_fw[-1] * L[-1])
     v1_init = jnp.where(types_fw[-1] == FORWARD, vf_last, vmax_fw[-1])
@@ -149,7 +151,7 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
             probe = lof + 0.99 * (upf - lof)
             at_solver = f(a_solver, params) <= 0.0
             found = at_solver | (f(probe, params) < 0.0)
-            root = boundary_root(ggv, w1, two_l, k0, False, newton_steps)
+            root = boundary_root(ggv, w1, two_l, k0, False, newton_steps, unroll)
         ok_b = direct | found
         # 0 forward kept, 1 transition, 2 braking limit reached directly, 3 / 4 the root
         # (bracketed by the solver start / by the probe), 5 infeasible
@@ -171,23 +173,28 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
         return v1_new, (v0_new, a, seg_type)
 
     seq = (L, k[:-1], k[1:], v0s, a_fw, types_fw, vmax_fw[:-1], vmax_fw[1:])
-    _, (v0_out, a_out, types_out) = jax.lax.scan(step, v1_init, seq, reverse=True)
+    _, (v0_out, a_out, types_out) = jax.lax.scan(step, v1_init, seq, reverse=True, unroll=unroll)
     return v0_out, a_out, types_out
 
 
-def solve_profile(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps=4) -> Profile:
+def solve_profile(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps=4,
+                  unroll=False) -> Profile:
     """FBGA's traced core: the profile over nodes ``s (N,)`` with curvature ``kappa (N,)`` from
     ``v_start`` with the end speed capped at ``v_end`` [m/s]. No input checks and static
     ``solver`` / ``newton_steps``: the function to call inside ``jit``, ``vmap``, ``scan``
-    (the closed loop); :func:`fbga` is the checked entry point."""
+    (the closed loop); :func:`fbga` is the checked entry point. ``unroll=True`` unrolls the
+    two passes and the Newton refinements (straight-line code: a GPU runs the horizon in a
+    few fused kernels instead of launching each segment's; longer to compile on a CPU)."""
     if solver not in ("cpp", "exact"):
         raise ValueError(f"solver must be 'cpp' or 'exact', got {solver!r}")
     # a one-knot envelope's limits read once, outside the scans
     ggv = ggv.hoisted(jnp.result_type(s, kappa, v_start))
     L = jnp.diff(s)
     vmax = compute_vmax(ggv, kappa, v_end, solver)
-    v0s, a_fw, t_fw, vmax_fw = _forward_pass(ggv, L, kappa, vmax, v_start, solver, newton_steps)
-    v0s, a, types = _backward_pass(ggv, L, kappa, v0s, a_fw, t_fw, vmax_fw, solver, newton_steps)
+    v0s, a_fw, t_fw, vmax_fw = _forward_pass(ggv, L, kappa, vmax, v_start, solver, newton_steps,
+                                             unroll)
+    v0s, a, types = _backward_pass(ggv, L, kappa, v0s, a_fw, t_fw, vmax_fw, solver, newton_steps,
+                                   unroll)
     vf = _sqrt0(v0s * v0s + 2.0 * a * L)
     v = jnp.concatenate([v0s[:1], vf])
     denom = v0s + vf

@@ -129,7 +129,8 @@ def _lateral_residual(factor: float):
     return res
 
 
-def boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
+def boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int,
+                  unroll: bool = False):
     """Exact root of the C++ boundary equation, without iterating like the C++ solver.
 
     The constrained node (end node forward, start node backward) has speed^2 ``w`` with
@@ -174,7 +175,8 @@ def boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int):
         return jnp.clip(w - jnp.where(ok, r / jnp.where(ok, r_w, 1.0), 0.0), lo0, hi0), None
 
     if newton_steps:
-        w_a, _ = jax.lax.scan(newton, jnp.clip(w_a, lo0, hi0), None, length=newton_steps)
+        w_a, _ = jax.lax.scan(newton, jnp.clip(w_a, lo0, hi0), None, length=newton_steps,
+                              unroll=unroll)
     w_a = implicit_root(residual_p, w_a, (ggv, w_ref, two_l, k))
     w = jnp.minimum(w_a, w_b)
     return sgn * (w - w_ref) / two_l

@@ -88,6 +88,8 @@ class LoopState:
 
 
 BARRIER_EPS = 0.02
+# FBGA's unroll factor on a GPU where StackConfig.fbga_unroll is None (benchmarks/tick_profile.py)
+GPU_UNROLL = 1
 BARRIER_BUFFER = 0.05   # [m] the barrier starts this far inside the bounds
 
 
@@ -199,7 +201,7 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
         v_end = p.ggv.v_max
         if cfg.fbga_end == "raceline":
             v_end = jnp.minimum(p.speed_scale * ref.speed(s_est + cfg.horizon_m), v_end)
-        prof = solve_profile(s_grid, k_f, v0, v_end, p.ggv, "exact", steps)
+        prof = solve_profile(s_grid, k_f, v0, v_end, p.ggv, "exact", steps, fbga_unrolled(cfg))
         ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
         v_f = jnp.where(jnp.isfinite(prof.v), prof.v, 0.0)
         plan_f = Plan(s_grid, hor.kappa, v_f, jnp.where(jnp.isfinite(ax_n), ax_n, 0.0),
@@ -209,6 +211,14 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
     if cfg.velocity == "fbga":
         return plan_f
     return _select(p.velocity_id == 1, plan_f, plan_r)
+
+
+def fbga_unrolled(cfg: StackConfig) -> int:
+    """The unroll factor of the tick's FBGA passes (:attr:`StackConfig.fbga_unroll`; None:
+    :data:`GPU_UNROLL` on a GPU, loops elsewhere)."""
+    if cfg.fbga_unroll is not None:
+        return int(cfg.fbga_unroll)
+    return GPU_UNROLL if jax.default_backend() == "gpu" else 1
 
 
 def _windows(plan: Plan, cfg: StackConfig, t0):

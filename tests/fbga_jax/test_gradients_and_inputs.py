@@ -117,3 +117,20 @@ def test_tum_ggv_file_builds_a_table_envelope(tmp_path):
     np.testing.assert_allclose(float(g.ax_upper(0.0, 0.0)), 3.0)
     np.testing.assert_allclose(float(g.ay_limit(2.5)), 8.5)
     np.testing.assert_allclose(float(g.ax_lower(0.0, 5.0)), -2.5)
+
+
+def test_unrolled_passes_give_the_looped_profile():
+    """``solve_profile(..., unroll=k)`` (the passes as straight-line code, for a GPU) is the
+    same function: the loops' profile (a knotted envelope, so the Newton steps run). Small:
+    unrolled code compiles slowly on a CPU (4 segments: 11 s; with its gradient 57 s)."""
+    from rrjax.fbga_jax.passes import solve_profile
+
+    s = np.linspace(0.0, 6.0, 5)
+    k = 0.5 * np.sin(1.1 * s) + 0.1
+    g = GGV.table([0.0, 3.0, 6.0], [3.0, 2.5, 1.5], [5.0, 5.0, 4.0], ax_min=[-4.0, -4.0, -4.0])
+    lap = jax.jit(lambda u: solve_profile(jnp.asarray(s), jnp.asarray(k), 1.0, 6.0, g, "exact",
+                                          4, u), static_argnums=0)
+    ref, got = lap(1), lap(4)
+    np.testing.assert_allclose(np.asarray(got.v), np.asarray(ref.v), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(got.segment_type), np.asarray(ref.segment_type))
+    assert bool(ref.feasible) and np.ptp(np.asarray(ref.v)) > 0.1

@@ -1,0 +1,33 @@
+#!/bin/bash
+# The GPU session of issue 42, one device call per mode, results under $OUT:
+#   cli:  rrjax sweep (this folder's sweep.yaml) and rrjax tune --quick at 1024 plants, from a
+#         reference cache filled on a CPU machine with CasADi, and the one-line error with an
+#         empty cache;
+#   tick: benchmarks/tick_profile.py at batch 4096 for FBGA unroll factors $UNROLLS.
+# Fill the cache first, on the CPU machine (REFS defaults to .gpurun/refs, carried):
+#   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax sweep benchmarks/gpu/sweep.yaml --out /tmp/s
+#   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax tune --track B --quick --steering kinematic \
+#       --params ggv,lookahead --baselines none --batch 16 --out /tmp/t
+# then: device run "bash benchmarks/gpu/run.sh cli", carry [".gpurun", "benchmarks/data"].
+export PYTHONUNBUFFERED=1 PYTHONPATH=$PWD:$PWD/export
+T0=$(date +%s)
+if [ "$1" = cli ]; then
+nvidia-smi -L; python -c "import jax;print('jax', jax.__version__, jax.devices())"
+echo "=== sweep, empty cache (expect one line)"
+mkdir -p /tmp/empty; RRJAX_REFERENCE_CACHE=/tmp/empty timeout 120 python -m rrjax.cli sweep benchmarks/gpu/sweep.yaml --out /tmp/sw2 2>&1 | tail -5; echo "rc=${PIPESTATUS[0]}"
+echo "=== sweep from the CPU's cache"
+RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout 200 python -m rrjax.cli sweep benchmarks/gpu/sweep.yaml --out /tmp/sw 2>&1 | grep -v "^\s*\[" | tail -12
+cp /tmp/sw/summary.md $OUT/sweep_summary.md 2>/dev/null
+echo "elapsed $(( $(date +%s) - T0 )) s"
+echo "=== tune --quick, 1024 plants"
+RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout 300 python -m rrjax.cli tune --track B --quick --steering kinematic --params ggv,lookahead --baselines none --batch 1024 --out /tmp/tn 2>&1 | grep -v "^\s*\[" | head -8
+python -c "import json;print(json.load(open('/tmp/tn/tune.json'))['tuning'])"; cp /tmp/tn/tune.json $OUT/ 2>/dev/null
+echo "elapsed $(( $(date +%s) - T0 )) s"
+fi
+if [ "$1" = tick ]; then
+for u in ${UNROLLS:-1 5 40}; do
+  echo "=== tick_profile unroll $u"
+  timeout 170 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 2 --wall-reps 5 --top 5 2>&1 | grep -v Warn > $OUT/tick_u$u.txt; tail -22 $OUT/tick_u$u.txt
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
+fi
