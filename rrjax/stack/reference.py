@@ -119,8 +119,11 @@ def load_reference(path) -> Reference:
 _CACHE: dict = {}
 
 
-def value_key(*trees) -> str:
-    """A digest of pytrees' structure and leaf values (the memo key of references)."""
+def value_key(*trees, digits: int | None = None) -> str:
+    """A digest of pytrees' structure and leaf values (the memo key of references). With
+    ``digits``, floats count rounded to that many significant digits (and as 0 below 1e-12,
+    -0 as 0): equal for the same inputs on every machine, where a float computed on a GPU or by
+    another jax version may differ from the CPU's in the last bits."""
     import hashlib
 
     h = hashlib.sha1()
@@ -129,31 +132,20 @@ def value_key(*trees) -> str:
         h.update(str(treedef).encode())
         for leaf in leaves:
             a = np.asarray(leaf)
-            h.update(str((a.dtype, a.shape)).encode())
-            h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
-def rounded_key(*trees, digits: int = 12) -> str:
-    """:func:`value_key` of values rounded to ``digits`` significant digits (and to 0 below
-    1e-12): equal for the same inputs on every machine (a float computed on a GPU or by another jax version may differ
-    from the CPU's in the last bits)."""
-    import hashlib
-
-    h = hashlib.sha1()
-    for tree in trees:
-        leaves, treedef = jax.tree_util.tree_flatten(tree)
-        h.update(str(treedef).encode())
-        for leaf in leaves:
-            a = np.asarray(leaf)
+            if digits is None or not np.issubdtype(a.dtype, np.floating):
+                h.update(str((a.dtype, a.shape)).encode())
+                h.update(np.ascontiguousarray(a).tobytes())
+                continue
+            a = a.astype(np.float64)
+            a = np.where(np.abs(a) < 1e-12, 0.0, a) + 0.0
             h.update(str(a.shape).encode())
-            if np.issubdtype(a.dtype, np.floating):
-                a = a.astype(np.float64)
-                # below 1e-12 (and -0) is 0: a computed zero may come out as a few ulps
-                a = np.where(np.abs(a) < 1e-12, 0.0, a) + 0.0
-                a = np.char.mod(f"%.{digits}g", a)
-            h.update(" ".join(np.ravel(a).astype(str)).encode())
+            h.update(" ".join(np.ravel(np.char.mod(f"%.{digits}g", a))).encode())
     return h.hexdigest()
+
+
+def rounded_key(*trees) -> str:
+    """:func:`value_key` to 12 significant digits (the cache's key of envelopes and options)."""
+    return value_key(*trees, digits=12)
 
 
 # bump when a solved reference's values would change for the same inputs (a file of another
