@@ -356,7 +356,7 @@ def _cmd_tune(args) -> int:
           "controller": args.controller,
           "track_options": tuple(sorted(track_options(args).items()))}
     for k in ("steps", "w_risk", "risk_alpha", "ggv_knots", "batch"):
-        if getattr(args, k, None) is not None:
+        if getattr(args, k) is not None:
             kw[k] = getattr(args, k)
     if args.baselines is not None:
         kw["baselines"] = () if args.baselines == "none" else \

@@ -54,7 +54,7 @@ def _decided(case):
 
 
 # ---------------------------------------------------------------------- passes
-def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4, unroll=False):
+def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4, unroll=1):
     """C++ ``Fb2d::FW``; returns per-segment (v0, a, type) and the updated caps."""
     v0_init = jnp.minimum(v_start, vmax[0])
 
@@ -106,7 +106,7 @@ def _forward_pass(ggv: GGV, L, k, vmax, v_start, solver="cpp", newton_steps=4, u
 
 
 def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", newton_steps=4,
-                   unroll=False):
+                   unroll=1):
     """C++ ``Fb2d::BW``; returns per-segment (v0, a, type)."""
     vf_last = _sqrt0(v0s[-1] ** 2 + 2.0 * a_fw[-1] * L[-1])
     v1_init = jnp.where(types_fw[-1] == FORWARD, vf_last, vmax_fw[-1])
@@ -178,13 +178,14 @@ def _backward_pass(ggv: GGV, L, k, v0s, a_fw, types_fw, vmax_fw, solver="cpp", n
 
 
 def solve_profile(s, kappa, v_start, v_end, ggv: GGV, solver="cpp", newton_steps=4,
-                  unroll=False) -> Profile:
+                  unroll: int | bool = 1) -> Profile:
     """FBGA's traced core: the profile over nodes ``s (N,)`` with curvature ``kappa (N,)`` from
     ``v_start`` with the end speed capped at ``v_end`` [m/s]. No input checks and static
     ``solver`` / ``newton_steps``: the function to call inside ``jit``, ``vmap``, ``scan``
-    (the closed loop); :func:`fbga` is the checked entry point. ``unroll=True`` unrolls the
-    two passes and the Newton refinements (straight-line code: a GPU runs the horizon in a
-    few fused kernels instead of launching each segment's; longer to compile on a CPU)."""
+    (the closed loop); :func:`fbga` is the checked entry point. ``unroll=k`` unrolls the two
+    passes and the Newton refinements by ``k`` (``lax.scan``'s ``unroll``; ``True`` all of
+    them: straight-line code, for a GPU, where each loop iteration is a kernel launch; on a
+    CPU it runs slower and compiles much longer)."""
     if solver not in ("cpp", "exact"):
         raise ValueError(f"solver must be 'cpp' or 'exact', got {solver!r}")
     # a one-knot envelope's limits read once, outside the scans

@@ -130,7 +130,7 @@ def _lateral_residual(factor: float):
 
 
 def boundary_root(ggv: GGV, w_ref, two_l, k, forward: bool, newton_steps: int,
-                  unroll: bool = False):
+                  unroll: int | bool = 1):
     """Exact root of the C++ boundary equation, without iterating like the C++ solver.
 
     The constrained node (end node forward, start node backward) has speed^2 ``w`` with
