@@ -3,7 +3,9 @@
 #   cli:  rrjax sweep (this folder's sweep.yaml) and rrjax tune --quick at 1024 plants, from a
 #         reference cache filled on a CPU machine with CasADi, and the one-line error with an
 #         empty cache;
-#   tick: benchmarks/tick_profile.py at batch 4096 for FBGA unroll factors $UNROLLS.
+#   tick: benchmarks/tick_profile.py at batch 4096 for FBGA unroll factors $UNROLLS;
+#   loop: benchmarks/closed_loop.py, 30 s of driving (4500 ticks) for one car, 4096 and 65536,
+#         Pure Pursuit and the clothoid tracker.
 # Fill the cache first, on the CPU machine (REFS defaults to .gpurun/refs, carried):
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax sweep benchmarks/gpu/sweep.yaml --out /tmp/s
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax tune --track B --quick --steering kinematic \
@@ -28,6 +30,14 @@ if [ "$1" = tick ]; then
 for u in ${UNROLLS:-1 5 40}; do
   echo "=== tick_profile unroll $u"
   timeout 170 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 2 --wall-reps 5 --top 5 2>&1 | grep -v Warn > $OUT/tick_u$u.txt; tail -22 $OUT/tick_u$u.txt
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
+fi
+if [ "$1" = loop ]; then
+nvidia-smi -L
+for c in pp cl; do
+  echo "=== closed_loop $c, 4500 ticks"
+  timeout 250 python benchmarks/closed_loop.py --controller $c --batches 1,4096,65536 --ticks 4500 --reps 2 2>&1 | grep -v Warn > $OUT/loop_$c.txt; tail -14 $OUT/loop_$c.txt
   echo "elapsed $(( $(date +%s) - T0 )) s"
 done
 fi

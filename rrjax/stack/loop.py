@@ -317,11 +317,13 @@ class TickLog(NamedTuple):
 
 
 def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
-         replan: bool = True):
+         replan: bool = True, command=None):
     """One 150 Hz stack step. Returns ``(new state, TickLog)``.
 
     ``replan`` (static): plan the velocity afresh (always, for the raceline velocity); False
     holds the last plan and reads it ``age * dt`` seconds on (the car has moved along it).
+    ``command``: ``(steer, speed) -> (steer, speed)``, applied to the stack's commands before
+    they are delivered (an agent's residual or its own command, :mod:`rrjax.env`).
     """
     dtype = ref.line.s.dtype
     dt = cfg.dt
@@ -361,6 +363,8 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
         v_cmd = _on_grid(s_cmd, h_grid, plan.v)
         if cfg.speed_command == "preview+ff":
             v_cmd = v_cmd + p.speed_ff * _on_grid(s_cmd, h_grid, plan.ax)
+    if command is not None:
+        steer, v_cmd = command(steer, v_cmd)
     late, pending = st.late, st.pending
     if cfg.vehicle.overruns:
         with jax.named_scope("deliver"):
