@@ -180,6 +180,29 @@ def msnn_predict(hd, taps, centres, kind, L, rho, v, ay, ax):
     return float(np.einsum("j,ji,ij->", phi, g, taps))
 
 
+RESIDUAL_PREVIEW_M = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)   # rrjax.env.PREVIEW_M
+
+
+def residual_observation(line, speed_scale, s, n, psi, v, r, ax, ay, steer_prev, speed_prev):
+    """rrjax.env's Frenet observation (``rrjax.env.FRENET_FIELDS``): offset and heading error
+    to the raceline, speed, yaw rate, accelerations, the last commands, the raceline's
+    curvature ahead, its speed here and 2 m on, the room to both bounds."""
+    head = math.remainder(psi - line.point(s)[2], 2.0 * math.pi)
+    kap = [float(line.curvature(s + d)) for d in RESIDUAL_PREVIEW_M]
+    v_ref = [speed_scale * float(line._lin(line.v, s + d)) for d in (0.0, 2.0)]
+    wl, wr = line.width(s)
+    return np.array([n, head, v, r, ax, ay, steer_prev, speed_prev, *kap, *v_ref, wl - n,
+                     wr + n], float)
+
+
+def residual_action(w: dict, obs) -> float:
+    """The residual MLP's mean action on ``obs``, clipped to [-1, 1]."""
+    x = (obs - w["obs_mean"]) / np.sqrt(w["obs_var"] + 1e-8)
+    h = np.tanh(x @ w["w0"] + w["b0"])
+    h = np.tanh(h @ w["w1"] + w["b1"])
+    return float(np.clip((h @ w["w2"] + w["b2"])[0], -1.0, 1.0))
+
+
 def _on_grid(x, h, fp):
     n = fp.shape[-1]
     u = np.clip(np.asarray(x) / h, 0.0, n - 1.0)
@@ -266,6 +289,16 @@ class Controller:
             m = st["msnn"]
             self.kind, self.ts, self.w = m["kind"], float(m["ts"]), int(m["w"])
             self.L_nn = float(m["wheelbase"])
+        self.residual = None
+        if st.get("residual") == "mlp":
+            self.residual = {k: np.asarray(arrays[f"residual_{k}"], float) for k in
+                             ("w0", "b0", "w1", "b1", "w2", "b2", "obs_mean", "obs_var")}
+            self.residual_max = float(arrays["residual_max"])
+            self.residual_repeat = int(st.get("residual_repeat") or 1)
+            n_obs = self.residual["w0"].shape[0]
+            if n_obs != len(RESIDUAL_PREVIEW_M) + 12:
+                raise BundleError(f"bundle residual: the MLP reads {n_obs} inputs, this "
+                                  f"rrdeploy's observation has {len(RESIDUAL_PREVIEW_M) + 12}")
         hold = st.get("hold_limit_s") if hold_limit_s is None else hold_limit_s
         schema.check_stack_field("hold_limit_s", hold, "rrdeploy")
         self.hold_limit_s = HOLD_LIMIT_S if hold is None else float(hold)   # null: default
@@ -302,6 +335,7 @@ class Controller:
         self.state, self.reason, self.since = OK, "", 0.0
         self.good_since = None      # RESUMING: time of the first plausible estimate
         self.t_last = None
+        self.residual_cycle, self.residual_value = 0, 0.0
 
     @property
     def status(self) -> dict:
@@ -351,6 +385,13 @@ class Controller:
             steer = msnn_predict(self.hd, self.taps, self.centres, self.kind, self.L_nn, rw, vw,
                                  rw * vw * vw, axw)
         speed = float(_on_grid(_s_at_time(self.speed_preview, th, self.s_grid), self.h, vh))
+        if self.residual is not None:
+            if self.residual_cycle % self.residual_repeat == 0:
+                obs = residual_observation(line, self.speed_scale, s, n, psi, v, r, ax, ay,
+                                           self.last.steer, self.last.speed)
+                self.residual_value = self.residual_max * residual_action(self.residual, obs)
+            self.residual_cycle += 1
+            steer = steer + self.residual_value
         # per-module wall times [s] of this cycle: tracking (projection, look-ahead, PP/CL
         # horizon), velocity (FBGA or the offline profile), steering (MS-NN or kinematic)
         self.timing = (t1 - t0, t2 - t1, clock() - t2)

@@ -54,6 +54,17 @@ ARRAYS = {
     "msnn_hd": ("mixed", "k", "msnn", "handling-diagram coefficients (q0 qv qx s0 sv sx | A)"),
     "msnn_taps": ("1", "n,w+1", "msnn", "FIR taps per speed gate"),
     "msnn_centres": ("m/s", "n", "msnn", "speed-gate centres"),
+    # a learnt steering residual (rrjax.env; stack.residual = "mlp"): an MLP of two tanh
+    # layers on the normalised Frenet observation (rrdeploy.controller.residual_observation)
+    "residual_w0": ("1", "o,h", "mlp", "residual MLP layer 1 weights (observation x hidden)"),
+    "residual_b0": ("1", "h", "mlp", "residual MLP layer 1 biases"),
+    "residual_w1": ("1", "h,h", "mlp", "residual MLP layer 2 weights"),
+    "residual_b1": ("1", "h", "mlp", "residual MLP layer 2 biases"),
+    "residual_w2": ("1", "h,1", "mlp", "residual MLP output weights (the action's mean)"),
+    "residual_b2": ("1", "1", "mlp", "residual MLP output bias"),
+    "residual_obs_mean": ("mixed", "o", "mlp", "observation normalisation: mean"),
+    "residual_obs_var": ("mixed", "o", "mlp", "observation normalisation: variance"),
+    "residual_max": ("rad", "", "mlp", "the steering correction at action 1"),
 }
 
 # each array's admissible values (every element): a comparison with 0, "+inf" where an
@@ -67,7 +78,7 @@ RANGES = {
     "ggv_v_grid": ">= 0 increasing", "ggv_ax_max": "> 0", "ggv_ax_min": "< 0",
     "ggv_ay_max": "> 0", "ggv_p_acc": "> 0 +inf", "ggv_p_brk": "> 0 +inf", "ggv_grip": "> 0",
     "ggv_ax_scale": "> 0", "ggv_ay_scale": "> 0", "ggv_v_max": "> 0",
-    "msnn_centres": "increasing",
+    "msnn_centres": "increasing", "residual_obs_var": ">= 0", "residual_max": "> 0",
 }
 
 # the manifest's stack settings: name -> (type, check, meaning); "optional" may be absent
@@ -77,6 +88,9 @@ STACK_FIELDS = {
     "horizon_nodes": ("int", "2 <= x <= 100000", "nodes of the horizon"),
     "hold_limit_s": ("number optional", "0 <= x <= 2",
                      "how long an unusable estimate may hold the last command [s]"),
+    "residual": ("str optional", "mlp", "a learnt steering residual on the stack's steering"),
+    "residual_repeat": ("int optional", "1 <= x <= 1000",
+                        "cycles the residual is held (its policy rate: 1 / (repeat dt))"),
 }
 MSNN_FIELDS = {
     "kind": ("str", "extended baseline", "the MS-NN variant"),
@@ -104,7 +118,8 @@ def expected(stack: dict) -> list:
     ``steering``) holds (a tracker's own arrays: its twin's, :mod:`rrdeploy.trackers`)."""
     from rrdeploy import trackers  # noqa: F401  (registers the trackers' arrays)
 
-    on = {"always", stack.get("velocity"), stack.get("steering"), stack.get("controller")}
+    on = {"always", stack.get("velocity"), stack.get("steering"), stack.get("controller"),
+          stack.get("residual")}
     return [k for k, (_, _, when, _) in ARRAYS.items() if when in on]
 
 

@@ -7,15 +7,18 @@ where the car's config models it, and a base stack (any registered tracker, stee
 speed source; default Pure Pursuit, kinematic steering, the raceline's speeds) whose commands
 the action changes:
 
-- ``action="steer_residual"`` (default): ``(dsteer,)`` [rad] added to the stack's steering;
-- ``action="residual"``: ``(dsteer [rad], dspeed [m/s])`` added to both commands;
+- ``action="steer_residual"`` (default): ``(a,)`` in [-1, 1], ``a * residual_max[0]`` [rad]
+  added to the stack's steering;
+- ``action="residual"``: ``(a, b)`` in [-1, 1]: ``a * residual_max[0]`` [rad] and
+  ``b * residual_max[1]`` [m/s] added to both commands;
 - ``action="full"``: ``(steer [rad], speed [m/s])`` replace them (f1tenth_gym's action
   layout; the base stack then only runs for the observation).
 
 Each episode starts at a random point of the raceline (``random_start``) on a randomised car
 (``randomize``: :func:`rrjax.dynamics.randomize.randomize`, the sweeps' spreads), at the
 raceline's speed there. It ends on a crash (terminated: the car's footprint left the track)
-or after ``max_steps`` ticks (truncated).
+or after ``max_steps`` steps (truncated). ``repeat``: ticks per step, the action held over
+them (a policy at ``150 / repeat`` Hz; rewards summed).
 
 Observations (``observation=``):
 
@@ -47,6 +50,7 @@ from rrjax.dynamics.vehicle import VehicleParams
 from rrjax.env import lidar as lidar_mod
 from rrjax.stack.config import StackParams
 from rrjax.stack.loop import LoopState, init_state, tick
+from rrjax.stack.metrics import lap_metrics
 
 PREVIEW_M = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)
 FRENET_FIELDS = (("n", "heading_error", "v", "yaw_rate", "ax", "ay", "steer_prev",
@@ -107,7 +111,7 @@ class RoboRacerEnv:
 
     def __init__(self, track="B", stack="pp-kinematic-raceline", *, ggv="nominal",
                  preset="paper", action="steer_residual", observation="frenet",
-                 residual_max=(0.2, 1.0), randomize=True, spreads=None, random_start=True,
+                 residual_max=(0.2, 1.0), repeat: int = 1, randomize=True, spreads=None, random_start=True,
                  lidar: lidar_mod.LidarConfig | None = lidar_mod.LidarConfig(),
                  max_steps: int | None = None, laps: int = 2, crash_penalty: float = 10.0,
                  rate_weight: float = 0.02, scenario=None, **build_kw):
@@ -131,13 +135,17 @@ class RoboRacerEnv:
         self.action_mode = action
         self.observation_mode = observation
         self.residual_max = tuple(float(x) for x in residual_max)
+        if int(repeat) < 1:
+            raise ValueError(f"RoboRacerEnv: repeat {repeat}: expected >= 1 tick per step")
+        self.repeat = int(repeat)
         self.randomize = bool(randomize)
         self.spreads = spreads
         self.random_start = bool(random_start)
         self.lidar = lidar
         self.walls = None if lidar is None else lidar_mod.walls(self.ref.line, lidar, self.dtype)
         self.s_start = float(scenario.s0)
-        self.max_steps = int(scenario.n_ticks() if max_steps is None else max_steps)
+        self.max_steps = int(-(-scenario.n_ticks() // self.repeat) if max_steps is None
+                             else max_steps)
         self._crash_penalty = crash_penalty
         self._rate_weight = rate_weight
         veh = scenario.vehicle
@@ -163,10 +171,8 @@ class RoboRacerEnv:
     def action_space(self, params: EnvParams | None = None) -> Box:
         if self.action_mode == "full":
             return Box([-self.steer_max, 0.0], [self.steer_max, self.speed_max], (2,))
-        r = self.residual_max
-        if self.action_mode == "steer_residual":
-            return Box([-r[0]], [r[0]], (1,))
-        return Box([-r[0], -r[1]], [r[0], r[1]], (2,))
+        n = 1 if self.action_mode == "steer_residual" else 2
+        return Box(-1.0, 1.0, (n,))
 
     def observation_space(self, params: EnvParams | None = None):
         frenet = Box(-np.inf, np.inf, (len(FRENET_FIELDS),))
@@ -213,25 +219,37 @@ class RoboRacerEnv:
     def _command(self, action):
         a = jnp.asarray(action, self.dtype).reshape(self.action_space().shape)
         a = jnp.clip(a, self.action_space().low, self.action_space().high)
+        r = self.residual_max
         if self.action_mode == "steer_residual":
-            return lambda steer, v: (steer + a[0], v)
+            return lambda steer, v: (steer + r[0] * a[0], v)
         if self.action_mode == "residual":
-            return lambda steer, v: (steer + a[0], v + a[1])
+            return lambda steer, v: (steer + r[0] * a[0], v + r[1] * a[1])
         return lambda steer, v: (a[0] + 0.0 * steer, a[1] + 0.0 * v)
 
     def step_state(self, key, state: EnvState, action, params: EnvParams):
         """One tick without reset: ``(state, reward, done, info)``."""
         d = self.dtype
         p = params.stack.replace(vehicle=state.vehicle)
-        loop = state.loop
-        new, log = tick(self.ref, p, self.cfg, loop, replan=True,
-                        command=self._command(action))
+        command = self._command(action)
         dt = self.cfg.dt
-        rate = (log.steer - loop.steer_prev) / dt
-        crashed_now = new.crashed & ~loop.crashed
-        reward = ((new.progress - loop.progress)
-                  - params.crash_penalty * crashed_now.astype(d)
-                  - params.rate_weight * rate * rate * dt).astype(d)
+
+        def one(carry, _):
+            loop, reward = carry
+            new, log = tick(self.ref, p, self.cfg, loop, replan=True, command=command)
+            rate = (log.steer - loop.steer_prev) / dt
+            crashed_now = new.crashed & ~loop.crashed
+            reward = reward + ((new.progress - loop.progress)
+                               - params.crash_penalty * crashed_now.astype(d)
+                               - params.rate_weight * rate * rate * dt).astype(d)
+            return (new, reward), (log, rate.astype(d))
+
+        if self.repeat == 1:
+            (new, reward), (log, rate) = one((state.loop, jnp.zeros((), d)), None)
+        else:
+            (new, reward), (logs, rates) = jax.lax.scan(one, (state.loop, jnp.zeros((), d)),
+                                                        None, length=self.repeat)
+            log = jax.tree_util.tree_map(lambda a: a[-1], logs)
+            rate = jnp.sqrt(jnp.mean(rates * rates))
         steps = state.steps + 1
         terminated = new.crashed
         truncated = (steps >= params.max_steps_in_episode) & ~terminated
@@ -239,9 +257,37 @@ class RoboRacerEnv:
         info = {"terminated": terminated, "truncated": truncated,
                 "discount": 1.0 - terminated.astype(d), "progress": new.progress,
                 "lap_count": self.lap_count(new), "deviation": log.n, "steer": log.steer,
-                "speed_command": log.v_cmd, "speed": log.v, "steer_rate": rate.astype(d),
+                "speed_command": log.v_cmd, "speed": log.v, "steer_rate": rate,
                 "crash_reason": new.crash_reason}
         return EnvState(loop=new, vehicle=state.vehicle, steps=steps), reward, done, info
+
+    def drive(self, act=None, n_cars: int = 64, seed: int = 0, params: EnvParams | None = None
+              ) -> dict:
+        """Evaluate a policy: ``n_cars`` randomised cars (seed ``seed``; the nominal one alone
+        without ``randomize``) from the standard start for the scenario's laps
+        (``max_steps`` steps), ``act(obs) -> action`` (None: the base stack alone, a zero
+        residual). Returns the crash rate, the share that completed every lap, and over
+        those the last lap's time, mean deviation and RMS steering rate."""
+        prm = self.default_params if params is None else params
+        zero = jnp.zeros(self.action_space().shape, self.dtype)
+
+        def one(key):
+            st = self.reset_state(key, prm)
+            st = st.replace(loop=init_state(self.ref, prm.stack.replace(vehicle=st.vehicle),
+                                            self.cfg, st.loop.key, self.s_start))
+
+            def body(st, _):
+                a = zero if act is None else act(self.observation(st, prm))
+                return self.step_state(key, st, a, prm)[0], None
+            st, _ = jax.lax.scan(body, st, None, length=self.max_steps)
+            return lap_metrics(st.loop, self.cfg)
+
+        m = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(seed), n_cars))
+        done = np.asarray(m["completed"]).all(-1)
+        pick = lambda k: (float(np.asarray(m[k])[done][:, -1].mean()) if done.any() else None)
+        return {"cars": n_cars, "crash_rate": float(np.asarray(m["crashed"]).any(-1).mean()),
+                "completed": float(done.mean()), "lap_time_s": pick("lap_time_s"),
+                "mean_dev_cm": pick("mean_dev_cm"), "rms_steer_rate": pick("rms_steer_rate")}
 
     def lap_count(self, loop: LoopState):
         """Laps completed since the episode's start."""

@@ -16,10 +16,11 @@ import numpy as np
 
 
 
-def bundle_arrays(ref, params, cfg) -> dict:
+def bundle_arrays(ref, params, cfg, residual: dict | None = None) -> dict:
     """The arrays of a stack by their schema names (:mod:`rrdeploy.schema`; float64):
     raceline, profile, look-ahead, vehicle, and the envelope / MS-NN where the stack uses
-    them. Checked against the schema before anything is written."""
+    them; ``residual``: a learnt steering residual (:func:`residual_arrays`). Checked against
+    the schema before anything is written."""
     schema = _schema()
     f = lambda a: np.asarray(a, dtype=np.float64)
     line = ref.line
@@ -48,8 +49,27 @@ def bundle_arrays(ref, params, cfg) -> dict:
         comp = registry.component("controller", cfg.controller)
         out.update({k: np.asarray(v, dtype=np.float64) for k, v in
                     comp.bundle_arrays(params.components.get(cfg.controller)).items()})
-    schema.check(out, stack_description(cfg), "bundle writer")
+    if residual is not None:
+        out.update({k: np.asarray(v, dtype=np.float64) for k, v in residual["arrays"].items()})
+    schema.check(out, stack_description(cfg, residual), "bundle writer")
     return out
+
+
+def residual_arrays(actor_params, obs_mean, obs_var, residual_max: float,
+                    repeat: int = 1) -> dict:
+    """A steering residual for :func:`write_bundle` from a Gaussian policy's parameters as
+    rejax's PPO keeps them (two tanh layers ``features/Dense_0``, ``Dense_1``, the mean
+    ``action_mean``) and its observation normalisation; ``residual_max`` [rad] at action 1,
+    held ``repeat`` cycles (the env's ``repeat``)."""
+    p = actor_params.get("params", actor_params)
+    f, m = p["features"], p["action_mean"]
+    arrays = {"residual_w0": f["Dense_0"]["kernel"], "residual_b0": f["Dense_0"]["bias"],
+              "residual_w1": f["Dense_1"]["kernel"], "residual_b1": f["Dense_1"]["bias"],
+              "residual_w2": m["kernel"], "residual_b2": m["bias"],
+              "residual_obs_mean": obs_mean, "residual_obs_var": obs_var,
+              "residual_max": residual_max}
+    return {"arrays": {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()},
+            "repeat": int(repeat)}
 
 
 def _schema():
@@ -62,7 +82,7 @@ def _schema():
     return schema
 
 
-def stack_description(cfg) -> dict:
+def stack_description(cfg, residual: dict | None = None) -> dict:
     d = {"controller": cfg.controller, "steering": cfg.steering, "velocity": cfg.velocity,
          "horizon_m": cfg.horizon_m, "horizon_nodes": cfg.horizon_nodes, "dt": cfg.dt,
          "cl_preview_share": cfg.cl_preview_share, "fbga_curvature": cfg.fbga_curvature,
@@ -72,10 +92,13 @@ def stack_description(cfg) -> dict:
     if cfg.steering == "msnn":
         m = cfg.msnn
         d["msnn"] = {"kind": m.kind, "n": m.n, "w": m.w, "ts": m.ts, "wheelbase": m.wheelbase}
+    if residual is not None:
+        d.update(residual="mlp", residual_repeat=int(residual.get("repeat", 1)))
     return d
 
 
-def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
+def write_bundle(out, ref, params, cfg, meta: dict | None = None,
+                 residual: dict | None = None) -> dict:
     import rrjax
 
     schema = _schema()
@@ -88,12 +111,12 @@ def write_bundle(out, ref, params, cfg, meta: dict | None = None) -> dict:
                              f"{getattr(cfg, k)!r}")
 
     out = Path(out)
-    arrays = bundle_arrays(ref, params, cfg)
+    arrays = bundle_arrays(ref, params, cfg, residual)
     out.mkdir(parents=True, exist_ok=True)
     manifest = {
         "schema_version": schema.SCHEMA_VERSION, "rrjax_version": rrjax.__version__,
         "units": schema.UNITS,
-        "stack": {**stack_description(cfg), "hold_limit_s": HOLD_LIMIT_S},
+        "stack": {**stack_description(cfg, residual), "hold_limit_s": HOLD_LIMIT_S},
         "arrays": {k: {"shape": list(v.shape), "dtype": str(v.dtype), "sha256": array_sha256(v)}
                    for k, v in sorted(arrays.items())},
         **(meta or {}),

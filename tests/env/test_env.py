@@ -96,7 +96,8 @@ def test_zero_residual_is_the_closed_loop(scenario):
                                        env.s_start))()
     assert float(final.progress) > 3.0
     np.testing.assert_allclose(float(st.loop.progress), float(final.progress), rtol=0, atol=1e-6)
-    np.testing.assert_array_equal(np.asarray(st.loop.plant.q), np.asarray(final.plant.q))
+    np.testing.assert_allclose(np.asarray(st.loop.plant.q), np.asarray(final.plant.q),
+                               rtol=1e-5, atol=1e-7)
 
 
 def centre_keeper(obs):
@@ -145,3 +146,26 @@ def test_bad_arguments(scenario):
         RoboRacerEnv(scenario=scenario, action="steer")
     with pytest.raises(ValueError, match="needs a lidar"):
         RoboRacerEnv(scenario=scenario, observation="f1tenth", lidar=None)
+
+
+def test_repeat_holds_the_action_over_ticks(scenario):
+    env = RoboRacerEnv(scenario=scenario, repeat=3, randomize=False, random_start=False)
+    one = RoboRacerEnv(scenario=scenario, randomize=False, random_start=False)
+    p = env.default_params
+    key = jax.random.PRNGKey(0)
+    _, st3 = env.reset(key, p)
+    _, st1 = one.reset(key, p)
+    a = jnp.asarray([0.5])
+    st3, r3, _, _ = jax.jit(lambda s: env.step_state(key, s, a, p))(st3)
+    f1 = jax.jit(lambda s: one.step_state(key, s, a, p))
+    total = 0.0
+    for _ in range(3):
+        st1, r1, _, _ = f1(st1)
+        total += float(r1)
+    assert int(st3.loop.tick) == 3 and int(st3.steps) == 1
+    np.testing.assert_allclose(float(r3), total, rtol=1e-5)
+    # the same ticks, fused differently: equal to the last bits (docs/ARCHITECTURE.md)
+    np.testing.assert_allclose(np.asarray(st3.loop.plant.q), np.asarray(st1.loop.plant.q),
+                               rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="repeat 0"):
+        RoboRacerEnv(scenario=scenario, repeat=0)
