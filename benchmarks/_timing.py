@@ -34,6 +34,8 @@ def track_b_nominal(stack, msnn):
         ref64 = build("B", stack, env, msnn=msnn).ref64
         STORED_REF.parent.mkdir(exist_ok=True)
         save_reference(ref64, STORED_REF)
-    except ImportError:          # no CasADi: the reference stored here
+    except (ImportError, RuntimeError) as e:     # no CasADi (MissingCasadi): the stored one
+        if "CasADi" not in str(e):
+            raise
         ref64 = load_reference(STORED_REF)
     return env, ref64

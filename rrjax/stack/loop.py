@@ -88,8 +88,9 @@ class LoopState:
 
 
 BARRIER_EPS = 0.02
-# FBGA's unroll factor on a GPU where StackConfig.fbga_unroll is None (benchmarks/tick_profile.py)
-GPU_UNROLL = 1
+# FBGA's unroll factor on a GPU where StackConfig.fbga_unroll is None: 5 ran 1.54x faster than
+# the loops on an H200 (181 -> 67 kernel launches per tick; benchmarks/RESULTS.md, issue 42)
+GPU_UNROLL = 5
 BARRIER_BUFFER = 0.05   # [m] the barrier starts this far inside the bounds
 
 
