@@ -16,6 +16,7 @@ f1tenth_gym's vector use, so its rate does not change with the batch.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -40,6 +41,7 @@ from scipy.ndimage import distance_transform_edt  # noqa: E402
 from _timing import timeit  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+from rrjax.dynamics.commonroad import CRParams  # noqa: E402
 from rrjax.env import LidarConfig, RoboRacerEnv, scan  # noqa: E402
 from rrjax.scenario import build  # noqa: E402
 
@@ -84,9 +86,7 @@ def env_rate(env: RoboRacerEnv, b: int):
 
 
 # ---------------------------------------------------------------- f1tenth_gym-style numpy
-F1 = dict(mu=1.0489, C_Sf=4.718, C_Sr=5.4562, lf=0.15875, lr=0.17145, h=0.074, m=3.74,
-          I=0.04712, s_min=-0.4189, s_max=0.4189, sv_min=-3.2, sv_max=3.2, v_switch=7.319,
-          a_max=9.51, v_min=-5.0, v_max=20.0)
+F1 = dataclasses.asdict(CRParams.f1tenth_gym())    # f1tenth_gym's default car
 G = 9.81
 
 

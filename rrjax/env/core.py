@@ -111,7 +111,8 @@ class RoboRacerEnv:
 
     def __init__(self, track="B", stack="pp-kinematic-raceline", *, ggv="nominal",
                  preset="paper", action="steer_residual", observation="frenet",
-                 residual_max=(0.2, 1.0), repeat: int = 1, randomize=True, spreads=None, random_start=True,
+                 residual_max=(0.2, 1.0), repeat: int = 1, randomize=True, spreads=None,
+                 random_start=True,
                  lidar: lidar_mod.LidarConfig | None = lidar_mod.LidarConfig(),
                  max_steps: int | None = None, laps: int = 2, crash_penalty: float = 10.0,
                  rate_weight: float = 0.02, scenario=None, **build_kw):
@@ -135,6 +136,10 @@ class RoboRacerEnv:
         self.action_mode = action
         self.observation_mode = observation
         self.residual_max = tuple(float(x) for x in residual_max)
+        need = {"steer_residual": 1, "residual": 2}.get(action, 0)
+        if len(self.residual_max) < need:
+            raise ValueError(f"RoboRacerEnv: residual_max {residual_max!r}: action {action!r} "
+                             f"needs {need} bound(s) (steering [rad], speed [m/s])")
         if int(repeat) < 1:
             raise ValueError(f"RoboRacerEnv: repeat {repeat}: expected >= 1 tick per step")
         self.repeat = int(repeat)
@@ -204,15 +209,19 @@ class RoboRacerEnv:
         return self.observation(st, params), st, reward, done, info
 
     # ---------------------------------------------------------------- the pieces
-    def reset_state(self, key, params: EnvParams) -> EnvState:
-        """A new episode's state (random car and start where configured)."""
+    def reset_state(self, key, params: EnvParams, s0=None) -> EnvState:
+        """A new episode's state (random car and start where configured; ``s0``: this
+        start [m] instead)."""
         k_car, k_s, k_loop = jax.random.split(key, 3)
         veh = params.stack.vehicle
         if self.randomize:
             veh = randomize_car(veh, k_car, self.spreads)
-        length = self.ref.line.length
-        s0 = (jax.random.uniform(k_s, (), self.dtype) * length if self.random_start
-              else jnp.asarray(self.s_start, self.dtype))
+        if s0 is not None:
+            s0 = jnp.asarray(s0, self.dtype)
+        elif self.random_start:
+            s0 = jax.random.uniform(k_s, (), self.dtype) * self.ref.line.length
+        else:
+            s0 = jnp.asarray(self.s_start, self.dtype)
         loop = init_state(self.ref, params.stack.replace(vehicle=veh), self.cfg, k_loop, s0)
         return EnvState(loop=loop, vehicle=veh, steps=jnp.asarray(0, jnp.int32))
 
@@ -227,7 +236,7 @@ class RoboRacerEnv:
         return lambda steer, v: (a[0] + 0.0 * steer, a[1] + 0.0 * v)
 
     def step_state(self, key, state: EnvState, action, params: EnvParams):
-        """One tick without reset: ``(state, reward, done, info)``."""
+        """One step (``repeat`` ticks) without reset: ``(state, reward, done, info)``."""
         d = self.dtype
         p = params.stack.replace(vehicle=state.vehicle)
         command = self._command(action)
@@ -272,9 +281,7 @@ class RoboRacerEnv:
         zero = jnp.zeros(self.action_space().shape, self.dtype)
 
         def one(key):
-            st = self.reset_state(key, prm)
-            st = st.replace(loop=init_state(self.ref, prm.stack.replace(vehicle=st.vehicle),
-                                            self.cfg, st.loop.key, self.s_start))
+            st = self.reset_state(key, prm, self.s_start)
 
             def body(st, _):
                 a = zero if act is None else act(self.observation(st, prm))

@@ -54,6 +54,18 @@ def _info(info) -> dict:
     return {k: np.asarray(v) for k, v in info.items()}
 
 
+def _checked_action(env, action, what: str, hint: str = ""):
+    """``action`` as float32 of the env's action space's shape; a step before reset or
+    another shape is refused, naming both shapes."""
+    if env._state is None:
+        raise RuntimeError(f"{type(env).__name__}.step before reset")
+    a = np.asarray(action, np.float32)
+    if a.shape != env.action_space.shape:
+        raise ValueError(f"{type(env).__name__}.step: {what} of shape {a.shape}, expected "
+                         f"{env.action_space.shape}{hint}")
+    return a
+
+
 def _seed_key(rng: np.random.Generator):
     return jax.random.PRNGKey(int(rng.integers(0, 2 ** 31 - 1)))
 
@@ -85,13 +97,8 @@ class RoboRacerGymEnv(gymnasium.Env):
         return _numpy(obs, 0), {}
 
     def step(self, action):
-        if self._state is None:
-            raise RuntimeError("RoboRacerGymEnv.step before reset")
-        a = np.asarray(action, np.float32)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"RoboRacerGymEnv.step: action of shape {a.shape}, expected "
-                             f"{self.action_space.shape} (agents x (steer [rad], speed "
-                             f"[m/s]) for action='full')")
+        a = _checked_action(self, action, "action", " (agents x (steer [rad], speed [m/s]) "
+                            "for action='full')")
         self._key, k = jax.random.split(self._key)
         obs, self._state, reward, info = self._step(k, self._state, jnp.asarray(a[0]),
                                                     self.params)
@@ -139,12 +146,7 @@ class RoboRacerVectorEnv(gymnasium.vector.VectorEnv):
         return _numpy(obs, self.num_envs), {}
 
     def step(self, actions):
-        if self._state is None:
-            raise RuntimeError("RoboRacerVectorEnv.step before reset")
-        a = np.asarray(actions, np.float32)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"RoboRacerVectorEnv.step: actions of shape {a.shape}, "
-                             f"expected {self.action_space.shape}")
+        a = _checked_action(self, actions, "actions")
         keys = jax.random.split(self._key, self.num_envs + 1)
         self._key = keys[0]
         obs, self._state, reward, done, info = self._step(keys[1:], self._state,

@@ -144,6 +144,8 @@ def test_vector_env(scenario):
 def test_bad_arguments(scenario):
     with pytest.raises(ValueError, match="action 'steer'"):
         RoboRacerEnv(scenario=scenario, action="steer")
+    with pytest.raises(ValueError, match="needs 2 bound"):
+        RoboRacerEnv(scenario=scenario, action="residual", residual_max=(0.1,))
     with pytest.raises(ValueError, match="needs a lidar"):
         RoboRacerEnv(scenario=scenario, observation="f1tenth", lidar=None)
 
