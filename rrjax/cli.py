@@ -51,7 +51,9 @@ def _add_fit_options(p):
     p.add_argument("--ts", type=float, default=0.05, help="window sampling time [s]")
     p.add_argument("--wheelbase", type=float, default=0.33, help="L [m]")
     p.add_argument("--target", default="commanded", choices=["commanded", "measured"],
-                   help="the steering the MS-NN learns: steer_cmd or steer_meas (the paper's)")
+                   help="the steering the MS-NN learns: steer_cmd (default) or steer_meas "
+                        "(the servo's angle; the paper's loss names the 'measured' angle, and "
+                        "rrjax reproduce reports both)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -220,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "horizon_m=M, horizon_nodes=N")
     rp.add_argument("--msnn-target", default="commanded", choices=["commanded", "measured"],
                     help="what the MS-NN learns: the commanded steering angle or the angle the "
-                         "servo reached (default: commanded)")
+                         "servo reached (default: commanded; the report also trains the "
+                         "other and drives Table III with it)")
     rp.add_argument("--quiet", action="store_true", help="no progress output")
     rp.set_defaults(func=C._cmd_reproduce)
 

@@ -16,7 +16,7 @@ from rrjax.experiments.reproduce.findings import (CONTROLLERS, ENVELOPES, REPLAN
 
 def _paper_as_results() -> dict:
     """A results.json whose numbers are the paper's."""
-    t2 = {k: {p: dict(v) for p, v in parts.items()} for k, parts in paper.TABLE2.items()}
+    t1 = {k: {p: dict(v) for p, v in parts.items()} for k, parts in paper.TABLE1.items()}
     grid = [{"n": n, "w": w, "val_aic": a} for (n, w), a in paper.AIC_GRID.items()]
     for rank, r in enumerate(sorted(grid, key=lambda r: r["val_aic"]), start=1):
         r["rank"] = rank
@@ -29,9 +29,10 @@ def _paper_as_results() -> dict:
             "crash_rate": 1.0 if v[3] is None else 0.0}
            for (c, rp, g), v in paper.TABLE4.items()]
     compute = {k: {"mean_ms": v} for k, v in paper.COMPUTE_MS.items()}
-    return {"table2": t2, "aic_grid": grid, "fir_peak_index": 4, "fir_peak_s": 0.2,
+    return {"table1": t1, "aic_grid": grid, "fir_peak_index": 4, "fir_peak_s": 0.2,
             "table3": t3, "table4": t4, "sim_to_real": {"rows": s2r},
-            "compute_times": {"modules": compute}, "settings": {"quick": False}}
+            "compute_times": {"modules": compute}, "settings": {"quick": False},
+            "envelopes": {"nominal_scale": 1.6, "extended_scale": 2.0}}
 
 
 def test_the_papers_own_numbers_make_every_finding_hold_and_the_list_is_complete():
@@ -41,8 +42,8 @@ def test_the_papers_own_numbers_make_every_finding_hold_and_the_list_is_complete
     assert len(ids) == len(found)
     for f in found:
         assert set(f) >= {"id", "paper", "rrjax", "holds"}
-    # Table II: both metrics, both data sets; the AIC choice; the FIR peak
-    assert {f"t2_{p}_{m}" for p in ("train", "val") for m in ("rmse", "fvu")} <= ids
+    # Table I: both metrics, both data sets; Table II: the AIC choice; the FIR peak
+    assert {f"t1_{p}_{m}" for p in ("train", "val") for m in ("rmse", "fvu")} <= ids
     assert {"aic_best", "fir_peak"} <= ids
     # Table III: every pair the paper discusses, every metric (the 5 Hz rate included)
     assert {f"t3_{m}_{slug(a)}_vs_{slug(b)}" for a, b in T3_PAIRS for m in T3_METRICS} <= ids
@@ -63,7 +64,80 @@ def test_the_papers_own_numbers_make_every_finding_hold_and_the_list_is_complete
     assert {"t4_fastest", "t4_best_vs_pp_nominal", "t4_extended_without_fbga_crashes"} <= ids
     assert sum(i.startswith("s2r_") for i in ids) == 8
     assert {"compute_pp", "compute_cl", "compute_msnn", "compute_fbga_pp",
-            "compute_fbga_cl"} <= ids
+            "compute_fbga_cl", "compute_ordering"} <= ids
+    assert {"env_fbga_grows_the_envelope", "env_without_fbga_breaks_an_indicator"} <= ids
+    # the paper's numbers hold strictly too; only the named findings are circular
+    assert all(f["holds_strict"] for f in found)
+    assert {f["id"] for f in found if f["circular"]} == {
+        "fir_peak", "env_without_fbga_breaks_an_indicator"}
+
+
+def test_the_strict_rule_asks_for_the_magnitude_too():
+    """A pair holds strictly when the signs agree and our change is within 3x of the
+    paper's: PP + MS-NN's steering rate 36.4 % below PP's in the paper; ours 5 % below
+    (sign rule: holds; strict: no), 20 % below (both), 0.5 % (neither)."""
+    res = _paper_as_results()
+    pp = res["table3"]["PP"]["rms_steer_rate"]
+    fid = "t3_rms_steer_rate_pp_msnn_vs_pp"
+    for ratio, sign, strict in ((0.95, True, False), (0.80, True, True), (0.995, False, False),
+                                (1.10, False, False)):
+        r = copy.deepcopy(res)
+        r["table3"]["PP + MS-NN"]["rms_steer_rate"] = pp * ratio
+        f = next(f for f in findings(r) if f["id"] == fid)
+        assert (f["holds"], f["holds_strict"]) == (sign, strict), ratio
+    # a paper tie (below 1 %) holds strictly when ours ties too
+    from rrjax.experiments.reproduce.findings import _agrees_strict
+    assert _agrees_strict(0.4, -0.7) and not _agrees_strict(2.0, 0.5)
+    assert _agrees_strict(-18.0, -6.3) and not _agrees_strict(-19.0, -6.3)
+
+
+def test_the_envelope_findings_read_the_search_and_the_indicators():
+    from rrjax.experiments.reproduce.runs import INDICATORS, indicators_broken
+
+    res = _paper_as_results()
+    got = {f["id"]: f for f in findings(res)}
+    assert got["env_without_fbga_breaks_an_indicator"]["holds"]
+    assert "track bounds violation" in got["env_without_fbga_breaks_an_indicator"]["rrjax"]
+    # the extended no higher than the nominal: FBGA grew nothing
+    r = copy.deepcopy(res)
+    r["envelopes"]["extended_scale"] = 1.6
+    assert not {f["id"]: f for f in findings(r)}["env_fbga_grows_the_envelope"]["holds"]
+    # without FBGA lapping the extended within every indicator: the claim fails; a path
+    # error past the threshold is an indicator broken without a crash
+    r = copy.deepcopy(res)
+    for row in r["table4"]:
+        if row["ggv"] == "extended" and row["replanning"] == "no":
+            row.update(crashed=False, lap_time_s=6.5, max_dev_cm=12.0, rms_v_err=0.1)
+    assert not {f["id"]: f for f in findings(r)}["env_without_fbga_breaks_an_indicator"]["holds"]
+    for row in r["table4"]:
+        if row["ggv"] == "extended" and row["replanning"] == "no":
+            row["max_dev_cm"] = INDICATORS["path error"][0] + 18.4
+    f = {f["id"]: f for f in findings(r)}["env_without_fbga_breaks_an_indicator"]
+    assert f["holds"] and "without path error" in f["rrjax"]
+    # each indicator from a rollout's metrics
+    import numpy as np
+    m = {"crashed_any": np.array(False), "completed": np.ones(3, bool),
+         "max_dev_cm": np.array([5.0, 6.0, 7.0]), "rms_v_err": np.array([0.1, 0.1, 0.1])}
+    assert indicators_broken(m) == []
+    assert indicators_broken({**m, "rms_v_err": np.array([0.1, 0.6, 0.1])}) == ["velocity error"]
+    assert indicators_broken({**m, "completed": np.array([True, False, False])}) == [
+        "loss of control"]
+    assert indicators_broken({**m, "crashed_any": np.array(True),
+                              "completed": np.array([True, False, False])}) == [
+        "track bounds violation"]
+    assert indicators_broken({**m, "crashed_any": np.array(True), "crash_reason": np.array(2),
+                              "completed": np.array([True, False, False])}) == [
+        "loss of control"]
+
+
+def test_the_compute_finding_checks_the_papers_order_of_modules():
+    res = _paper_as_results()
+    r = copy.deepcopy(res)
+    r["compute_times"]["modules"]["MS-NN"]["mean_ms"] = 0.01       # faster than PP now
+    f = {f["id"]: f for f in findings(r)}["compute_ordering"]
+    assert not f["holds"] and "PP < MS-NN" in f["rrjax"]
+    # each module still fits the budget
+    assert {f["id"]: f for f in findings(r)}["compute_msnn"]["holds"]
 
 
 def test_one_changed_number_flips_its_findings_only():
@@ -83,7 +157,9 @@ def test_one_changed_number_flips_its_findings_only():
     flipped = {k for k in base if base[k] != got[k]}
     assert "t4_cl_msnn_fbga_extended_outcome" in flipped
     assert "t4_lap_time_s_cl_msnn_fbga_extended_vs_nominal" in flipped
-    assert all("cl_msnn" in k or "pp_vs_cl" in k for k in flipped), flipped
+    # (the envelope finding reads the extended rows with FBGA too)
+    assert all("cl_msnn" in k or "pp_vs_cl" in k or k == "env_without_fbga_breaks_an_indicator"
+               for k in flipped), flipped
     # a paper tie (below 1 %) holds only when ours ties too
     bad = copy.deepcopy(res)
     for r in bad["table4"]:

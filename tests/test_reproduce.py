@@ -24,10 +24,10 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     out = tmp_path / "rep"
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--quiet"]) == 0
     res = json.loads((out / "results.json").read_text())
-    for key in ("table2", "aic_grid", "table3", "table4", "compute_times"):
+    for key in ("table1", "aic_grid", "table3", "table4", "compute_times", "execution"):
         assert key in res and list(_numbers(res[key])), key
         assert all(np.isfinite(x) for x in _numbers(res[key])), key
-    t2 = res["table2"]
+    t2 = res["table1"]
     for kind in ("extended", "baseline"):
         for part in ("train", "val"):
             assert 0 < t2[kind][part]["rmse"] < 0.1 and t2[kind][part]["fvu"] >= 0
@@ -42,9 +42,28 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     env = res["envelopes"]
     assert env["nominal"]["ay_max"] > 3.0                          # above the cautious one
     report = (out / "report.md").read_text()
-    for title in ("Table II", "AIC grid", "Table III", "Table IV", "Sim-to-real", "Compute times",
-                  "Findings"):
+    for title in ("Table I:", "Table II: AIC grid", "Table III", "Table IV", "Sim-to-real",
+                  "Compute times", "Findings", "The central claim"):
         assert title in report
+    # the figures render in a Markdown viewer: embedded, and each file is there
+    import re
+
+    embedded = re.findall(r"!\[[^\]]*\]\((figures/[^)]+\.png)\)", report)
+    assert len(embedded) >= 10 and all((out / p).exists() for p in embedded), embedded
+    # the stricter rule beside the sign rule, the circular findings marked
+    found_ = res["findings"]
+    assert all({"holds_strict", "circular"} <= set(f) for f in found_)
+    assert sum(f["holds_strict"] for f in found_) <= sum(f["holds"] for f in found_)
+    assert next(f for f in found_ if f["id"] == "fir_peak")["circular"]
+    # the controlled experiment: the preset's speed path and the identified one, both
+    # speed commands, the same Table IV stacks on each
+    exe = res["execution"]
+    labels = [v["label"] for v in exe["variants"]]
+    assert sum(v["preset"] for v in exe["variants"]) == 2 and len(labels) == 6
+    assert {v["raceline_speed"] for v in exe["variants"]} == {"preview", "position"}
+    assert all(len(v["table4"]) == 8 for v in exe["variants"])
+    assert exe["preset_rms_v_err"] is not None and len(exe["findings_on"]) == len(labels)
+    assert (out / "figures" / "execution_error.png").exists()
     # the findings: every comparison, each with the paper's and our value, the report's table
     # generated from the list (one row per entry), each marked against the full run
     found = res["findings"]
@@ -55,6 +74,10 @@ def test_reproduce_quick_writes_report_and_results(tmp_path, capsys):
     assert {"t4_cl_msnn_fbga_extended_outcome", "t3_rms_steer_rate_5hz_pp_msnn_vs_pp",
             "aic_best"} <= {f["id"] for f in found}
     assert res["envelopes"]["data_rounds"] and "data_within_nominal" in res["envelopes"]
+    # each search row names the feasibility indicators it broke
+    rows = res["envelopes"]["search"]["nominal"] + res["envelopes"]["search"]["extended"]
+    assert all(isinstance(r["broken"], list) and (r["healthy"] == (not r["broken"]))
+               for r in rows)
     # the sensitivity study: the preset car, each imperfection at 0 and 2x, the speed loop's
     # gain at 0.5x, 2x and 4x, and each of the stack's open details at its other values
     sens = res["sensitivity"]["variants"]

@@ -1,12 +1,13 @@
 """The paper's published numbers (Piccinini et al. 2026), set beside ours in the report."""
 
-TABLE2 = {  # RMSE [rad] and FVU, training / validation
+TABLE1 = {  # the MS-NN comparison: RMSE [rad] and FVU, training / validation
     "baseline": {"train": {"rmse": 0.0357, "fvu": 0.0454}, "val": {"rmse": 0.0365, "fvu": 0.0423}},
     "extended": {"train": {"rmse": 0.0327, "fvu": 0.0359}, "val": {"rmse": 0.0326, "fvu": 0.0327}},
 }
 
-AIC_GRID = {(3, 14): -411.0, (3, 9): -457.5, (2, 14): -426.8, (2, 9): -469.3, (1, 14): -450.5,
-            (1, 9): -486.8}
+AIC_GRID = {  # Table II: validation AIC of the extended MS-NN, (n, w) -> AIC
+    (3, 14): -411.0, (3, 9): -457.5, (2, 14): -426.8, (2, 9): -469.3, (1, 14): -450.5,
+    (1, 9): -486.8}
 AIC_BEST = (1, 9)
 
 TABLE3 = {  # Track A, cautious raceline, no replanning
@@ -29,4 +30,7 @@ TABLE4 = {  # Track B: (controller, replanning, envelope) -> max v, max |ax|, ma
     ("PP + MS-NN", "FBGA", "extended"): (4.522, 3.018, 9.050, 6.089),
 }
 
-COMPUTE_MS = {"PP": 0.5, "CL": 0.5, "MS-NN": 2.3, "FBGA (PP)": 1.4, "FBGA (CL)": 3.0}
+# Sec. V-D, Fig. 12 (Jetson Orin Nano, module means): one figure per module, the same the paper
+# car's compute-time model uses (rrjax.dynamics.presets.PAPER_COMPUTE; FBGA with CL "2-4.5
+# ms": the middle, 3.25)
+COMPUTE_MS = {"PP": 0.5, "CL": 0.5, "MS-NN": 2.3, "FBGA (PP)": 1.4, "FBGA (CL)": 3.25}

@@ -139,11 +139,11 @@ FBGA_STARTS = ("measured", "plan")
 # the details a config may set to "switch": each batch element then picks its value by
 # StackParams.detail_ids (in this order; the index into the detail's choices), so runs
 # that differ only in them share one compiled rollout (the sensitivity study)
-SWITCHED_DETAILS = {"fbga_curvature": FBGA_CURVATURES, "msnn_curvature": MSNN_CURVATURES,
-                    "fbga_start": FBGA_STARTS}
 FBGA_ENDS = ("free", "raceline")
 SPEED_COMMANDS = ("preview", "preview+ff")
 RACELINE_SPEEDS = ("preview", "position")
+SWITCHED_DETAILS = {"fbga_curvature": FBGA_CURVATURES, "msnn_curvature": MSNN_CURVATURES,
+                    "fbga_start": FBGA_STARTS, "raceline_speed": RACELINE_SPEEDS}
 # the most laps one run may ask for (checked by the CLI and sweeps before any work)
 MAX_LAPS = 1000
 
@@ -207,9 +207,10 @@ class StackConfig:
     #   ("tracker+raceline") or the tracking curve alone, its last curvature held
     #   ("tracker"), as FBGA's fbga_curvature
     msnn_curvature: str = "tracker+raceline"
-    # Each of fbga_curvature, msnn_curvature and fbga_start may also be "switch": every
-    # batch element then runs the value its StackParams.detail_ids names (all of them are
-    # computed and one selected, so the results are those of the static value).
+    # Each of fbga_curvature, msnn_curvature, fbga_start and raceline_speed may also be
+    # "switch": every batch element then runs the value its StackParams.detail_ids names
+    # (all of them are computed and one selected, so the results are those of the static
+    # value).
 
     def __post_init__(self):
         if isinstance(self.controller, (tuple, list)):
@@ -230,7 +231,8 @@ class StackConfig:
                                    ("fbga_start", self.fbga_start, FBGA_STARTS + ("switch",)),
                                    ("fbga_end", self.fbga_end, FBGA_ENDS),
                                    ("speed_command", self.speed_command, SPEED_COMMANDS),
-                                   ("raceline_speed", self.raceline_speed, RACELINE_SPEEDS)):
+                                   ("raceline_speed", self.raceline_speed,
+                                    RACELINE_SPEEDS + ("switch",))):
             if val not in allowed:
                 raise ValueError(f"stack {name} must be one of {allowed}, got {val!r}")
         if self.horizon_nodes < 3 or not self.horizon_m > 0:
@@ -260,7 +262,7 @@ class StackParams:
     controller_id: jax.Array    # 0 = PP, 1 = CL        (used with controller="switch")
     steering_id: jax.Array      # 0 = kinematic, 1 = MS-NN
     velocity_id: jax.Array      # 0 = raceline, 1 = FBGA
-    detail_ids: jax.Array       # (3,) int: the value of each SWITCHED_DETAILS entry, an index
+    detail_ids: jax.Array       # (4,) int: the value of each SWITCHED_DETAILS entry, an index
                                 # into its choices (used where the config says "switch")
     # the own parameters of the config's trackers that have some, by name (Stanley's gains,
     # MAP's look-ahead and lookup table, ...); PP and CL read ``lookahead``

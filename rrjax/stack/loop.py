@@ -384,9 +384,10 @@ def _speed_lead(p: StackParams, cfg: StackConfig):
     for the offline speed with ``raceline_speed = "position"`` (read at the car: 0)."""
     if cfg.raceline_speed == "preview" or cfg.velocity == "fbga":
         return p.speed_preview
+    at_car = jnp.asarray(detail_is(p, cfg, "raceline_speed", "position"))  # traced if "switch"
     if cfg.velocity == "raceline":
-        return jnp.zeros_like(p.speed_preview)
-    return jnp.where(p.velocity_id == 1, p.speed_preview, 0.0)
+        return jnp.where(at_car, 0.0, p.speed_preview)
+    return jnp.where((p.velocity_id == 1) | ~at_car, p.speed_preview, 0.0)
 
 
 def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):

@@ -259,3 +259,26 @@ def test_switched_details_run_each_element_exactly_as_its_static_config():
     from rrjax.stack.config import parse_details
     with pytest.raises(ValueError, match="internal to batched runs"):
         parse_details(["fbga_start=switch"])
+
+
+def test_the_raceline_speed_detail_switches_per_run_as_its_static_values():
+    """``raceline_speed`` (where a stack without replanning reads the offline speed) may be
+    switched per run (the execution-error experiment of ``rrjax reproduce``): each run's
+    speed lead equals its static config's, and FBGA stacks keep their preview."""
+    from rrjax.stack.config import make_params
+    from rrjax.stack.loop import _speed_lead
+
+    sc = build("A", "pp-kinematic-raceline", "cautious", laps=1)
+    for velocity in ("raceline", "fbga", "switch"):
+        sw = dataclasses.replace(sc.config, velocity=velocity, raceline_speed="switch")
+        for value in ("preview", "position"):
+            static = dataclasses.replace(sc.config, velocity=velocity, raceline_speed=value)
+            for vid in ((0, 1) if velocity == "switch" else (None,)):
+                p = make_params(sc.vehicle, sc.envelope, config=sw,
+                                details={"raceline_speed": value})
+                if vid is not None:
+                    p = p.replace(velocity_id=jnp.asarray(vid, p.velocity_id.dtype))
+                got, want = float(_speed_lead(p, sw)), float(_speed_lead(p, static))
+                assert got == want, (velocity, value, vid)
+                fbga = velocity == "fbga" or vid == 1
+                assert want == (float(p.speed_preview) if fbga or value == "preview" else 0.0)

@@ -14,13 +14,16 @@ interrupted reproduction loses at most the stage in flight):
    (d) the paper's data: logs of PP + kinematic on that nominal and the MS-NN trained on
    them, (e) the nominal searched again with it, (f) the extended grown from the nominal with
    PP + MS-NN + FBGA.
-2. ``msnn``: Table II (extended vs baseline MS-NN, RMSE and FVU), the AIC grid (n x w), the
+2. ``msnn``: Table I (extended vs baseline MS-NN, RMSE and FVU), Table II (the AIC grid, n x
+   w), the
    FIR taps and their peak, measured vs predicted steering. Every MS-NN here is fitted with
    the paper's recipe (Adam from the neutral start, early stopping with patience 400; a
    budget of 30000 epochs instead of 6000, so that the fits converge), which keeps the
    taps smooth on collinear closed-loop data; the least-squares warm start of
    ``rrjax msnn train`` fits tighter but extrapolates worse to other racelines.
-3. ``table3``: Track A, cautious raceline, no replanning: CL, PP, CL + MS-NN, PP + MS-NN.
+3. ``table3``: Track A, cautious raceline, no replanning: CL, PP, CL + MS-NN, PP + MS-NN;
+   ``msnn_target``: the same MS-NN trained on the other steering angle (commanded or the
+   servo's measured one), Table III driven with it.
 4. ``table4``: Track B: {CL, PP} + MS-NN x {no replanning, FBGA} x {nominal, extended}.
 5. ``sim_to_real``: the Table IV stacks on the MuJoCo multibody car.
 6. ``sensitivity``: Tables III and IV on the car with each imperfection (sensor noise,
@@ -28,11 +31,15 @@ interrupted reproduction loses at most the stage in flight):
    loop's gain at 0.5x, 2x and 4x, and some of the stack's open details at another value
    (FBGA's curvature, the MS-NN's, FBGA's start speed), the findings read again on every
    variant.
-7. ``compute``: per-module compute time of a stack step on this machine.
-8. ``trackers`` (beyond the paper; the findings do not read it): every registered path
+7. ``execution`` (beyond the paper's tables): the controlled experiment of its central claim,
+   FBGA's lap-time and top-speed gain against the car's speed execution error (the speed
+   loop's gain and the speed command varied, the same seeds;
+   :mod:`rrjax.experiments.reproduce.execution`).
+8. ``compute``: per-module compute time of a stack step on this machine.
+9. ``trackers`` (beyond the paper; the findings do not read it): every registered path
    tracker x steering x speed source on Tracks A, B and two real tracks, both envelopes,
    randomised plants and the MuJoCo car (:mod:`rrjax.experiments.reproduce.trackers`).
-9. ``report.md``, ``results.json`` and the figures.
+10. ``report.md``, ``results.json`` and the figures.
 """
 
 from __future__ import annotations
@@ -40,15 +47,15 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from rrjax.experiments.reproduce import sensitivity, trackers
+from rrjax.experiments.reproduce import execution, sensitivity, trackers
 from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
                                               Settings, json_default, base_envelope,
                                               envelope_at, run_batch, search)
 from rrjax.experiments.reproduce.stages import (load_msnn, stage_compute, stage_envelopes,
-                                                stage_msnn, stage_sim_to_real,
-                                                stage_table3, stage_table4)
+                                                stage_msnn, stage_msnn_target,
+                                                stage_sim_to_real, stage_table3, stage_table4)
 
 
 def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
@@ -63,6 +70,13 @@ def stage_sensitivity(ctx: Context, env_doc: dict) -> dict:
             f"the speed loop's gain at 0.5x, 2x and 4x, stack details at other values "
             f"({', '.join(names)}) ...")
     return ctx.save("sensitivity", sensitivity.run(ctx, env_doc))
+
+
+def stage_execution(ctx: Context, env_doc: dict) -> dict:
+    done = ctx.stage("execution")
+    if done is not None:
+        return done
+    return ctx.save("execution", execution.run(ctx, env_doc))
 
 
 def stage_trackers(ctx: Context, env_doc: dict) -> dict:
@@ -84,13 +98,16 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
         ctx.msnn = load_msnn(ctx)
     ms = stage_msnn(ctx)
     t3 = stage_table3(ctx)
+    mt = stage_msnn_target(ctx)
     t4 = stage_table4(ctx, env)
     s2r = stage_sim_to_real(ctx, env)
     sens = stage_sensitivity(ctx, env)
+    exe = stage_execution(ctx, env)
     ct = stage_compute(ctx)
     trk = stage_trackers(ctx, env)
-    res = {"table2": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
-           "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens,
+    res = {"table1": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
+           "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens, "execution": exe,
+           "msnn_target": mt,
            "compute_times": ct, "envelopes": env, "trackers": trk,
            "fir_peak_index": ms["fir_peak_index"], "fir_peak_s": ms["fir_peak_s"],
            "msnn_data": ms["data"], "settings": dataclasses.asdict(ctx.settings),
@@ -98,6 +115,8 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
                                    **{f"B_{k}": v for k, v in
                                       t4["raceline_lap_time_s"].items()}}}
     res["findings"] = findings(res)
+    exe["findings_on"] = execution.findings_on(res, exe)
+    execution.plot(exe, ctx.out / "figures" / "execution_error.png")
     trackers.plot(trk, ctx.out / "figures" / "trackers.png")
     res["sensitivity_table"] = sensitivity.table(res)
     sensitivity.plot(res["sensitivity_table"], ctx.out / "figures" / "sensitivity.png")

@@ -7,6 +7,11 @@ import numpy as np
 from rrjax.experiments.reproduce.runs import MAX_DEV_M
 
 
+def figure(path: str, caption: str) -> str:
+    """A figure as Markdown renders it: ``![caption](figures/x.png)``, caption below."""
+    return f"![{caption}]({path})\n\n*{caption}* (`{path}`)\n"
+
+
 def pyplot():
     import matplotlib
 

@@ -1,10 +1,11 @@
-"""The findings of ``rrjax reproduce``: every comparison the paper's Tables II-IV make, read
+"""The findings of ``rrjax reproduce``: every comparison the paper's Tables I-IV make, read
 from our numbers beside the paper's, and whether each holds.
 
-One entry per comparison, ``{"id", "table", "finding", "paper", "rrjax", "holds", "unit"}``:
+One entry per comparison, ``{"id", "table", "finding", "paper", "rrjax", "holds",
+"holds_strict", "circular", "unit"}``:
 
-* Table II: extended vs baseline MS-NN, RMSE and FVU, training and validation; the AIC's
-  choice (n = 1, w = 9); the FIR taps' peak (0.20 s).
+* Table I: extended vs baseline MS-NN, RMSE and FVU, training and validation.
+* Table II: the AIC's choice (n = 1, w = 9); the FIR taps' peak (0.20 s).
 * Table III (Track A, cautious): for CL, PP, CL + MS-NN, PP + MS-NN, the pairs the paper
   discusses (each MS-NN against its geometric stack, PP against CL, with and without MS-NN)
   in lap time, mean and max deviation, RMS steering rate raw and low-passed at 5 Hz (the
@@ -16,11 +17,17 @@ One entry per comparison, ``{"id", "table", "finding", "paper", "rrjax", "holds"
   nominal without replanning.
 * Sim-to-real: each Table IV stack on the MuJoCo multibody car against the real car's
   outcome in the paper.
-* Compute: each module within the 150 Hz budget.
+* Envelopes: FBGA grows the envelope the paper's indicators allow (extended above nominal),
+  and at the extended envelope the stacks without FBGA break an indicator.
+* Compute: each module within the 150 Hz budget; the modules in the paper's order.
 
 ``paper`` and ``rrjax`` are a relative change [%] for pairs (``unit`` ``"%"``), else a label.
 A pair holds when both changes exceed :data:`TIE_PCT` with the same sign, or both are
-below it (no difference). In a quick run each finding whose
+below it (no difference). ``holds_strict`` is the stricter rule: the same, and where both
+changed, the magnitudes within :data:`MAGNITUDE_FACTOR` of each other (a label finding: as
+``holds``). ``circular`` is ``None``, or why the finding cannot fail on the virtual car (a
+number of the car set from the very figure the finding compares: :data:`CIRCULAR`). In a
+quick run each finding whose
 ``holds`` differs from the last full run's (:data:`REFERENCE`) is marked ``"quick": "not
 resolved at quick size"``.
 """
@@ -58,6 +65,18 @@ def pct(a, b):
 
 
 TIE_PCT = 1.0     # a change below 1 % is no difference, in the paper's numbers and in ours
+# the stricter rule: where both changed, ours within this factor of the paper's magnitude
+# (+2 % against the paper's +6 % holds; +0.3 % against -6.3 % never did; +25 % against +3 %
+# no longer does)
+MAGNITUDE_FACTOR = 3.0
+# the findings that hold by construction on the virtual car, and why
+CIRCULAR = {
+    "fir_peak": "the car's steering delay (8 ticks of dead time + a 90 ms lag) was set from "
+                "this very 0.20 s peak (rrjax.dynamics.presets.PAPER_PROVENANCE)",
+    "env_without_fbga_breaks_an_indicator": "in part: the nominal is the largest scale at "
+                "which the stacks without FBGA pass, so above it they fail somewhere "
+                "(not necessarily at the extended scale)",
+}
 
 
 def _agrees(ours, theirs) -> bool:
@@ -70,6 +89,16 @@ def _agrees(ours, theirs) -> bool:
     return abs(ours) >= TIE_PCT and (ours < 0) == (theirs < 0)
 
 
+def _agrees_strict(ours, theirs) -> bool:
+    """:func:`_agrees`, and where both changed, magnitudes within :data:`MAGNITUDE_FACTOR`."""
+    if not _agrees(ours, theirs):
+        return False
+    if abs(theirs) < TIE_PCT:
+        return True
+    ratio = abs(ours) / abs(theirs)
+    return 1.0 / MAGNITUDE_FACTOR <= ratio <= MAGNITUDE_FACTOR
+
+
 def _outcome(lap_time, crashed) -> str:
     return "crash" if crashed or lap_time is None else f"lap {lap_time:.3f} s"
 
@@ -78,23 +107,26 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
     """The findings list of ``results.json`` (see the module docstring)."""
     out: list[dict] = []
 
-    def add(id_, table, text, paper_val, ours, holds, unit="%"):
+    def add(id_, table, text, paper_val, ours, holds, unit="%", strict=None):
         out.append({"id": id_, "table": table, "finding": text, "paper": paper_val,
-                    "rrjax": ours, "holds": bool(holds), "unit": unit})
+                    "rrjax": ours, "holds": bool(holds),
+                    "holds_strict": bool(holds if strict is None else strict),
+                    "circular": CIRCULAR.get(id_), "unit": unit})
 
     def pair(id_, table, text, ours_a, ours_b, pap_a, pap_b):
         o, p = pct(ours_a, ours_b), pct(pap_a, pap_b)
         if p is None:
             return
-        add(id_, table, text, round(p, 2), None if o is None else round(o, 2), _agrees(o, p))
+        add(id_, table, text, round(p, 2), None if o is None else round(o, 2), _agrees(o, p),
+            strict=_agrees_strict(o, p))
 
-    # ---- Table II, the AIC grid, the FIR taps
-    t2 = res["table2"]
+    # ---- Table I (the MS-NN comparison), Table II (the AIC grid), the FIR taps
+    t1 = res["table1"]
     for part in ("train", "val"):
         for m, name in (("rmse", "RMSE"), ("fvu", "FVU")):
-            pair(f"t2_{part}_{m}", "II", f"extended MS-NN vs baseline, {name} ({part})",
-                 t2["extended"][part][m], t2["baseline"][part][m],
-                 paper.TABLE2["extended"][part][m], paper.TABLE2["baseline"][part][m])
+            pair(f"t1_{part}_{m}", "I", f"extended MS-NN vs baseline, {name} ({part})",
+                 t1["extended"][part][m], t1["baseline"][part][m],
+                 paper.TABLE1["extended"][part][m], paper.TABLE1["baseline"][part][m])
     grid = sorted(res["aic_grid"], key=lambda r: r["rank"])
     best = (grid[0]["n"], grid[0]["w"])
     rank19 = next((r["rank"] for r in grid if (r["n"], r["w"]) == paper.AIC_BEST), None)
@@ -150,6 +182,7 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
                      f"{rp} replanning, {g}: PP + MS-NN vs CL + MS-NN, {name}",
                      ours4(a, m), ours4(b, m), paper4(a, m), paper4(b, m))
     crash_no = [t4[(c, "no", "extended")]["crashed"] for c in CONTROLLERS]
+    _envelope_findings(res, t4, add)
     add("t4_extended_without_fbga_crashes", "IV",
         "without FBGA the extended envelope crashes (PP and CL + MS-NN)", "both crash",
         " / ".join("crash" if x else "laps" for x in crash_no), all(crash_no), unit="")
@@ -177,12 +210,24 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
             _outcome(p_[3], p_[3] is None), ours, (p_[3] is None) == mjx_crash, unit="")
 
     # ---- compute
-    for name, v in res["compute_times"]["modules"].items():
+    mods = res["compute_times"]["modules"]
+    for name, v in mods.items():
         pm = paper.COMPUTE_MS.get(name)
         add(f"compute_{slug(name)}", "compute",
             f"{name} fits the 150 Hz budget (6.7 ms)",
-            "-" if pm is None else f"{pm:.1f} ms (Jetson)", f"{v['mean_ms']:.3f} ms",
+            "-" if pm is None else f"{pm:.2f} ms (Jetson)", f"{v['mean_ms']:.3f} ms",
             v["mean_ms"] < 1000 / 150, unit="")
+    pairs = compute_order_pairs({k: v["mean_ms"] for k, v in mods.items()})
+    if pairs:
+        same = [p for p in pairs if p[2]]
+        add("compute_ordering", "compute",
+            "the modules' mean times in the paper's order (each pair the paper's times "
+            f"separate by more than {100 * ORDER_TIE:.0f} %)",
+            " < ".join(sorted(paper.COMPUTE_MS, key=paper.COMPUTE_MS.get)),
+            f"{len(same)} of {len(pairs)} pairs as the paper's"
+            + ("" if len(same) == len(pairs) else "; reversed: " + ", ".join(
+                f"{a} < {b}" for a, b, ok in pairs if not ok)),
+            len(same) == len(pairs), unit="")
 
     ids = [f["id"] for f in out]
     assert len(ids) == len(set(ids)), "findings: duplicate ids"
@@ -194,6 +239,51 @@ def findings(res: dict, reference: dict | None = None) -> list[dict]:
                           "agrees with the full run" if full == f["holds"] else
                           "not resolved at quick size")
     return out
+
+
+ORDER_TIE = 0.10    # module times within 10 % of each other in the paper are not ordered
+
+
+def compute_order_pairs(ours: dict) -> list:
+    """``[(faster, slower, same_order_in_ours)]`` for each pair of modules whose paper means
+    differ by more than :data:`ORDER_TIE` (PP and CL, 0.5 ms each, are no pair), named as the
+    paper orders them."""
+    P = paper.COMPUTE_MS
+    names = [k for k in P if k in ours]
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            lo, hi = (a, b) if P[a] < P[b] else (b, a)
+            if P[hi] <= (1 + ORDER_TIE) * P[lo]:
+                continue
+            out.append((lo, hi, bool(ours[lo] < ours[hi])))
+    return out
+
+
+def _envelope_findings(res: dict, t4: dict, add) -> None:
+    """The envelope search read as the paper states it (Sec. V-A): FBGA lets the envelope grow
+    (the extended, found with it, lies above the nominal, found without it), and at the
+    extended envelope the stacks without FBGA break a feasibility indicator
+    (:data:`rrjax.experiments.reproduce.runs.INDICATORS`; the paper's: they crash)."""
+    from rrjax.experiments.reproduce.runs import indicators_broken
+
+    env = res.get("envelopes")
+    if not env:
+        return
+    nom, ext = env["nominal_scale"], env["extended_scale"]
+    add("env_fbga_grows_the_envelope", "envelopes",
+        "FBGA lets the envelope grow: the extended (searched with FBGA) above the nominal "
+        "(searched without it)", "extended above nominal",
+        f"scale {ext:.4g} vs {nom:.4g}", ext > nom, unit="")
+    broken = {c: indicators_broken(t4[(c, "no", "extended")]) for c in CONTROLLERS}
+    kept = {c: indicators_broken(t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
+    add("env_without_fbga_breaks_an_indicator", "envelopes",
+        "at the extended envelope the stacks without FBGA break a feasibility indicator, "
+        "those with it none (PP and CL + MS-NN)", "without: crash; with: lap",
+        " / ".join(f"{c}: without " + (", ".join(broken[c]) or "none") + "; with "
+                   + (", ".join(kept[c]) or "none") for c in CONTROLLERS),
+        all(broken[c] for c in CONTROLLERS) and not any(kept[c] for c in CONTROLLERS),
+        unit="")
 
 
 def load_reference() -> dict:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from rrjax.experiments import paper
-from rrjax.experiments.reproduce.findings import pct
-from rrjax.experiments.reproduce.runs import MAX_DEV_M, MAX_RMS_V_ERR, Context
+from rrjax.experiments.reproduce.figures import figure
+from rrjax.experiments.reproduce.findings import MAGNITUDE_FACTOR, pct
+from rrjax.experiments.reproduce.runs import INDICATORS, Context
 
 
 def _fmt(x, f=".3f"):
@@ -20,10 +21,18 @@ def _cell(v, unit):
 def _write_findings(w, found: list, quick: bool) -> None:
     """The findings table, generated from ``results.json``'s list (every entry, in order)."""
     n_hold = sum(f["holds"] for f in found)
+    n_strict = sum(f.get("holds_strict", f["holds"]) for f in found)
+    circ = [f for f in found if f.get("circular")]
     w("## Findings: do the paper's conclusions hold on the virtual car?\n")
-    w(f"**{n_hold} of {len(found)}** comparisons hold (every comparison of Tables II-IV, the "
-      "sim-to-real runs and the compute budget; a pair holds when our change and the paper's "
-      "both exceed 1 % with the same sign, or both are below 1 %: no difference).")
+    w(f"**{n_hold} of {len(found)}** comparisons hold by the sign rule, **{n_strict}** by the "
+      f"strict rule (every comparison of Tables I-IV, the envelope search, the sim-to-real "
+      "runs and the compute budget). Sign rule: a pair holds when our change and the "
+      "paper's both exceed 1 % with the same sign, or both are below 1 % (no difference). "
+      f"Strict rule: the same, and where both changed, our magnitude within {MAGNITUDE_FACTOR:g}x "
+      "of the paper's (a label finding: as the sign rule). "
+      f"{len(circ)} finding(s) are *circular* (the car was built from the number they "
+      "compare, so they cannot fail; marked below): " + (", ".join(
+          f"`{f['id']}` ({f['circular']})" for f in circ) or "none") + ".")
     if quick:
         unresolved = [f for f in found if f.get("quick") == "not resolved at quick size"]
         w(f" Quick run: {len(unresolved)} finding(s) differ from the last full run and are "
@@ -33,13 +42,17 @@ def _write_findings(w, found: list, quick: bool) -> None:
     for f in found:
         by_table.setdefault(f["table"], []).append(f)
     for table, rows in by_table.items():
-        head = f"Table {table}" if table in ("II", "III", "IV") else table
-        w(f"### {head} ({sum(f['holds'] for f in rows)} of {len(rows)} hold)\n")
-        w("| id | finding | paper | rrjax | holds |" + (" quick vs full |" if quick else ""))
-        w("|---|---|---:|---:|---|" + ("---|" if quick else ""))
+        head = f"Table {table}" if table in ("I", "II", "III", "IV") else table
+        w(f"### {head} ({sum(f['holds'] for f in rows)} of {len(rows)} hold, "
+          f"{sum(f.get('holds_strict', f['holds']) for f in rows)} strictly)\n")
+        w("| id | finding | paper | rrjax | holds | strict |"
+          + (" quick vs full |" if quick else ""))
+        w("|---|---|---:|---:|---|---|" + ("---|" if quick else ""))
         for f in rows:
+            yes = "yes (circular)" if f.get("circular") else "yes"
             line = (f"| `{f['id']}` | {f['finding']} | {_cell(f['paper'], f['unit'])} | "
-                    f"{_cell(f['rrjax'], f['unit'])} | {'yes' if f['holds'] else '**no**'} |")
+                    f"{_cell(f['rrjax'], f['unit'])} | {yes if f['holds'] else '**no**'} | "
+                    f"{'yes' if f.get('holds_strict', f['holds']) else '**no**'} |")
             if quick:
                 line += f" {f.get('quick', '-')} |"
             w(line)
@@ -94,7 +107,50 @@ def _write_sensitivity(w, res) -> None:
             w(f"| `{r['id']}` | {_cell(r['paper'], unit)} | {_cell(r['rrjax'][0], unit)} | "
               + ("- | - |" if k is None else
                  f"{_cell(r['rrjax'][k], unit)} | {column_label(*tab['columns'][k])} |"))
-    w("\nFigure: `figures/sensitivity.png`.\n")
+    w("\n" + figure("figures/sensitivity.png",
+                    "Findings an imperfection or a stack detail changes (green: holds)"))
+
+
+def _write_msnn_target(w, res) -> None:
+    """Table III's MS-NN findings with the MS-NN trained on each steering angle."""
+    from rrjax.experiments.reproduce.findings import findings
+
+    mt = res.get("msnn_target")
+    if not mt:
+        return
+    own, other = mt["own_target"], mt["target"]
+    w(f"## The MS-NN's target: {own} (this run) and {other} steering\n")
+    w("The paper's loss is the RMSE \"between predicted and measured steering angles\". The "
+      "virtual car logs both: the commanded angle and the servo's angle (after its dead time "
+      "and lag; no sensor noise is modelled on it). The same logs, recipe and MS-NN "
+      f"(extended, n = 1, w = 9), trained on the {other} angle: validation RMSE "
+      f"{mt['val']['rmse']:.4f} rad (on its own target), FIR peak {mt['fir_peak_s']:.2f} s "
+      f"(index {mt['fir_peak_index']}), {mt['epochs_run']} epochs. Table III driven with "
+      "it:\n")
+    w("| controller | lap time [s] | mean dev [cm] | max dev [cm] | RMS steer rate [rad/s] | "
+      "5 Hz |")
+    w("|---|---:|---:|---:|---:|---:|")
+    for k, r in mt["table3"].items():
+        lt = "crash" if r["crashed"] else _fmt(r["lap_time_s"])
+        w(f"| {k} | {lt} | {r['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | "
+          f"{r['rms_steer_rate']:.4f} | {r['rms_steer_rate_5hz']:.4f} |")
+    a = {f["id"]: f for f in res["findings"] if f["table"] == "III"}
+    b = {f["id"]: f for f in findings({**res, "table3": mt["table3"],
+                                       "settings": {**res.get("settings", {}),
+                                                    "quick": False}})
+         if f["table"] == "III"}
+    w("\nTable III's MS-NN findings both ways (the rate findings are PP + MS-NN's steering "
+      "rate against PP's, and CL + MS-NN's against CL's):\n")
+    w(f"| finding | paper | {own} | holds | {other} | holds |")
+    w("|---|---:|---:|---|---:|---|")
+    for i, f in a.items():
+        if "msnn" not in i:
+            continue
+        g = b[i]
+        w(f"| `{i}` | {_cell(f['paper'], f['unit'])} | {_cell(f['rrjax'], f['unit'])} | "
+          f"{'yes' if f['holds'] else '**no**'} | {_cell(g['rrjax'], g['unit'])} | "
+          f"{'yes' if g['holds'] else '**no**'} |")
+    w("")
 
 
 def write_report(ctx: Context, res: dict) -> None:
@@ -153,25 +209,39 @@ def write_report(ctx: Context, res: dict) -> None:
           f"{e['v_max']:.1f} | {env[k + '_scale']:.3g} |")
     w(f"\nSearch: racelines on Track B for scales of the base ellipse ay {env['base']['ay_max']}"
       f", ax +{env['base']['ax_max']}/{env['base']['ax_min']}; a scale is healthy when no run "
-      f"crashes, every lap completes, max path deviation <= {100 * MAX_DEV_M:.0f} cm and RMS "
-      f"speed error <= {MAX_RMS_V_ERR} m/s; the nominal is the largest scale healthy (with all "
-      "smaller ones) for PP and CL + MS-NN without replanning, the extended the largest for PP + "
-      "MS-NN + FBGA, grown from the nominal. The paper's own nominal / extended reached max "
-      "|ay| ~6.6 / ~9.1 m/s^2 (Table IV). Figure: `figures/envelope_search.png`.\n")
-    t2 = res["table2"]
-    w("## Table II: MS-NN, training and validation\n")
+      "breaks one of the paper's feasibility indicators (\"excessive path or velocity errors, "
+      "track bounds violations, or loss of control\", Sec. V-A; the paper gives no "
+      "thresholds, so each is a named value, `rrjax.experiments.reproduce.runs.INDICATORS`):\n")
+    w("| indicator | broken when past | source |")
+    w("|---|---:|---|")
+    for name, (thr, unit, src) in INDICATORS.items():
+        w(f"| {name} | {f'{thr:g} {unit}' if unit else '-'} | {src} |")
+    w("\nThe nominal is the largest scale healthy (with all smaller ones) for PP and CL + "
+      "MS-NN without replanning, the extended the largest for PP + MS-NN + FBGA, grown from "
+      "the nominal, as the paper grows them. The paper's own nominal / extended reached max "
+      "|ay| ~6.6 / ~9.1 m/s^2 (Table IV).")
+    for k, label in (("nominal", "nominal search (no replanning)"),
+                     ("extended", "extended search (FBGA)")):
+        rows = env.get("search", {}).get(k) or []
+        first = next((r for r in rows if not r["healthy"]), None)
+        if first is not None and first.get("broken") is not None:
+            w(f" First unhealthy scale of the {label}: {first['scale']:.4g}, breaking "
+              + (", ".join(first["broken"]) or "-") + ".")
+    w("\n" + figure("figures/envelope_search.png", "The envelope search on Track B"))
+    t2 = res["table1"]
+    w("## Table I: MS-NN, training and validation\n")
     w("| data | MS-NN | RMSE [rad] | paper | FVU | paper |")
     w("|---|---|---:|---:|---:|---:|")
     for part, label in (("train", "training"), ("val", "validation")):
         for kind in ("baseline", "extended"):
-            m, pp_ = t2[kind][part], paper.TABLE2[kind][part]
+            m, pp_ = t2[kind][part], paper.TABLE1[kind][part]
             w(f"| {label} | {kind} | {m['rmse']:.4f} | {pp_['rmse']:.4f} | {m['fvu']:.4f} | "
               f"{pp_['fvu']:.4f} |")
     for part in ("train", "val"):
         ours_r = pct(t2["extended"][part]["rmse"], t2["baseline"][part]["rmse"])
         ours_f = pct(t2["extended"][part]["fvu"], t2["baseline"][part]["fvu"])
-        pr = pct(paper.TABLE2["extended"][part]["rmse"], paper.TABLE2["baseline"][part]["rmse"])
-        pf = pct(paper.TABLE2["extended"][part]["fvu"], paper.TABLE2["baseline"][part]["fvu"])
+        pr = pct(paper.TABLE1["extended"][part]["rmse"], paper.TABLE1["baseline"][part]["rmse"])
+        pf = pct(paper.TABLE1["extended"][part]["fvu"], paper.TABLE1["baseline"][part]["fvu"])
         w(f"\nExtended vs baseline ({part}): RMSE {_fmt(ours_r, '+.1f')} % (paper "
           f"{_fmt(pr, '+.1f')} %), FVU {_fmt(ours_f, '+.1f')} % (paper {_fmt(pf, '+.1f')} %).")
     ds = env.get("data_scale")
@@ -191,8 +261,14 @@ def write_report(ctx: Context, res: dict) -> None:
       "data come from the data stack's own limit) (paper: ~18 s / ~6 s). FVU is the mean "
       "of Var(e)/Var(y) and Var(e)/Var(yhat). FIR taps "
       f"peak at index {res['fir_peak_index']} = {res['fir_peak_s']:.2f} s (paper: 4 = 0.20 s); "
-      "`figures/fir_taps.png`, `figures/msnn_steering.png`.\n")
-    w("## AIC grid (validation, extended MS-NN)\n")
+      "the virtual car's steering delay was set from that number, so this one is circular. "
+      f"Training budget: {ctx.settings.msnn_epochs} epochs with early stopping (patience "
+      "400), against the paper's 6000; the fits ran "
+      + " / ".join(f"{t2[k].get('epochs_run', '-')} ({k})" for k in ("extended", "baseline"))
+      + f" epochs. The MS-NN learns the `{ctx.settings.msnn_target}` steering angle.\n")
+    w(figure("figures/fir_taps.png", "The extended MS-NN's FIR taps"))
+    w(figure("figures/msnn_steering.png", "Measured and predicted steering"))
+    w("## Table II: AIC grid (validation, extended MS-NN)\n")
     w("| n | w | params | AIC (ours) | rank | AIC (paper) | best epoch / budget | converged |")
     w("|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in sorted(res["aic_grid"], key=lambda r: (-r["n"], -r["w"])):
@@ -214,8 +290,9 @@ def write_report(ctx: Context, res: dict) -> None:
         w(f"| {k} | {r['mean_dev_cm']:.2f} | {p_['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | "
           f"{p_['max_dev_cm']:.2f} | {lt} | {p_['lap_time_s']:.3f} | "
           f"{r['rms_steer_rate']:.4f} | {p_['rms_steer_rate']:.4f} |")
-    w("\nFigures: `figures/table3_boxplots.png` (path and velocity deviation), "
-      "`figures/table3_steering.png` (steering traces).\n")
+    w("\n" + figure("figures/table3_boxplots.png", "Table III: path and velocity deviation"))
+    w(figure("figures/table3_steering.png", "Table III: steering traces"))
+    _write_msnn_target(w, res)
     w("## Table IV: Track B, online velocity replanning\n")
     w("Maxima (speed, abs(ax), abs(ay); also Table III's top speed) are over the laps after "
       "the first: the first lap starts at the raceline's own speed on its straightest point, "
@@ -230,9 +307,9 @@ def write_report(ctx: Context, res: dict) -> None:
         w(f"| {r['controller']} | {r['replanning']} | {r['ggv']} | {r['max_v']:.3f} | "
           f"{p_[0]:.3f} | {r['max_ax']:.3f} | {p_[1]:.3f} | {r['max_ay']:.3f} | {p_[2]:.3f} | "
           f"{lt} | {plt_} |")
-    w("\nFigures: `figures/table4_gg.png` (executed accelerations), "
-      "`figures/table4_trajectory.png` (the fastest run coloured by speed, with a crashing one "
-      "or the nominal one overlaid).\n")
+    w("\n" + figure("figures/table4_gg.png", "Table IV: executed accelerations"))
+    w(figure("figures/table4_trajectory.png", "Table IV: the fastest run coloured by speed, "
+             "with a crashing one or the nominal one overlaid"))
     s2r = res.get("sim_to_real", {})
     w("## Sim-to-real: the single-track-tuned stacks on the MuJoCo multibody car\n")
     if "rows" not in s2r:
@@ -259,6 +336,9 @@ def write_report(ctx: Context, res: dict) -> None:
           f"(`rrjax.dynamics.mjx_car`). {s2r['seeds']} sensor-noise seed(s) per stack; lap "
           "times over completed laps of runs that did not crash.\n")
     _write_sensitivity(w, res)
+    from rrjax.experiments.reproduce import execution
+
+    execution.write(w, res)
     ct = res["compute_times"]
     w(f"## Compute times per module ({ct['device']}, one car, jit-compiled, per call)\n")
     w("| module | median [ms] | mean [ms] | p95 [ms] | max [ms] | paper mean (Jetson) [ms] |")
@@ -268,7 +348,8 @@ def write_report(ctx: Context, res: dict) -> None:
         w(f"| {k} | {v['median_ms']:.3f} | {v['mean_ms']:.3f} | {v['p95_ms']:.3f} | "
           f"{v['max_ms']:.3f} | {_fmt(pm, '.1f')} |")
     w("\nEach call includes the Python dispatch of a jitted function (~10-30 us); the whole "
-      "tick is one fused program. Figure: `figures/compute_times.png`.\n")
+      "tick is one fused program.\n")
+    w(figure("figures/compute_times.png", "Compute time per module"))
     _write_findings(w, res["findings"], ctx.settings.quick)
     w("\nWhy findings can differ: the virtual car's unmodelled dynamics are only a steering "
       "dead time, a first-order lag and a speed loop, so a geometric controller with kinematic "

@@ -18,12 +18,52 @@ from rrjax.fbga_jax import GGV
 from rrjax.scenario import Stack, build
 from rrjax.stack.batch import batched_runner, stack_params
 from rrjax.stack.envelopes import TOP_SPEED
+from rrjax.stack.metrics import NON_FINITE
 from rrjax.stack.reference import stack_references
 
 
 MAX_DEV_M = 0.20
 MAX_RMS_V_ERR = 0.5
 N_KNOTS = 400
+
+# The paper's closed-loop feasibility indicators (Sec. V-A: an envelope grows "until
+# closed-loop instability occurs, defined by excessive path or velocity errors, track bounds
+# violations, or loss of control"); the paper gives no thresholds. Name -> (threshold, unit,
+# where the value comes from). A run breaks an indicator when it is past its threshold.
+INDICATORS = {
+    "path error": (100 * MAX_DEV_M, "cm", "rrjax: max deviation from the raceline; about "
+                   "twice the largest the paper reports on a lapped run (9.2 cm, Table III, "
+                   "CL)"),
+    "velocity error": (MAX_RMS_V_ERR, "m/s", "rrjax: RMS speed error over a lap; about 10 % "
+                       "of the top speeds the paper reaches (4.0-4.5 m/s, Table IV)"),
+    "track bounds violation": (0.0, "", "the car's footprint outside the track's bounds (the "
+                               "paper's crash)"),
+    "loss of control": (0.0, "", "a lap not finished in the run's time (a spin or a stop; a "
+                        "slip-angle test is not modelled) or the plant's numbers not finite"),
+}
+
+
+def indicators_broken(m) -> list:
+    """The :data:`INDICATORS` a run breaks, by name: ``m`` is a rollout's metrics (arrays,
+    ``crashed_any``) or a :func:`lap_summary` row (one without a path or speed error, as the
+    paper's rows, is not tested on those). A crash that left the bounds counts as a bounds
+    violation; the laps it never drove are not also a loss of control."""
+    if "crashed_any" in m:
+        crashed, done = bool(np.any(m["crashed_any"])), bool(np.all(m["completed"]))
+    else:
+        crashed = bool(m["crashed"])
+        done = m.get("lap_time_s") is not None and all(
+            x is not None for x in m.get("lap_times_s", [m.get("lap_time_s")]))
+    out = []
+    for name, key in (("path error", "max_dev_cm"), ("velocity error", "rms_v_err")):
+        if m.get(key) is not None and float(np.max(m[key])) > INDICATORS[name][0]:
+            out.append(name)
+    blew_up = "crash_reason" in m and bool(np.any(np.asarray(m["crash_reason"]) == NON_FINITE))
+    if crashed and not blew_up:
+        out.append("track bounds violation")
+    elif not done or blew_up:
+        out.append("loss of control")
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,9 +210,8 @@ def run_batch(ctx: Context, scenarios, seeds=(0,), vehicles=(None,), details=Non
 
 
 def healthy(metrics) -> bool:
-    return bool((not metrics["crashed_any"]) and metrics["completed"].all()
-                and np.all(metrics["max_dev_cm"] <= 100 * MAX_DEV_M)
-                and np.all(metrics["rms_v_err"] <= MAX_RMS_V_ERR))
+    """No feasibility indicator broken (:data:`INDICATORS`)."""
+    return not indicators_broken(metrics)
 
 
 def search(ctx: Context, scales, stacks, label: str):
@@ -193,7 +232,9 @@ def search(ctx: Context, scales, stacks, label: str):
         worst = max(float(np.max(j["metrics"]["max_dev_cm"])) for j in mine)
         lt = [float(np.nanmean(j["metrics"]["lap_time_s"])) for j in mine
               if j["metrics"]["completed"].any()]
+        broken = sorted({b for j in mine for b in indicators_broken(j["metrics"])})
         rows.append({"scale": float(s), **envelope_limits(envs[i]), "healthy": ok,
+                     "broken": broken,
                      "crashed": any(bool(j["metrics"]["crashed_any"]) for j in mine),
                      "max_dev_cm": worst, "raceline_lap_time_s": float(refs[i].lap_time),
                      "lap_time_s": float(np.mean(lt)) if lt else None})
@@ -238,5 +279,7 @@ def lap_summary(m, log=None) -> dict:
             **{k: _flying_max(m[k], done) for k in ("max_v", "max_ax", "max_ay")},
             "rms_v_err": float(np.sqrt(np.mean(m["rms_v_err"][done] ** 2))) if done.any()
             else float(m["rms_v_err"][0]),
+            "mean_v_err": float(np.mean(m["mean_v_err"][done])) if done.any()
+            else float(m["mean_v_err"][0]),
             "crashed": bool(m["crashed_any"]),
             "crash_time_s": float(m["crash_time"]) if bool(m["crashed_any"]) else None}

@@ -136,6 +136,44 @@ def stage_msnn(ctx: Context) -> dict:
     return ctx.save("msnn", doc)
 
 
+def stage_msnn_target(ctx: Context) -> dict:
+    """The controlled comparison of the MS-NN's target: the same logs, recipe and
+    configuration (extended, n = 1, w = 9), trained on the other steering angle (the
+    commanded one, or the servo's measured angle after its dead time and lag), and Table III
+    driven with it. The findings of Table III read both ways are in the report."""
+    from rrjax.msnn import MSNNConfig, read_log_csv
+    from rrjax.msnn.io import load
+    from rrjax.train.msnn_fit import FitConfig
+    from rrjax.train.msnn_grid import train_one
+
+    done = ctx.stage("msnn_target")
+    if done is not None:
+        return done
+    st = ctx.settings
+    other = "measured" if st.msnn_target == "commanded" else "commanded"
+    logs = ctx.out / "msnn" / "extended_n1_w9"
+    d = ctx.out / "msnn" / f"extended_n1_w9_{other}"
+    ctx.say(f"MS-NN target: the same logs and recipe, the {other} steering angle; Table III "
+            "with it ...")
+    cfg = MSNNConfig("extended", 1, 9, wheelbase=float(ctx.vp.wheelbase))
+    m, fitted = train_one(cfg, [read_log_csv(logs / "train_log.csv")],
+                          [read_log_csv(logs / "val_log.csv")],
+                          FitConfig.paper(epochs=st.msnn_epochs), d, progress=False,
+                          target=other, plots=False)
+    own = ctx.msnn
+    try:
+        ctx.msnn = fitted
+        jobs = run_batch(ctx, [table3_scenario(ctx)])
+    finally:
+        ctx.msnn = own if own is not None else load(logs)
+    rows = {name: lap_summary(job["metrics"]) for (name, _), job in zip(T3_STACKS, jobs)}
+    taps = np.asarray(fitted.params.taps)[0]
+    return ctx.save("msnn_target", {
+        "target": other, "own_target": st.msnn_target, "train": m["train"], "val": m["val"],
+        "epochs_run": m["epochs_run"], "fir_peak_index": int(np.argmax(taps)),
+        "fir_peak_s": int(np.argmax(taps)) * cfg.ts, "table3": rows})
+
+
 T3_STACKS = [("CL", ("cl", "kinematic", "raceline")), ("PP", ("pp", "kinematic", "raceline")),
              ("CL + MS-NN", ("cl", "msnn", "raceline")), ("PP + MS-NN", ("pp", "msnn", "raceline"))]
 
