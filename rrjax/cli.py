@@ -60,7 +60,9 @@ def _add_fit_options(p):
 PLANTS = ("kinematic", "linear", "mf", "mjx")
 TRACK_HELP = ("A, B, a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS map.yaml "
               "(+ image)")
-ENVELOPE_HELP = "cautious, nominal, extended or a TUM ggv.csv"
+ENVELOPE_HELP = ("cautious, nominal, extended (ellipses from the paper's Table IV "
+                 "accelerations), reproduce-nominal, reproduce-extended (the envelopes the "
+                 "last full rrjax reproduce found) or a TUM ggv.csv")
 
 
 def _add_map_args(p) -> None:

@@ -290,3 +290,21 @@ def test_maxima_are_over_the_laps_after_the_spawn_lap():
     # seeds apart: one seed crashed early in lap 2, the other drove flying laps
     assert _flying_max(np.array([[7.0, 0.1], [6.0, 5.0]]),
                        np.array([[True, False], [True, True]])) == 7.0
+
+
+def test_the_named_reproduce_envelopes_are_the_last_full_runs():
+    """``reproduce-nominal`` / ``reproduce-extended`` (simulate, sweep, tune) are the search
+    base at the scales the last full run found (full_reference.json), apart from the fixed
+    ``nominal`` / ``extended`` ellipses."""
+    import json
+
+    from rrjax.experiments.reproduce.findings import REFERENCE
+    from rrjax.experiments.reproduce.runs import envelope_at, envelope_limits
+    from rrjax.stack.envelopes import REPRODUCE_SCALES, load_envelope
+    from rrjax.train.tune import REPRODUCE_EXTENDED_SCALE
+
+    ref = json.loads(REFERENCE.read_text())["envelopes"]
+    assert REPRODUCE_SCALES == ref and REPRODUCE_EXTENDED_SCALE == ref["extended"]
+    for k, s in ref.items():
+        assert envelope_limits(load_envelope(f"reproduce-{k}")) == envelope_limits(envelope_at(s))
+        assert envelope_limits(load_envelope(k)) != envelope_limits(envelope_at(s))

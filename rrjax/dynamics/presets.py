@@ -19,12 +19,15 @@
   noiseless sensors.
 * ``paper`` (the default virtual car): calibrated to the regime of Piccinini et al. 2026:
   RoboRacer geometry (wheelbase 0.33 m), m 3.5 kg, Iz 0.05 kg m^2, h 0.08 m; Magic-Formula
-  tyres B 6.0, C 1.5, D 0.98 (front) / 1.0 (rear), E 0, mu 1.0, so the steady lateral
+  tyres B 8.0, C 1.6, D 0.98 (front) / 1.0 (rear), E 0, mu 1.0, so the steady lateral
   acceleration saturates near ``mu D g`` ~ 9.6 m/s^2 (the paper executes up to 9.05);
   traction 3.2 m/s^2 and braking -3.5 m/s^2 (the paper's |ax| ~ 3), power-limited above
   3 m/s, top speed 5 m/s (the paper reaches 4.52); steering: 8 ticks (53 ms) of dead time,
   a 90 ms first-order lag and 4 rad/s rate limit: 63 % of the steady yaw response
-  0.15 s after a steering step, an effective delay near 0.2 s (the MS-NN's FIR peak in the paper is at 0.2 s).
+  0.15 s after a steering step, an effective delay near 0.2 s (set from the MS-NN's FIR
+  peak in the paper, at 0.2 s: so ``rrjax reproduce``'s FIR-peak finding is circular).
+  Its speed loop (PI, kp 5 1/s, ki 0.5 1/s^2, 80 ms lag) is an rrjax assumption; the
+  report's execution-error experiment runs the paper's claim over kp 0.5-20.
   ``rrjax plant report --preset paper`` measures these numbers. Its onboard computer
   (``VehicleConfig.overruns``): the module compute times of the paper's Sec. V-D (see
   :data:`PAPER_COMPUTE`), so a tick past the 6.7 ms budget holds the last commands.

@@ -6,7 +6,11 @@
   constants below are the ellipses whose limits match the accelerations the paper's Table IV
   reports (nominal: max |ay| ~5.9, max |ax| ~2.1; extended: max |ay| ~7.1-7.7, |ax| ~2.2-2.6
   m/s^2). ``rrjax reproduce`` re-finds both for the virtual car by a batched search over
-  envelope scales (:mod:`rrjax.experiments.search`); its results are what its report uses.
+  envelope scales (:mod:`rrjax.experiments.reproduce`); its results are what its report
+  uses. They are other ellipses, named apart: ``reproduce-nominal`` and
+  ``reproduce-extended`` are the search base (:data:`SEARCH_BASE`) at the scales the last
+  full run found on the paper car (:data:`REPRODUCE_SCALES`; a test keeps them equal to
+  that run's ``full_reference.json``).
 """
 
 from __future__ import annotations
@@ -17,7 +21,21 @@ from rrjax.fbga_jax import GGV
 
 TOP_SPEED = 4.8  # [m/s], the paper's car tops out at ~4.5-5 m/s
 
-NAMES = ("cautious", "nominal", "extended")
+NAMES = ("cautious", "nominal", "extended", "reproduce-nominal", "reproduce-extended")
+
+# the conservative start of `rrjax reproduce`'s envelope search: an ellipse ay 3.5, ax
+# +1.2/-1.3 m/s^2 (a little above the paper's cautious one), grown by a common scale
+SEARCH_BASE = {"ax_max": 1.2, "ax_min": -1.3, "ay_max": 3.5}
+# the scales of SEARCH_BASE the last full `rrjax reproduce` found on the paper car
+# (rrjax/experiments/reproduce/full_reference.json, "envelopes")
+REPRODUCE_SCALES = {"nominal": 1.6, "extended": 2.0}
+
+
+def search_envelope(scale: float) -> GGV:
+    """:data:`SEARCH_BASE` grown by ``scale``, top speed :data:`TOP_SPEED`."""
+    b = SEARCH_BASE
+    return GGV.ellipse(ax_max=b["ax_max"] * scale, ax_min=b["ax_min"] * scale,
+                       ay_max=b["ay_max"] * scale, v_max=TOP_SPEED)
 
 
 def nominal() -> GGV:
@@ -49,7 +67,9 @@ def load_envelope(spec, v_max: float | None = None) -> GGV:
         g = spec
     else:
         check_envelope_spec(spec)
-        named = {"cautious": GGV.cautious, "nominal": nominal, "extended": extended}
+        named = {"cautious": GGV.cautious, "nominal": nominal, "extended": extended,
+                 **{f"reproduce-{k}": (lambda s=s: search_envelope(s))
+                    for k, s in REPRODUCE_SCALES.items()}}
         g = named[spec]() if spec in named else GGV.from_tum(Path(spec))
     top = TOP_SPEED if v_max is None else float(v_max)
     if not (np.isfinite(top) and top > 0):

@@ -62,6 +62,7 @@ from rrjax.dynamics.randomize import sample_plants
 from rrjax.scenario import Stack, build
 from rrjax.stack import cast_floats, rollout
 from rrjax.stack.batch import batched_runner, stack_params
+from rrjax.stack.envelopes import REPRODUCE_SCALES
 
 from rrjax.train import search
 
@@ -81,10 +82,10 @@ ROBUST_SPREADS = {"mu": 0.06, "m": 0.05, "Iz": 0.10, "steer_tau": 0.20, "B_f": 0
                   "B_r": 0.12, "speed_kp": 0.10, "accel_tau": 0.10}
 SPREADS = {"robust": ROBUST_SPREADS, "default": None}
 
-# The extended envelope rrjax reproduce found for the paper car by its search (full run,
-# 2026-12-15, RESULTS.md: scale 2.0 of the base ellipse ay 3.5, ax +1.2/-1.3); a reproduce
-# output directory given as ``reference`` is read instead.
-REPRODUCE_EXTENDED_SCALE = 2.0
+# The extended envelope rrjax reproduce found for the paper car by its search (the last
+# full run, rrjax.stack.envelopes.REPRODUCE_SCALES: the "reproduce-extended" envelope); a
+# reproduce output directory given as ``reference`` is read instead.
+REPRODUCE_EXTENDED_SCALE = REPRODUCE_SCALES["extended"]
 
 
 # settings that neither the compiled objective nor the plants depend on

@@ -300,7 +300,8 @@ def write_reference(results_json, path: Path = REFERENCE) -> dict:
         raise ValueError(f"{results_json}: a quick run; the reference must be a full one")
     doc = {"source": "rrjax reproduce (full), results.json",
            "preset": res.get("settings", {}).get("preset"),
-           "holds": {f["id"]: f["holds"] for f in res["findings"]}}
+           "holds": {f["id"]: f["holds"] for f in res["findings"]},
+           "envelopes": {k: res["envelopes"][f"{k}_scale"] for k in ("nominal", "extended")}}
     path.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n")
     return doc
 

@@ -59,6 +59,9 @@ def _write_findings(w, found: list, quick: bool) -> None:
         w("")
 
 
+SENSITIVITY_COLUMNS = 6     # variants per sensitivity table (beside the preset)
+
+
 def _write_sensitivity(w, res) -> None:
     tab = res.get("sensitivity_table")
     if not tab:
@@ -80,14 +83,20 @@ def _write_sensitivity(w, res) -> None:
           "controlled experiments of findings no imperfection explains: " + "; ".join(
               f"`{k}={v}`" + (f": {DETAIL_MEANING[k, v]}" if (k, v) in DETAIL_MEANING else "")
               for k, vs in details.items() for v in vs) + ".\n")
-    w(f"The {len(tab['rows'])} findings that change (yes: holds):\n")
-    head = [column_label(f, lv) for f, lv in tab["columns"]]
-    w("| finding | " + " | ".join(head) + " |")
-    w("|---|" + "---|" * len(head))
-    for r in tab["rows"]:
-        cells = [("yes" if h else "**no**") + f" ({_cell(v, '%' if isinstance(v, float) else '')})"
-                 for h, v in zip(r["holds"], r["rrjax"])]
-        w(f"| `{r['id']}` | " + " | ".join(cells) + " |")
+    w(f"The {len(tab['rows'])} findings that change (yes: holds), in tables of at most "
+      f"{SENSITIVITY_COLUMNS} variants beside the preset so each reads on a page:\n")
+    cols = list(range(1, len(tab["columns"])))
+    for start in range(0, len(cols), SENSITIVITY_COLUMNS):
+        part = [0] + cols[start:start + SENSITIVITY_COLUMNS]
+        head = [column_label(*tab["columns"][k]) for k in part]
+        w("| finding | " + " | ".join(head) + " |")
+        w("|---|" + "---|" * len(head))
+        for r in tab["rows"]:
+            cells = [("yes" if r["holds"][k] else "**no**")
+                     + f" ({_cell(r['rrjax'][k], '%' if isinstance(r['rrjax'][k], float) else '')})"
+                     for k in part]
+            w(f"| `{r['id']}` | " + " | ".join(cells) + " |")
+        w("")
     never = tab.get("fails_on_every_variant", [])
     w(f"\nFailing on every variant ({len(never)}; no single imperfection of the car, at 0 or "
       "2x, nor the speed loop's gain" + (", nor a stack detail" if details else "")
@@ -175,7 +184,9 @@ def write_report(ctx: Context, res: dict) -> None:
       f"{sc.horizon_nodes}-node horizon, from the `{sc.fbga_start}` speed to a "
       f"`{sc.fbga_end}` end speed; the speed command is `{sc.speed_command}` (the plan's "
       f"speed 0.2 s ahead), and the stacks without replanning read the offline speed at "
-      f"`{sc.raceline_speed}`; the MS-NN reads `{sc.msnn_curvature}` curvature and learns the "
+      f"`{sc.raceline_speed}` (the paper's footnote 1 read literally would be `position`, at "
+      "the car: the execution-error section runs both); the MS-NN reads "
+      f"`{sc.msnn_curvature}` curvature and learns the "
       f"`{ctx.settings.msnn_target}` steering angle. The evidence for these defaults: "
       "`benchmarks/RESULTS.md`, \"The FBGA curvature default, with evidence\".\n")
     if ctx.settings.preset == "paper":
@@ -219,7 +230,10 @@ def write_report(ctx: Context, res: dict) -> None:
     w("\nThe nominal is the largest scale healthy (with all smaller ones) for PP and CL + "
       "MS-NN without replanning, the extended the largest for PP + MS-NN + FBGA, grown from "
       "the nominal, as the paper grows them. The paper's own nominal / extended reached max "
-      "|ay| ~6.6 / ~9.1 m/s^2 (Table IV).")
+      "|ay| ~6.6 / ~9.1 m/s^2 (Table IV). `simulate`, `sweep` and `tune` name the last "
+      "full run's as `reproduce-nominal` / `reproduce-extended` (`rrjax.stack.envelopes."
+      "REPRODUCE_SCALES`); their `nominal` / `extended` are other, fixed ellipses (ay 5.8 "
+      "/ 7.4 m/s^2, from the paper's Table IV accelerations).")
     for k, label in (("nominal", "nominal search (no replanning)"),
                      ("extended", "extended search (FBGA)")):
         rows = env.get("search", {}).get(k) or []

@@ -17,7 +17,7 @@ from rrjax.dynamics import preset as vehicle_preset
 from rrjax.fbga_jax import GGV
 from rrjax.scenario import Stack, build
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.envelopes import TOP_SPEED
+from rrjax.stack.envelopes import search_envelope
 from rrjax.stack.metrics import NON_FINITE
 from rrjax.stack.reference import stack_references
 
@@ -100,15 +100,13 @@ class Settings:
 
 
 def base_envelope() -> GGV:
-    """The conservative starting point of the search: an ellipse ``ay 3.5, ax +1.2/-1.3``
-    (a little above the paper's cautious one), top speed :data:`TOP_SPEED`."""
-    return GGV.ellipse(ax_max=1.2, ax_min=-1.3, ay_max=3.5, v_max=TOP_SPEED)
+    """The conservative starting point of the search (:data:`rrjax.stack.envelopes.
+    SEARCH_BASE`: an ellipse ``ay 3.5, ax +1.2/-1.3``), top speed ``TOP_SPEED``."""
+    return search_envelope(1.0)
 
 
 def envelope_at(scale: float) -> GGV:
-    b = base_envelope()
-    return GGV.ellipse(ax_max=1.2 * scale, ax_min=-1.3 * scale, ay_max=3.5 * scale,
-                       v_max=float(b.v_max))
+    return search_envelope(scale)
 
 
 def envelope_limits(g: GGV) -> dict:

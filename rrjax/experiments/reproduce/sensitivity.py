@@ -213,5 +213,5 @@ def plot(tab: dict, path) -> None:
     ax.set_title("findings that an imperfection or a stack detail changes (green: holds)",
                  fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=130, bbox_inches="tight")      # the finding ids are long
     plt.close(fig)
