@@ -203,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
                      help="vehicle model (default: the preset's; mjx = the MuJoCo multibody "
                           "car, needs the mjx extra)")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    sim.add_argument("--device", default="auto", choices=["auto", "cpu", "default"],
+                     help="where the one car runs: auto (default) takes the CPU when JAX's "
+                          "default device is a GPU (one car runs faster there), cpu, or "
+                          "default (JAX's)")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
     sim.add_argument("--out", required=True, help="output directory")
     sim.set_defaults(func=C._cmd_simulate)

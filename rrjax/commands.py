@@ -284,7 +284,7 @@ def _cmd_simulate(args) -> int:
     cfg = sc.config
     print(f"simulating {args.laps} laps at 150 Hz ({args.controller.upper()} + "
           f"{args.steering}, velocity {args.velocity}) ...", flush=True)
-    res = run_scenario(sc, seed=args.seed)
+    res = run_scenario(sc, seed=args.seed, device=args.device)
     drive = None
     if res.crashed and not args.no_drive_check:
         from rrjax.scenario.drivable import drivable_reference
@@ -304,7 +304,7 @@ def _cmd_simulate(args) -> int:
         if drive["resolved"]:
             sc = build(ref=ref, stack=stack, ggv=sc.envelope, preset=args.preset, msnn=msnn,
                        plant=args.plant, laps=args.laps, v_max=args.v_max, log_every=1)
-            res = run_scenario(sc, seed=args.seed)
+            res = run_scenario(sc, seed=args.seed, device=args.device)
     label = f"{args.controller.upper()} + {args.steering} / {args.velocity} / {args.ggv}"
     doc = write_run(args.out, res, {"track": track_label(args.track), "controller": args.controller,
                                     "steering": args.steering, "velocity": args.velocity,

@@ -5,7 +5,9 @@
 #         empty cache;
 #   tick: benchmarks/tick_profile.py at batch 4096 for FBGA unroll factors $UNROLLS;
 #   loop: benchmarks/closed_loop.py, 30 s of driving (4500 ticks) for one car, 4096 and 65536,
-#         Pure Pursuit and the clothoid tracker.
+#         Pure Pursuit and the clothoid tracker;
+#   car:  benchmarks/one_car.py, one car as rrjax simulate runs it, on the GPU and where
+#         --device auto puts it.
 # Fill the cache first, on the CPU machine (REFS defaults to .gpurun/refs, carried):
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax sweep benchmarks/gpu/sweep.yaml --out /tmp/s
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax tune --track B --quick --steering kinematic \
@@ -18,11 +20,12 @@ nvidia-smi -L; python -c "import jax;print('jax', jax.__version__, jax.devices()
 echo "=== sweep, empty cache (expect one line)"
 mkdir -p /tmp/empty; RRJAX_REFERENCE_CACHE=/tmp/empty timeout 120 python -m rrjax.cli sweep benchmarks/gpu/sweep.yaml --out /tmp/sw2 2>&1 | tail -5; echo "rc=${PIPESTATUS[0]}"
 echo "=== sweep from the CPU's cache"
-RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout 200 python -m rrjax.cli sweep benchmarks/gpu/sweep.yaml --out /tmp/sw 2>&1 | grep -v "^\s*\[" | tail -12
+JAX_LOG_COMPILES=1 RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout ${SWEEP_S:-300} python -m rrjax.cli sweep benchmarks/gpu/sweep.yaml --out /tmp/sw > $OUT/sweep.log 2>&1; echo "rc=$?"
+grep -E "Finished XLA compilation|Finished tracing" $OUT/sweep.log | sed -E 's/.*(Finished [a-zA-Z ]+) of (.{0,60}).* in ([0-9.]+) sec.*/\1 \2 \3 s/' | sort -t' ' -k1,1 | tail -8; grep -v -E "Finished|^\s*\[" $OUT/sweep.log | tail -12
 cp /tmp/sw/summary.md $OUT/sweep_summary.md 2>/dev/null
 echo "elapsed $(( $(date +%s) - T0 )) s"
 echo "=== tune --quick, 1024 plants"
-RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout 300 python -m rrjax.cli tune --track B --quick --steering kinematic --params ggv,lookahead --baselines none --batch 1024 --out /tmp/tn 2>&1 | grep -v "^\s*\[" | head -8
+RRJAX_REFERENCE_CACHE=${REFS:-$PWD/.gpurun/refs} timeout ${TUNE_S:-300} python -m rrjax.cli tune --track B --quick --steering kinematic --params ggv,lookahead --baselines none --batch 1024 --out /tmp/tn 2>&1 | grep -v "^\s*\[" | head -8
 python -c "import json;print(json.load(open('/tmp/tn/tune.json'))['tuning'])"; cp /tmp/tn/tune.json $OUT/ 2>/dev/null
 echo "elapsed $(( $(date +%s) - T0 )) s"
 fi
@@ -40,4 +43,9 @@ for c in pp cl; do
   timeout 250 python benchmarks/closed_loop.py --controller $c --batches 1,4096,65536 --ticks 4500 --reps 2 2>&1 | grep -v Warn > $OUT/loop_$c.txt; tail -14 $OUT/loop_$c.txt
   echo "elapsed $(( $(date +%s) - T0 )) s"
 done
+fi
+if [ "$1" = car ]; then
+nvidia-smi -L
+timeout 200 python benchmarks/one_car.py 2>&1 | grep -v Warn | tee $OUT/one_car.txt | tail -6
+echo "elapsed $(( $(date +%s) - T0 )) s"
 fi

@@ -39,16 +39,40 @@ def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
     return rows
 
 
-def run_scenario(sc, seed: int = 0, n_ticks: int | None = None, s0=None) -> SimResult:
+# Where one car's rollout runs (``rrjax simulate --device``): "auto" takes the CPU whenever
+# the default backend is an accelerator. One car is a chain of small dependent kernels,
+# which a GPU launches one by one: measured with PP + MS-NN + every-tick FBGA on Track B,
+# 1.5e3 car-steps/s on an H200 against 3.9e4 on a 2-core CPU (benchmarks/RESULTS.md,
+# issue 42). "default" keeps JAX's default device; "cpu" always the CPU.
+DEVICES = ("auto", "cpu", "default")
+
+
+def one_car_device(choice: str = "auto"):
+    """The device for a one-car rollout (see :data:`DEVICES`), or None for JAX's default."""
+    if choice not in DEVICES:
+        raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {choice!r}")
+    if choice == "default" or (choice == "auto" and jax.default_backend() == "cpu"):
+        return None
+    return jax.devices("cpu")[0]
+
+
+def run_scenario(sc, seed: int = 0, n_ticks: int | None = None, s0=None,
+                 device: str = "auto") -> SimResult:
     """:func:`run` on a :class:`~rrjax.scenario.Scenario` (its reference, params, config)."""
-    return run(sc.ref, sc.params, sc.config, seed, n_ticks, s0)
+    return run(sc.ref, sc.params, sc.config, seed, n_ticks, s0, device)
 
 
-def run(ref, p, cfg, seed: int = 0, n_ticks: int | None = None, s0=None) -> SimResult:
-    """Run from a flying start on the raceline at ``s0`` (default: its straightest point)."""
+def run(ref, p, cfg, seed: int = 0, n_ticks: int | None = None, s0=None,
+        device: str = "auto") -> SimResult:
+    """Run from a flying start on the raceline at ``s0`` (default: its straightest point),
+    on the device :func:`one_car_device` picks for ``device``."""
     n = ticks_for(ref, cfg) if n_ticks is None else n_ticks
     s0 = straight_start(ref) if s0 is None else s0
-    final, log = _rollout_jit(ref, p, cfg, jax.random.PRNGKey(seed), n, s0)
+    dev = one_car_device(device)
+    key = jax.random.PRNGKey(seed)
+    if dev is not None:
+        ref, p, key = jax.device_put((ref, p, key), dev)
+    final, log = _rollout_jit(ref, p, cfg, key, n, s0)
     laps = lap_rows(lap_metrics(final, cfg), cfg.n_laps)
     log = {k: np.asarray(v) for k, v in log._asdict().items()} if log is not None else {}
     crashed = bool(final.crashed)
