@@ -308,3 +308,32 @@ def test_the_named_reproduce_envelopes_are_the_last_full_runs():
     for k, s in ref.items():
         assert envelope_limits(load_envelope(f"reproduce-{k}")) == envelope_limits(envelope_at(s))
         assert envelope_limits(load_envelope(k)) != envelope_limits(envelope_at(s))
+
+
+def test_the_deviation_findings_of_the_extended_envelope():
+    """Where the Table IV rows carry deviations (ours do; the paper's table has none): FBGA's
+    lower max deviation at the extended envelope, and the paper's remark that the fastest
+    stack deviates more than PP + MS-NN on the nominal."""
+    res = _paper_as_results()
+    assert "t4_max_dev_extended_fbga_vs_no" not in {f["id"] for f in findings(res)}
+    devs = {("PP + MS-NN", "no", "extended"): (8.0, 38.4), ("PP + MS-NN", "FBGA", "extended"):
+            (5.7, 19.8), ("CL + MS-NN", "no", "extended"): (6.2, 14.0),
+            ("CL + MS-NN", "FBGA", "extended"): (7.8, 12.0),
+            ("PP + MS-NN", "no", "nominal"): (5.9, 18.4), ("PP + MS-NN", "FBGA", "nominal"):
+            (5.6, 18.3), ("CL + MS-NN", "no", "nominal"): (9.3, 25.8),
+            ("CL + MS-NN", "FBGA", "nominal"): (6.8, 10.5)}
+    for r in res["table4"]:
+        r["mean_dev_cm"], r["max_dev_cm"] = devs[(r["controller"], r["replanning"], r["ggv"])]
+    got = {f["id"]: f for f in findings(res)}
+    assert got["t4_max_dev_extended_fbga_vs_no"]["holds"]
+    assert not got["t4_fbga_extended_deviates_more"]["holds"]          # 5.7 < 5.9
+    res["table4"][7]["max_dev_cm"] = 50.0     # PP + MS-NN + FBGA extended: above no FBGA's
+    row = res["table4"][7]
+    assert (row["controller"], row["replanning"], row["ggv"]) == ("PP + MS-NN", "FBGA",
+                                                                  "extended")
+    # the paper's own no-FBGA extended rows crashed: a crash counts as the larger deviation
+    assert {f["id"]: f for f in findings(res)}["t4_max_dev_extended_fbga_vs_no"]["holds"]
+    row_no = next(r for r in res["table4"] if (r["controller"], r["replanning"], r["ggv"]) ==
+                  ("PP + MS-NN", "no", "extended"))
+    row_no["crashed"], row_no["lap_time_s"] = False, 5.0
+    assert not {f["id"]: f for f in findings(res)}["t4_max_dev_extended_fbga_vs_no"]["holds"]

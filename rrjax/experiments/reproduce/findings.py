@@ -275,6 +275,24 @@ def _envelope_findings(res: dict, t4: dict, add) -> None:
         "FBGA lets the envelope grow: the extended (searched with FBGA) above the nominal "
         "(searched without it)", "extended above nominal",
         f"scale {ext:.4g} vs {nom:.4g}", ext > nom, unit="")
+    dev = {c: (t4[(c, "no", "extended")], t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
+    if all("max_dev_cm" in a and "max_dev_cm" in b for a, b in dev.values()):
+        add("t4_max_dev_extended_fbga_vs_no", "IV",
+            "at the extended envelope FBGA lowers the max deviation from the raceline (PP and "
+            "CL + MS-NN; the paper's stacks without FBGA left the track)", "without: crash",
+            " / ".join(f"{c}: {b['max_dev_cm']:.1f} vs {a['max_dev_cm']:.1f} cm"
+                       + (" (crashed)" if a["crashed"] else "") for c, (a, b) in dev.items()),
+            all(b["max_dev_cm"] < a["max_dev_cm"] or a["crashed"] for a, b in dev.values()),
+            unit="")
+    best, nom = t4.get(("PP + MS-NN", "FBGA", "extended")), t4.get(("PP + MS-NN", "no", "nominal"))
+    if best and nom and "mean_dev_cm" in best and "mean_dev_cm" in nom:
+        add("t4_fbga_extended_deviates_more", "IV",
+            "PP + MS-NN + FBGA (extended) deviates more from the raceline than PP + MS-NN "
+            "(nominal): replanning changes the driven path (the paper's Track B trajectory "
+            "figure)",
+            "larger deviations",
+            f"mean {best['mean_dev_cm']:.2f} vs {nom['mean_dev_cm']:.2f} cm",
+            best["mean_dev_cm"] > nom["mean_dev_cm"], unit="")
     broken = {c: indicators_broken(t4[(c, "no", "extended")]) for c in CONTROLLERS}
     kept = {c: indicators_broken(t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
     add("env_without_fbga_breaks_an_indicator", "envelopes",
