@@ -177,20 +177,36 @@ def _warm(prev: Raceline, track) -> OCPResult | None:
                      lap_time=0.0, solve_time_s=0.0, status="warm", iterations=0)
 
 
+# The fine OCP grid's most nodes: at the tracks' 5-cm knots, a lab track (Tracks A, B,
+# ForzaETH's maps: 40-150 m) keeps every knot, and a 450-m circuit is solved 11 cm apart
+# (IPOPT's time grows faster than the node count: 31 s at 9273 nodes on Melbourne).
+MAX_OCP_NODES = 4000
+
+
 def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float = SAFETY_MARGIN,
                    kappa_max: float | None = None, fold_eps: float = FOLD_EPS,
                    ds: float = 0.05, n_knots: int | None = None, max_rebase: int = 2,
                    scout_every: int = 4, lap_rtol: float = 0.005, warn: bool = True,
-                   export_smoothing: float = 0.0,
+                   export_smoothing: float = 0.0, max_nodes: int | None = MAX_OCP_NODES,
                    progress=None, **ocp_kw) -> Raceline:
     """Solve, re-base where the fold clip binds, export and check (module docstring).
 
+    ``max_nodes``: the most nodes the fine OCP grid has (None: the track's own knots); a
+    longer track is solved on an evenly coarser grid and exported at ``ds`` as before.
     ``progress``: optional callable taking a one-line message per stage.
     """
     from rrjax.track import Track
     from rrjax.track.rebase import rebase
 
     say = progress or (lambda msg: None)
+    ocp_ds = None                # the fine grid's spacing where the track's knots are too many
+    if max_nodes is not None and track.n_knots > max_nodes:
+        n = int(max_nodes)
+        track = Track.from_points(np.c_[np.asarray(track.x), np.asarray(track.y)],
+                                  np.asarray(track.w_left), np.asarray(track.w_right),
+                                  n_knots=n, name=track.name, index=False)
+        ocp_ds = float(track.ds)
+        say(f"  OCP grid: {n} nodes ({ocp_ds * 100:.1f} cm apart; max_nodes)")
     kw = dict(car_width=car_width, safety_margin=safety_margin, kappa_max=kappa_max,
               fold_eps=fold_eps, **ocp_kw)
     passes = []
@@ -222,7 +238,7 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
                                    name=track.name, index=False)
         rc = solve(coarse, label="scout")
         scout = export(coarse, rc)
-        current = rebase(track, scout.line, index=False)
+        current = rebase(track, scout.line, index=False, ds=ocp_ds)
         warm = _warm(scout, current)
         say(f"  re-based on the scout line ({current.n_knots} knots)")
     for k in range(max_rebase + 1):
@@ -235,7 +251,7 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
                             ocp_kw.get("footprint_c", 0.0))
         if (not clip.any() and not cand.check["problems"]) or k == max_rebase:
             break
-        current = rebase(track, cand.line, index=False)
+        current = rebase(track, cand.line, index=False, ds=ocp_ds)
         warm = _warm(cand, current)
         say(f"  re-based on the solved line ({int(clip.sum())} nodes at a fold clip)")
     best.passes = passes

@@ -108,3 +108,23 @@ def test_pp_laps_the_jfr_raceline(jfr):
     assert not res.crashed
     assert all(lap["lap_time_s"] is not None for lap in res.laps)
     assert max(lap["mean_dev_cm"] for lap in res.laps) < 10.0
+
+
+def test_a_long_track_is_solved_on_a_capped_grid_and_exported_as_before(jfr):
+    """``max_nodes`` (default :data:`MAX_OCP_NODES`, which a lab track never reaches): a
+    track with more knots is solved on an evenly coarser grid (scout, fine and re-based
+    passes alike), exported at the usual 5 cm, and laps within a fraction of a percent of
+    the full grid's line. JFR's own 1700 knots, capped at 900, stand in for a 450-m circuit's
+    9000 capped at 4000."""
+    from rrjax.raceline.pipeline import MAX_OCP_NODES, solve_raceline
+
+    track, ggv, kmax, full = jfr
+    assert track.n_knots < MAX_OCP_NODES             # the default leaves a lab track alone
+    cap = track.n_knots // 2
+    rl = solve_raceline(track, ggv, kappa_max=kmax, max_nodes=cap)
+    assert all(n <= cap + 16 for _, n, *_ in rl.passes), rl.passes
+    assert max(n for _, n, *_ in full.passes) > cap + 16
+    assert abs(float(rl.line.ds) - float(full.line.ds)) < 1e-3          # exported at 5 cm
+    assert rl.feasible and not rl.check["problems"]
+    rel = float(rl.profile.lap_time) / float(full.profile.lap_time) - 1.0
+    assert abs(rel) < 0.01, rel
