@@ -193,6 +193,12 @@ def reference_key(track, ggv, n_knots=None, **kw) -> tuple:
     src = track_source(track)
     tk = ("content",) + tuple(src) if src is not None else ("values", value_key(track))
     opts = tuple(sorted((name, rounded_key(v)) for name, v in kw.items()))
+    from rrjax.raceline.pipeline import MAX_OCP_NODES
+
+    if track.n_knots > MAX_OCP_NODES and "max_nodes" not in kw:
+        # a track the OCP solves on a capped grid: the cap is part of what was solved (a
+        # lab track's key, solved on its own knots, stays as it was)
+        opts = tuple(sorted(opts + (("max_nodes", MAX_OCP_NODES),)))
     return (CACHE_FORMAT, tk, rounded_key(ggv), n_knots, opts)
 
 
