@@ -26,6 +26,7 @@ The results are the same computation summed in another order, so they move in th
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 FLAG = "xla_cpu_experimental_ynn_fusion_type"
@@ -43,9 +44,10 @@ def configure() -> str:
         return "user"
     if os.environ.get("RRJAX_XLA_DEFAULTS", "") not in ("", "0"):
         return "defaults"
-    from jax._src import xla_bridge
-
-    if xla_bridge.backends_are_initialized():
+    # JAX not imported yet: its backends cannot be running (and the check would import it,
+    # 2 s of a command that may never need it)
+    xla_bridge = sys.modules.get("jax._src.xla_bridge")
+    if xla_bridge is not None and xla_bridge.backends_are_initialized():
         warnings.warn(
             "rrjax was imported after JAX had started its backends, so XLA will not read the "
             f"flag rrjax sets (--{FLAG}={ENV_VALUE}). On the CPU, rrjax's quadratures then run "

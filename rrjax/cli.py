@@ -382,9 +382,9 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "no_cache", False):
             os.environ["RRJAX_REFERENCE_CACHE"] = "off"
         _cpu_devices()
-        from rrjax.scenario import offline_precision
-
-        offline_precision()         # offline work (tracks, racelines) in float64
+        import jax                  # (not rrjax.scenario.offline_precision: importing the
+                                    # scenario package costs 2 s a `track info` never needs)
+        jax.config.update("jax_enable_x64", True)    # offline work (tracks, racelines) in float64
         inspect_map(args)
         return args.func(args)
     except KeyboardInterrupt:

@@ -60,7 +60,7 @@ def check_out(args) -> None:
 
 
 def check_laps(args) -> None:
-    from rrjax.stack.config import MAX_LAPS
+    from rrjax.limits import MAX_LAPS
 
     laps = getattr(args, "laps", None)
     if laps is not None and not 1 <= laps <= MAX_LAPS:

@@ -12,13 +12,14 @@ from rrjax.cli_checks import (EXIT_CRASHED, check_common, check_track_args, show
                               track_options)
 
 
-def _load_track(args):
+def _load_track(args, index: bool = True):
     """The track of ``args.track``: a built-in name, a TUM centreline CSV, a ForzaETH
-    global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64)."""
-    from rrjax.scenario import resolve_track
-
+    global_waypoints.json or a ROS map.yaml (+ image), with the map options (float64;
+    ``index``: its projection index, which only the commands that drive or project need)."""
+    from rrjax.track.load import resolve_track     # not rrjax.scenario: `track info` needs
+                                                   # no stack, and importing one costs 2 s
     check_track_args(args)
-    return resolve_track(args.track, **track_options(args))
+    return resolve_track(args.track, index=index, **track_options(args))
 
 
 def _load_ggv(args):
@@ -48,7 +49,7 @@ def _track_summary(track) -> dict:
 
 
 def _cmd_track_info(args) -> int:
-    print(show(_track_summary(_load_track(args))))
+    print(show(_track_summary(_load_track(args, index=False))))
     return 0
 
 

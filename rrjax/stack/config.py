@@ -21,6 +21,7 @@ from rrjax.control.tracking import LookaheadSchedule
 from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
 from rrjax.fbga_jax import GGV
 from rrjax.fbga_jax.planner import auto_newton_steps
+from rrjax.limits import MAX_LAPS  # noqa: F401  (re-exported: stack.config.MAX_LAPS)
 from rrjax.msnn.model import MSNNConfig, MSNNParams, init_params
 
 
@@ -144,8 +145,6 @@ SPEED_COMMANDS = ("preview", "preview+ff")
 RACELINE_SPEEDS = ("preview", "position")
 SWITCHED_DETAILS = {"fbga_curvature": FBGA_CURVATURES, "msnn_curvature": MSNN_CURVATURES,
                     "fbga_start": FBGA_STARTS, "raceline_speed": RACELINE_SPEEDS}
-# the most laps one run may ask for (checked by the CLI and sweeps before any work)
-MAX_LAPS = 1000
 
 
 @dataclasses.dataclass(frozen=True)

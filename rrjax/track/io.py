@@ -165,15 +165,16 @@ def write_centerline_csv(path, x, y, w_right, w_left) -> None:
     _write_table(path, _CENTERLINE_COLUMNS[4], np.c_[x, y, w_right, w_left], ",")
 
 
-def track_from_csv(path, *, smoothing_rms: float = 0.0, ds: float = 0.05):
-    """A :class:`~rrjax.track.Track` fitted to a TUM centreline CSV."""
+def track_from_csv(path, *, smoothing_rms: float = 0.0, ds: float = 0.05, index: bool = True):
+    """A :class:`~rrjax.track.Track` fitted to a TUM centreline CSV (``index``: build its
+    projection index, as :meth:`Track.from_points`)."""
     from rrjax.track.reference_line import Track
 
     c = read_centerline_csv(path)
     try:
         return Track.from_points(
             c.points, c.w_left, c.w_right, smoothing_rms=smoothing_rms, ds=ds,
-            name=Path(path).stem,
+            name=Path(path).stem, index=index,
         )
     except ValueError as e:
         raise FileFormatError(path, None, str(e)) from None
@@ -404,9 +405,11 @@ def read_forzaeth_json(path, which: str = "centerline_waypoints") -> dict:
     return out
 
 
-def track_from_forzaeth(path, ds: float = 0.05, smoothing_rms: float = 0.0):
+def track_from_forzaeth(path, ds: float = 0.05, smoothing_rms: float = 0.0,
+                        index: bool = True):
     """A :class:`~rrjax.track.Track` from a ForzaETH ``global_waypoints.json``'s centre line
-    (the duplicated closing waypoint, if any, dropped)."""
+    (the duplicated closing waypoint, if any, dropped; ``index`` as in
+    :meth:`Track.from_points`)."""
     from rrjax.track import Track
 
     w = read_forzaeth_json(path)
@@ -414,4 +417,4 @@ def track_from_forzaeth(path, ds: float = 0.05, smoothing_rms: float = 0.0):
     if np.hypot(*(xy[-1] - xy[0])) < 1e-6:
         xy, w = xy[:-1], {k: v[:-1] for k, v in w.items()}
     return Track.from_points(xy, w["d_left"], w["d_right"], ds=ds, smoothing_rms=smoothing_rms,
-                             name=Path(path).stem)
+                             name=Path(path).stem, index=index)

@@ -49,12 +49,14 @@ _TRACKS: dict = {}
 
 
 def resolve_track(spec, *, direction: str | None = None, start=None,
-                  smoothing_rms: float | None = None):
+                  smoothing_rms: float | None = None, index: bool = True):
     """A :class:`~rrjax.track.Track` from a spec (see the module docstring) or a Track.
 
     ``direction`` (``ccw``/``cw``), ``start`` (x, y) [m] and ``smoothing_rms`` [m] apply to
     map imports (the start defaults to the map origin, the direction to counter-clockwise);
-    ``smoothing_rms`` also to CSV and JSON centre lines (default: interpolate).
+    ``smoothing_rms`` also to CSV and JSON centre lines (default: interpolate). ``index=False``
+    skips a centre-line file's projection index (what `rrjax track info` needs has none;
+    the index takes ~1 s on a 450 m track); an indexed track already loaded is returned.
     """
     from rrjax.track.builtin_tracks import builtin
     from rrjax.track.reference_line import Track
@@ -70,19 +72,21 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
                None if start is None else tuple(float(v) for v in start), smoothing_rms)
     if key in _TRACKS:
         return _TRACKS[key]
+    if not index and key + ("no index",) in _TRACKS:
+        return _TRACKS[key + ("no index",)]
     if is_builtin(spec):
         track = builtin(spec)
     else:
         from rrjax.track.crossings import check_track_geometry
 
-        track = _load_track_file(Path(spec), direction, start, smoothing_rms)
+        track = _load_track_file(Path(spec), direction, start, smoothing_rms, index)
         check_track_geometry(track, str(spec))
     # what the track was made from, the same on every machine (its arrays are computed
     # floats, which differ in the last bits across devices and jax versions): the reference
     # cache's key. On this object only: a track derived from it (Track.replace, with_widths,
     # a tree map) is a new object without it, keyed by its values.
     object.__setattr__(track, "_source", (key[0],) if is_builtin(spec) else key[1:])
-    _TRACKS[key] = track
+    _TRACKS[key if index or is_builtin(spec) else key + ("no index",)] = track
     return track
 
 
@@ -113,7 +117,7 @@ def digest_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def _load_track_file(path: Path, direction, start, smoothing_rms):
+def _load_track_file(path: Path, direction, start, smoothing_rms, index: bool = True):
     from rrjax.track.io import track_from_csv, track_from_forzaeth
 
     suffix = path.suffix.lower()
@@ -131,5 +135,5 @@ def _load_track_file(path: Path, direction, start, smoothing_rms):
                          "(a centre line file has its own direction and start)")
     sm = 0.0 if smoothing_rms is None else smoothing_rms
     if suffix == ".json":
-        return track_from_forzaeth(path, smoothing_rms=sm)
-    return track_from_csv(path, smoothing_rms=sm)
+        return track_from_forzaeth(path, smoothing_rms=sm, index=index)
+    return track_from_csv(path, smoothing_rms=sm, index=index)

@@ -55,7 +55,7 @@ from rrjax.dynamics.randomize import check_spreads, sample_plants
 from rrjax.scenario import build, track_label
 from rrjax.stack import CHOICES, CRASH_REASONS, LAP_METRICS, Stack
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.config import MAX_LAPS
+from rrjax.limits import MAX_LAPS
 
 GRID_KEYS = ("controller", "steering", "velocity", "ggv", "lookahead_scale")
 LAP_COLUMNS = LAP_METRICS

@@ -124,3 +124,21 @@ def test_ggv_and_ax_max_machines_round_trip_and_validation(tmp_path):
 def test_missing_file_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.csv: no such file"):
         io.read_centerline_csv(tmp_path / "nope.csv")
+
+
+def test_a_track_loaded_without_its_index_is_the_same_line_and_key(tmp_path):
+    """`rrjax track info` loads a centre line without its projection index (~1 s on a 450 m
+    circuit): the same line, the same content key (so the same cached racelines), and a later
+    indexed load builds its own rather than returning the unindexed one."""
+    from rrjax.track.load import resolve_track, track_source
+
+    path = tmp_path / "b.csv"
+    io.track_to_csv(builtin("B"), path)
+    bare = resolve_track(str(path), index=False)
+    assert not bare.has_index
+    full = resolve_track(str(path))
+    assert full.has_index and full is not bare
+    assert track_source(full) == track_source(bare)
+    for f in ("s", "x", "y", "kappa", "w_left", "w_right"):
+        np.testing.assert_array_equal(np.asarray(getattr(bare, f)), np.asarray(getattr(full, f)))
+    assert resolve_track(str(path), index=False) is full        # the indexed one serves too
