@@ -367,6 +367,34 @@ def _negative_values(argv: list) -> list:
     return out
 
 
+# where the command keeps its compiled programs between runs (JAX's persistent compilation
+# cache): RRJAX_COMPILATION_CACHE names a directory, or "off"; unset, the user's cache folder
+COMPILE_CACHE_MIN_S = 0.3      # programs that compile faster than this are not kept
+
+
+def _compilation_cache() -> Path | None:
+    """Turn on JAX's persistent compilation cache for this command (a second `rrjax
+    raceline` or `simulate` on the same inputs then skips most of its compiles), unless the
+    user set JAX's own or ``RRJAX_COMPILATION_CACHE=off``; a folder that cannot be made
+    means no cache. Returns the folder, or None."""
+    env = os.environ.get("RRJAX_COMPILATION_CACHE")
+    if env is not None and env.strip().lower() in ("", "0", "off", "none", "no"):
+        return None
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:          # the user's (JAX_COMPILATION_CACHE_DIR)
+        return Path(jax.config.jax_compilation_cache_dir)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    path = Path(env) if env else Path(base) / "rrjax" / "jax"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", COMPILE_CACHE_MIN_S)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """The CLI: exit 0 on success, 2 with one ``rrjax: error:`` line for bad input or a
     failed run (a file system error names the path), 3 when ``simulate``'s car crashed
@@ -385,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         import jax                  # (not rrjax.scenario.offline_precision: importing the
                                     # scenario package costs 2 s a `track info` never needs)
         jax.config.update("jax_enable_x64", True)    # offline work (tracks, racelines) in float64
+        _compilation_cache()
         inspect_map(args)
         return args.func(args)
     except KeyboardInterrupt:

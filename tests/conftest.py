@@ -23,6 +23,8 @@ jax.config.update("jax_enable_x64", True)
 # the tests solve their own references: the user's on-disk reference cache is neither read
 # nor filled (tests/stack/test_reference_cache.py points it at a folder of its own)
 os.environ.setdefault("RRJAX_REFERENCE_CACHE", "off")
+# nor JAX's compiled programs (the CLI keeps them between runs; a test run compiles its own)
+os.environ.setdefault("RRJAX_COMPILATION_CACHE", "off")
 
 RSS_LIMIT = 2.5e9
 

@@ -368,3 +368,32 @@ sys.exit(cli.main(["raceline", "--track", "B", "--quiet", "--out", {str(tmp_path
     assert r.returncode == 130, (r.returncode, r.stderr[-2000:])
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("rrjax:")]
     assert lines and "interrupted" in lines[-1] and "Traceback" not in r.stderr, r.stderr
+
+
+def test_the_command_keeps_its_compiled_programs_in_a_folder(tmp_path):
+    """The CLI turns on JAX's persistent compilation cache (RRJAX_COMPILATION_CACHE names the
+    folder, "off" none): a second process that compiles the same program reads it from
+    there. Checked in subprocesses (the setting is process-wide)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, jax, jax.numpy as jnp\n"
+            "from rrjax import cli\n"
+            "print(cli._compilation_cache())\n"
+            "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0.0)\n"
+            "f = jax.jit(lambda x: jnp.cumsum(jnp.sin(x)) @ x)\n"
+            "print(float(f(jnp.arange(64.0))))\n")
+    env = {**os.environ, "RRJAX_COMPILATION_CACHE": str(tmp_path / "cc")}
+    run = lambda e: subprocess.run([sys.executable, "-c", code], env=e, capture_output=True,
+                                   text=True, timeout=120)
+    a = run(env)
+    assert a.returncode == 0, a.stderr
+    assert a.stdout.splitlines()[0] == str(tmp_path / "cc")
+    files = sorted(p.name for p in (tmp_path / "cc").iterdir())
+    assert files                                   # the program was written
+    b = run(env)
+    assert b.stdout.splitlines()[1] == a.stdout.splitlines()[1]
+    assert sorted(p.name for p in (tmp_path / "cc").iterdir()) == files   # read, not added
+    off = run({**os.environ, "RRJAX_COMPILATION_CACHE": "off"})
+    assert off.stdout.splitlines()[0] == "None"
