@@ -1,5 +1,7 @@
 """The paper's published numbers (Piccinini et al. 2026), set beside ours in the report."""
 
+from rrjax.dynamics.presets import PAPER_COMPUTE as _PAPER_COMPUTE
+
 TABLE1 = {  # the MS-NN comparison: RMSE [rad] and FVU, training / validation
     "baseline": {"train": {"rmse": 0.0357, "fvu": 0.0454}, "val": {"rmse": 0.0365, "fvu": 0.0423}},
     "extended": {"train": {"rmse": 0.0327, "fvu": 0.0359}, "val": {"rmse": 0.0326, "fvu": 0.0327}},
@@ -30,7 +32,9 @@ TABLE4 = {  # Track B: (controller, replanning, envelope) -> max v, max |ax|, ma
     ("PP + MS-NN", "FBGA", "extended"): (4.522, 3.018, 9.050, 6.089),
 }
 
-# Sec. V-D, Fig. 12 (Jetson Orin Nano, module means): one figure per module, the same the paper
-# car's compute-time model uses (rrjax.dynamics.presets.PAPER_COMPUTE; FBGA with CL "2-4.5
-# ms": the middle, 3.25)
-COMPUTE_MS = {"PP": 0.5, "CL": 0.5, "MS-NN": 2.3, "FBGA (PP)": 1.4, "FBGA (CL)": 3.25}
+# Sec. V-D, Fig. 12 (Jetson Orin Nano, module means) [ms]: one figure per module, read from
+# the paper car's compute-time model (rrjax.dynamics.presets.PAPER_COMPUTE; FBGA with CL
+# "2-4.5 ms": the middle, 3.25)
+COMPUTE_MS = {name: round(1e3 * _PAPER_COMPUTE[field], 6) for name, field in (
+    ("PP", "compute_track"), ("CL", "compute_track"), ("MS-NN", "compute_msnn"),
+    ("FBGA (PP)", "compute_fbga_pp"), ("FBGA (CL)", "compute_fbga_cl"))}
