@@ -53,6 +53,18 @@ def _drop() -> None:
     msnn_fit._CHUNKS.clear()
     jax.clear_caches()
     gc.collect()
+    _trim()
+
+
+def _trim() -> None:
+    """Hand the memory freed above back to the system (glibc keeps freed blocks in its heap,
+    so the next module's programs would otherwise be counted on top of the last one's)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):       # not glibc: nothing to trim
+        pass
 
 
 @pytest.fixture(autouse=True, scope="module")
