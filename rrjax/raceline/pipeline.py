@@ -177,6 +177,16 @@ def _warm(prev: Raceline, track) -> OCPResult | None:
                      lap_time=0.0, solve_time_s=0.0, status="warm", iterations=0)
 
 
+def _on_knots(track, n: int):
+    """``track`` refitted on ``n`` evenly spaced knots (no projection index): a coarser OCP
+    grid."""
+    from rrjax.track import Track
+
+    return Track.from_points(np.c_[np.asarray(track.x), np.asarray(track.y)],
+                             np.asarray(track.w_left), np.asarray(track.w_right),
+                             n_knots=n, name=track.name, index=False)
+
+
 # The fine OCP grid's most nodes: at the tracks' 5-cm knots, a lab track (Tracks A, B,
 # ForzaETH's maps: 40-150 m) keeps every knot, and a 450-m circuit is solved 11 cm apart
 # (IPOPT's time grows faster than the node count: 31 s at 9273 nodes on Melbourne).
@@ -195,16 +205,13 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     longer track is solved on an evenly coarser grid and exported at ``ds`` as before.
     ``progress``: optional callable taking a one-line message per stage.
     """
-    from rrjax.track import Track
     from rrjax.track.rebase import rebase
 
     say = progress or (lambda msg: None)
     ocp_ds = None                # the fine grid's spacing where the track's knots are too many
     if max_nodes is not None and track.n_knots > max_nodes:
         n = int(max_nodes)
-        track = Track.from_points(np.c_[np.asarray(track.x), np.asarray(track.y)],
-                                  np.asarray(track.w_left), np.asarray(track.w_right),
-                                  n_knots=n, name=track.name, index=False)
+        track = _on_knots(track, n)
         ocp_ds = float(track.ds)
         say(f"  OCP grid: {n} nodes ({ocp_ds * 100:.1f} cm apart; max_nodes)")
     kw = dict(car_width=car_width, safety_margin=safety_margin, kappa_max=kappa_max,
@@ -232,10 +239,7 @@ def solve_raceline(track, ggv, *, car_width: float = 0.31, safety_margin: float 
     best = None
     if max_rebase > 0 and scout_every > 1 and _has_fold_clip(track, car_width, safety_margin,
                                                              fold_eps):
-        coarse = Track.from_points(np.c_[np.asarray(track.x), np.asarray(track.y)],
-                                   np.asarray(track.w_left), np.asarray(track.w_right),
-                                   n_knots=max(track.n_knots // scout_every, 64),
-                                   name=track.name, index=False)
+        coarse = _on_knots(track, max(track.n_knots // scout_every, 64))
         rc = solve(coarse, label="scout")
         scout = export(coarse, rc)
         current = rebase(track, scout.line, index=False, ds=ocp_ds)

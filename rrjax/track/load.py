@@ -86,7 +86,7 @@ def resolve_track(spec, *, direction: str | None = None, start=None,
     # cache's key. On this object only: a track derived from it (Track.replace, with_widths,
     # a tree map) is a new object without it, keyed by its values.
     object.__setattr__(track, "_source", (key[0],) if is_builtin(spec) else key[1:])
-    _TRACKS[key if index or is_builtin(spec) else key + ("no index",)] = track
+    _TRACKS[key if track.has_index else key + ("no index",)] = track
     return track
 
 

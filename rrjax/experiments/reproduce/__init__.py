@@ -115,7 +115,7 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
                                    **{f"B_{k}": v for k, v in
                                       t4["raceline_lap_time_s"].items()}}}
     res["findings"] = findings(res)
-    exe["findings_on"] = execution.findings_on(res, exe)
+    exe["findings_on"] = execution.claim_on_variants(res, exe)
     execution.plot(exe, ctx.out / "figures" / "execution_error.png")
     trackers.plot(trk, ctx.out / "figures" / "trackers.png")
     res["sensitivity_table"] = sensitivity.table(res)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from rrjax.experiments.reproduce.findings import CONTROLLERS, TIE_PCT, findings, pct
+from rrjax.experiments.reproduce.findings import CONTROLLERS, TIE_PCT, findings_on, pct
 from rrjax.experiments.reproduce.runs import (Context, indicators_broken, lap_summary,
                                               run_batch)
 from rrjax.experiments.reproduce.stages import table4_row, table4_scenarios
@@ -125,22 +125,22 @@ def _per_controller(rows: list[dict]) -> dict:
     return out
 
 
+def pays_for(v: dict, controller: str) -> bool:
+    """FBGA pays for ``controller`` on this variant: its lap time at least ``-PAYS_PCT`` %
+    lower on the nominal envelope."""
+    x = v["per_controller"][controller]["fbga_lap_pct"]
+    return x is not None and x <= PAYS_PCT
+
+
 def pays(v: dict) -> bool:
-    """FBGA pays on this variant: lower lap time by at least ``-PAYS_PCT`` % for PP and for
-    CL + MS-NN on the nominal envelope."""
-    return all(pc["fbga_lap_pct"] is not None and pc["fbga_lap_pct"] <= PAYS_PCT
-               for pc in v["per_controller"].values())
+    """FBGA pays on this variant: for PP and for CL + MS-NN (:func:`pays_for`)."""
+    return all(pays_for(v, c) for c in CONTROLLERS)
 
 
 def exec_error(v: dict) -> float:
     """The variant's execution error: the RMS speed error of PP + MS-NN without FBGA on the
     nominal envelope [m/s]."""
     return float(v["per_controller"]["PP + MS-NN"]["exec_rms_v_err"])
-
-
-def pays_for(v: dict, controller: str) -> bool:
-    x = v["per_controller"][controller]["fbga_lap_pct"]
-    return x is not None and x <= PAYS_PCT
 
 
 def summary(vs: list[dict]) -> dict:
@@ -167,16 +167,12 @@ def summary(vs: list[dict]) -> dict:
                                     by_err[-1]["per_controller"][pp]["fbga_lap_pct"]}}
 
 
-def findings_on(res: dict, doc: dict) -> list[dict]:
+def claim_on_variants(res: dict, doc: dict) -> list[dict]:
     """The Table IV findings (and the envelope ones) read again on each variant:
     ``[{"label", "holds": {id: bool}}]``."""
-    out = []
-    for v in doc["variants"]:
-        r = {**res, "table4": v["table4"], "settings": {**res.get("settings", {}),
-                                                         "quick": False}}
-        out.append({"label": v["label"], "holds": {f["id"]: f["holds"] for f in findings(r)
-                                                   if f["table"] in ("IV", "envelopes")}})
-    return out
+    return [{"label": v["label"], "holds": {i: f["holds"] for i, f in findings_on(
+                res, ("IV", "envelopes"), table4=v["table4"]).items()}}
+            for v in doc["variants"]]
 
 
 CLAIM = ("t4_lap_time_s_pp_msnn_nominal_fbga_vs_no", "t4_lap_time_s_cl_msnn_nominal_fbga_vs_no",

@@ -275,24 +275,7 @@ def _envelope_findings(res: dict, t4: dict, add) -> None:
         "FBGA lets the envelope grow: the extended (searched with FBGA) above the nominal "
         "(searched without it)", "extended above nominal",
         f"scale {ext:.4g} vs {nom:.4g}", ext > nom, unit="")
-    dev = {c: (t4[(c, "no", "extended")], t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
-    if all("max_dev_cm" in a and "max_dev_cm" in b for a, b in dev.values()):
-        add("t4_max_dev_extended_fbga_vs_no", "IV",
-            "at the extended envelope FBGA lowers the max deviation from the raceline (PP and "
-            "CL + MS-NN; the paper's stacks without FBGA left the track)", "without: crash",
-            " / ".join(f"{c}: {b['max_dev_cm']:.1f} vs {a['max_dev_cm']:.1f} cm"
-                       + (" (crashed)" if a["crashed"] else "") for c, (a, b) in dev.items()),
-            all(b["max_dev_cm"] < a["max_dev_cm"] or a["crashed"] for a, b in dev.values()),
-            unit="")
-    best, nom = t4.get(("PP + MS-NN", "FBGA", "extended")), t4.get(("PP + MS-NN", "no", "nominal"))
-    if best and nom and "mean_dev_cm" in best and "mean_dev_cm" in nom:
-        add("t4_fbga_extended_deviates_more", "IV",
-            "PP + MS-NN + FBGA (extended) deviates more from the raceline than PP + MS-NN "
-            "(nominal): replanning changes the driven path (the paper's Track B trajectory "
-            "figure)",
-            "larger deviations",
-            f"mean {best['mean_dev_cm']:.2f} vs {nom['mean_dev_cm']:.2f} cm",
-            best["mean_dev_cm"] > nom["mean_dev_cm"], unit="")
+    _deviation_findings(t4, add)       # (listed here, between the two envelope findings)
     broken = {c: indicators_broken(t4[(c, "no", "extended")]) for c in CONTROLLERS}
     kept = {c: indicators_broken(t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
     add("env_without_fbga_breaks_an_indicator", "envelopes",
@@ -302,6 +285,38 @@ def _envelope_findings(res: dict, t4: dict, add) -> None:
                    + (", ".join(kept[c]) or "none") for c in CONTROLLERS),
         all(broken[c] for c in CONTROLLERS) and not any(kept[c] for c in CONTROLLERS),
         unit="")
+
+
+def _deviation_findings(t4: dict, add) -> None:
+    """Table IV's path deviations, where the rows carry them (ours do; the paper's table has
+    none): FBGA's lower max deviation at the extended envelope, and the paper's remark that
+    the fastest stack deviates more than PP + MS-NN on the nominal."""
+    dev = {c: (t4[(c, "no", "extended")], t4[(c, "FBGA", "extended")]) for c in CONTROLLERS}
+    if all("max_dev_cm" in a and "max_dev_cm" in b for a, b in dev.values()):
+        add("t4_max_dev_extended_fbga_vs_no", "IV",
+            "at the extended envelope FBGA lowers the max deviation from the raceline (PP and "
+            "CL + MS-NN; the paper's stacks without FBGA left the track)", "without: crash",
+            " / ".join(f"{c}: {b['max_dev_cm']:.1f} vs {a['max_dev_cm']:.1f} cm"
+                       + (" (crashed)" if a["crashed"] else "") for c, (a, b) in dev.items()),
+            all(b["max_dev_cm"] < a["max_dev_cm"] or a["crashed"] for a, b in dev.values()),
+            unit="")
+    best, base = t4[("PP + MS-NN", "FBGA", "extended")], t4[("PP + MS-NN", "no", "nominal")]
+    if "mean_dev_cm" in best and "mean_dev_cm" in base:
+        add("t4_fbga_extended_deviates_more", "IV",
+            "PP + MS-NN + FBGA (extended) deviates more from the raceline than PP + MS-NN "
+            "(nominal): replanning changes the driven path (the paper's Track B trajectory "
+            "figure)",
+            "larger deviations",
+            f"mean {best['mean_dev_cm']:.2f} vs {base['mean_dev_cm']:.2f} cm",
+            best["mean_dev_cm"] > base["mean_dev_cm"], unit="")
+
+
+def findings_on(res: dict, tables=("III", "IV"), **replaced) -> dict:
+    """``{id: finding}`` of ``tables`` read on ``res`` with some of its tables replaced (a
+    variant's ``table3`` / ``table4``), as a full run's: the findings of a sensitivity
+    variant, a speed path of the execution experiment, the other MS-NN target."""
+    r = {**res, **replaced, "settings": {**res.get("settings", {}), "quick": False}}
+    return {f["id"]: f for f in findings(r) if f["table"] in tables}
 
 
 def load_reference() -> dict:

@@ -122,7 +122,7 @@ def _write_sensitivity(w, res) -> None:
 
 def _write_msnn_target(w, res) -> None:
     """Table III's MS-NN findings with the MS-NN trained on each steering angle."""
-    from rrjax.experiments.reproduce.findings import findings
+    from rrjax.experiments.reproduce.findings import findings_on
 
     mt = res.get("msnn_target")
     if not mt:
@@ -144,10 +144,7 @@ def _write_msnn_target(w, res) -> None:
         w(f"| {k} | {lt} | {r['mean_dev_cm']:.2f} | {r['max_dev_cm']:.2f} | "
           f"{r['rms_steer_rate']:.4f} | {r['rms_steer_rate_5hz']:.4f} |")
     a = {f["id"]: f for f in res["findings"] if f["table"] == "III"}
-    b = {f["id"]: f for f in findings({**res, "table3": mt["table3"],
-                                       "settings": {**res.get("settings", {}),
-                                                    "quick": False}})
-         if f["table"] == "III"}
+    b = findings_on(res, ("III",), table3=mt["table3"])
     w("\nTable III's MS-NN findings both ways (the rate findings are PP + MS-NN's steering "
       "rate against PP's, and CL + MS-NN's against CL's):\n")
     w(f"| finding | paper | {own} | holds | {other} | holds |")

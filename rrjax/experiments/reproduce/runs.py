@@ -207,11 +207,6 @@ def run_batch(ctx: Context, scenarios, seeds=(0,), vehicles=(None,), details=Non
     return jobs
 
 
-def healthy(metrics) -> bool:
-    """No feasibility indicator broken (:data:`INDICATORS`)."""
-    return not indicators_broken(metrics)
-
-
 def search(ctx: Context, scales, stacks, label: str):
     """The largest scale of ``scales`` (increasing) at which every stack and seed is healthy,
     with all smaller scales healthy too. Returns ``(scale, rows)``."""
@@ -226,11 +221,11 @@ def search(ctx: Context, scales, stacks, label: str):
     ok_so_far = True
     for i, s in enumerate(scales):
         mine = [j for j in jobs if j["ref"] == i]
-        ok = all(healthy(j["metrics"]) for j in mine)
+        broken = sorted({b for j in mine for b in indicators_broken(j["metrics"])})
+        ok = not broken                     # healthy: no run broke an indicator
         worst = max(float(np.max(j["metrics"]["max_dev_cm"])) for j in mine)
         lt = [float(np.nanmean(j["metrics"]["lap_time_s"])) for j in mine
               if j["metrics"]["completed"].any()]
-        broken = sorted({b for j in mine for b in indicators_broken(j["metrics"])})
         rows.append({"scale": float(s), **envelope_limits(envs[i]), "healthy": ok,
                      "broken": broken,
                      "crashed": any(bool(j["metrics"]["crashed_any"]) for j in mine),

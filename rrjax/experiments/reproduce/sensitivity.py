@@ -28,7 +28,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from rrjax.experiments.reproduce.findings import findings
+from rrjax.experiments.reproduce.findings import findings_on
 from rrjax.experiments.reproduce.runs import Context, lap_summary, run_batch
 from rrjax.experiments.reproduce.stages import (T3_STACKS, table3_scenario, table4_row,
                                                 table4_scenarios)
@@ -154,9 +154,7 @@ def table(res: dict) -> dict:
     cols, verdicts = [], []
     for v in sens["variants"]:
         # the variant's tables in place of the preset car's (findings reads, never writes)
-        r = {**res, "table3": v["table3"], "table4": v["table4"],
-             "settings": {**res.get("settings", {}), "quick": False}}
-        got = {f["id"]: f for f in findings(r) if f["table"] in ("III", "IV")}
+        got = findings_on(res, table3=v["table3"], table4=v["table4"])
         cols.append((v["factor"], v["level"]))
         verdicts.append(got)
     ids = list(verdicts[0])

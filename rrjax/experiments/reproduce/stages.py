@@ -142,7 +142,6 @@ def stage_msnn_target(ctx: Context) -> dict:
     commanded one, or the servo's measured angle after its dead time and lag), and Table III
     driven with it. The findings of Table III read both ways are in the report."""
     from rrjax.msnn import MSNNConfig, read_log_csv
-    from rrjax.msnn.io import load
     from rrjax.train.msnn_fit import FitConfig
     from rrjax.train.msnn_grid import train_one
 
@@ -160,12 +159,12 @@ def stage_msnn_target(ctx: Context) -> dict:
                           [read_log_csv(logs / "val_log.csv")],
                           FitConfig.paper(epochs=st.msnn_epochs), d, progress=False,
                           target=other, plots=False)
-    own = ctx.msnn
+    own = ctx.msnn                     # the run's MS-NN, back after Table III with the other
     try:
         ctx.msnn = fitted
         jobs = run_batch(ctx, [table3_scenario(ctx)])
     finally:
-        ctx.msnn = own if own is not None else load(logs)
+        ctx.msnn = own
     rows = {name: lap_summary(job["metrics"]) for (name, _), job in zip(T3_STACKS, jobs)}
     taps = np.asarray(fitted.params.taps)[0]
     return ctx.save("msnn_target", {
