@@ -32,7 +32,7 @@ from rrdeploy.fbga import Envelope  # noqa: E402
 from rrdeploy.cli import bench  # noqa: E402
 import rrjax  # noqa: E402
 rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
-from rrjax.experiments.bundle import export  # noqa: E402
+from rrjax.deploy.bundle import export  # noqa: E402
 from rrjax.scenario import offline_precision  # noqa: E402
 
 offline_precision()          # the bundles' racelines are solved in float64

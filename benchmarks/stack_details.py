@@ -14,7 +14,7 @@ import rrjax  # noqa: E402
 rrjax.use_fast_cpu_reductions()  # the rrjax command's XLA setting (rrjax/_xla.py)
 import jax; jax.config.update("jax_enable_x64", True)
 import dataclasses, json, sys, numpy as np, jax.numpy as jnp
-from rrjax.experiments.reproduce import envelope_at
+from rrjax.stack.envelopes import search_envelope
 from rrjax.msnn.io import load
 from rrjax.scenario import build
 from rrjax.stack.batch import batched_runner, stack_params
@@ -24,7 +24,7 @@ side = sys.argv[sys.argv.index("--side") + 1] if "--side" in sys.argv else "fbga
 if side not in ("fbga", "raceline", "gain"):
     raise SystemExit(f"--side must be fbga, raceline or gain, got {side!r}")
 env_doc = json.load(open(f"{src}/stages/envelopes.json"))
-env = envelope_at(env_doc["nominal_scale"])
+env = search_envelope(env_doc["nominal_scale"])
 msnn = load(f"{src}/msnn/extended_n1_w9")
 variants = {"default": {}, "start=plan": {"fbga_start": "plan"},
             "curvature=tracker": {"fbga_curvature": "tracker"},

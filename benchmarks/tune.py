@@ -24,6 +24,7 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)       # the offline raceline
 
+from rrjax.experiments.msnn_data import tuning_msnn  # noqa: E402
 from rrjax.train.tune import TuneSettings, tune  # noqa: E402
 
 p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -62,7 +63,7 @@ for w in [float(x) for x in a.w_risk.split(",")]:
     out = Path(a.out) / f"w_risk_{w:g}"
     if not a.keep:
         shutil.rmtree(out, ignore_errors=True)
-    d = tune(out, st, progress=True)
+    d = tune(out, st, progress=True, msnn=tuning_msnn(st, out, print))
     study.append((w, d))
     dev = jax.devices()[0]
     s = d["settings"]
@@ -100,7 +101,7 @@ for w in [float(x) for x in a.w_risk.split(",")]:
     print(f"final parameters: { {k: v for k, v in d['final'].items() if k != 'msnn'} }")
     # the tuned stack goes to the car: rrjax export --from, then rrdeploy drives the
     # virtual car from the bundle
-    from rrjax.experiments.bundle import drive_bundle, export
+    from rrjax.deploy.bundle import drive_bundle, export
 
     export(out / "bundle", s["track"], d["stack"], out, progress=False)
     lap = drive_bundle(out / "bundle", s["preset"], laps=2)

@@ -60,7 +60,7 @@ except ImportError:
     sys.exit("examples/ppo_residual.py needs rejax: pip install -e \".[rl]\"")
 
 from rrjax.env import RoboRacerEnv  # noqa: E402
-from rrjax.experiments.bundle import drive_bundle, residual_arrays, write_bundle  # noqa: E402
+from rrjax.deploy.bundle import drive_bundle, residual_arrays, write_bundle  # noqa: E402
 from rrjax.scenario import build, offline_precision  # noqa: E402
 
 offline_precision()

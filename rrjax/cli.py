@@ -57,7 +57,6 @@ def _add_fit_options(p):
     p.add_argument("--quiet", action="store_true", help="no progress output")
 
 
-PLANTS = ("kinematic", "linear", "mf", "mjx")
 TRACK_HELP = ("A, B, a TUM centreline CSV, a ForzaETH global_waypoints.json or a ROS map.yaml "
               "(+ image)")
 ENVELOPE_HELP = ("cautious, nominal, extended (ellipses from the paper's Table IV "
@@ -96,12 +95,12 @@ def _add_scenario_args(p, track_default, ggv_default) -> None:
 
 
 def _sweep_schema() -> str:
-    """The sweep YAML schema, from :mod:`rrjax.train.sweep`'s docstring (read, not imported:
+    """The sweep YAML schema, from :mod:`rrjax.experiments.sweep`'s docstring (read, not imported:
     ``--help`` stays instant)."""
     import ast
     import importlib.util
 
-    spec = importlib.util.find_spec("rrjax.train.sweep")
+    spec = importlib.util.find_spec("rrjax.experiments.sweep")
     doc = ast.get_docstring(ast.parse(Path(spec.origin).read_text())) or ""
     block = doc.split("Config (YAML)::", 1)[-1].split("\n\n")[1] if "Config (YAML)::" in doc \
         else ""
@@ -137,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rrjax",
         description="Differentiable planning and control near the handling limits (RoboRacer).",
+        epilog="your own components: --plugin MODULE_OR_FILE.py (anywhere on the line, "
+               f"repeatable; or {PLUGIN_ENV}=a,b) imports a module that registers trackers, "
+               "steering laws, speed sources or plant models (docs/components.md); they are "
+               "then choices of every command",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -199,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "then drives again)")
     sim.add_argument("--msnn", default=None,
                      help="MS-NN params.json (rrjax msnn train); default: train one")
-    sim.add_argument("--plant", default=None, choices=PLANTS,
+    sim.add_argument("--plant", default=None, choices=names("plant"),
                      help="vehicle model (default: the preset's; mjx = the MuJoCo multibody "
                           "car, needs the mjx extra)")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
@@ -279,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw = _sub(sub, "sweep", epilog=_sweep_schema(),
               help="a batched grid of stack choices x envelopes x "
                         "look-aheads x plants (SQLite, resumable)")
-    sw.add_argument("config", help="sweep YAML (see rrjax.train.sweep)")
+    sw.add_argument("config", help="sweep YAML (see rrjax.experiments.sweep)")
     sw.add_argument("--out", required=True, help="output directory")
     sw.add_argument("--distributed", action="store_true",
                     help="multi-host: jax.distributed.initialize() from the environment")
@@ -315,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     psub.required = True
     rep = _sub(psub, "report", help="identify max ay/ax, braking, steering-step t63, g-g-v")
     rep.add_argument("--preset", default="paper", help="paper (default), forzaeth, f1tenth_gym")
-    rep.add_argument("--plant", default=None, choices=PLANTS,
+    rep.add_argument("--plant", default=None, choices=names("plant"),
                      help="vehicle model (default: the preset's)")
     rep.add_argument("--out", required=True, help="output directory")
     rep.set_defaults(func=C._cmd_plant_report)
@@ -395,6 +398,64 @@ def _compilation_cache() -> Path | None:
     return path
 
 
+PLUGIN_ENV = "RRJAX_PLUGINS"
+
+
+def load_plugin(spec: str):
+    """Import a plugin: a module name (``my_team.components``) or a ``.py`` file. Importing it
+    runs its ``register(...)`` calls (:mod:`rrjax.components.registry`), so its trackers,
+    steering laws, speed sources and plant models are choices of every command."""
+    import importlib
+    import importlib.util
+
+    path = Path(spec)
+    try:
+        if spec.endswith(".py") or path.is_file():
+            if not path.is_file():
+                raise FileNotFoundError(f"no such file: {path}")
+            name = f"rrjax_plugin_{path.stem}"
+            if name in sys.modules:
+                return sys.modules[name]
+            mod_spec = importlib.util.spec_from_file_location(name, path)
+            module = importlib.util.module_from_spec(mod_spec)
+            sys.modules[name] = module
+            try:
+                mod_spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[name]
+                raise
+            return module
+        return importlib.import_module(spec)
+    except KeyboardInterrupt:
+        raise
+    except Exception as e:          # the plugin's own failure, named with the plugin
+        raise ValueError(f"plugin {spec!r}: {type(e).__name__}: {e}") from None
+
+
+def _plugins(argv: list) -> list:
+    """Load the plugins named by ``--plugin X`` / ``--plugin=X`` (anywhere on the command line,
+    repeatable) and by :data:`PLUGIN_ENV` (comma-separated), before the parser reads the
+    registered choices; returns ``argv`` without them."""
+    specs = [s.strip() for s in os.environ.get(PLUGIN_ENV, "").split(",") if s.strip()]
+    rest, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--plugin":
+            if i + 1 >= len(argv):
+                raise ValueError("--plugin needs a module name or a .py file")
+            specs.append(argv[i + 1])
+            i += 2
+            continue
+        if a.startswith("--plugin="):
+            specs.append(a.split("=", 1)[1])
+        else:
+            rest.append(a)
+        i += 1
+    for spec in specs:
+        load_plugin(spec)
+    return rest
+
+
 def main(argv: list[str] | None = None) -> int:
     """The CLI: exit 0 on success, 2 with one ``rrjax: error:`` line for bad input or a
     failed run (a file system error names the path), 3 when ``simulate``'s car crashed
@@ -403,8 +464,8 @@ def main(argv: list[str] | None = None) -> int:
 
     rrjax.use_fast_cpu_reductions()     # the command's XLA setting (a library import has none)
     try:
-        args = build_parser().parse_args(_negative_values(sys.argv[1:] if argv is None
-                                                          else list(argv)))
+        argv = _plugins(sys.argv[1:] if argv is None else list(argv))
+        args = build_parser().parse_args(_negative_values(argv))
         check_out(args)
         check_laps(args)
         if getattr(args, "no_cache", False):

@@ -270,7 +270,7 @@ def _cmd_msnn_grid(args) -> int:
 def _cmd_simulate(args) -> int:
     from rrjax.experiments.simulate import run_scenario, write_run
     from rrjax.scenario import Stack, build, track_label
-    from rrjax.train.msnn_data import msnn_or_default
+    from rrjax.experiments.msnn_data import msnn_or_default
 
     check_common(args)             # --laps: checked by the CLI before any command runs
     track = _load_track(args)
@@ -321,7 +321,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_sweep(args) -> int:
-    from rrjax.train.sweep import load_spec, run_sweep
+    from rrjax.experiments.sweep import load_spec, run_sweep
 
     spec = load_spec(args.config)
     run_sweep(spec, args.out, progress=not args.quiet, distributed=args.distributed)
@@ -364,7 +364,10 @@ def _cmd_tune(args) -> int:
             tuple(b.strip() for b in args.baselines.split(",") if b.strip())
     st = TuneSettings.make(args.quick, **kw)
     st.check()
-    doc = tune(args.out, st, progress=not args.quiet)
+    from rrjax.experiments.msnn_data import tuning_msnn
+
+    say = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr, flush=True))
+    doc = tune(args.out, st, progress=not args.quiet, msnn=tuning_msnn(st, args.out, say))
     keys = ("final", "held_out", "reference_extended", "baselines", "grid_best",
             "held_out_track", "held_out_mjx", "msnn_gain")
     print(show({k: doc[k] for k in keys if k in doc}))
@@ -373,7 +376,7 @@ def _cmd_tune(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from rrjax.experiments.bundle import export
+    from rrjax.deploy.bundle import export
     from rrjax.scenario import is_builtin
 
     check_common(args)

@@ -397,3 +397,64 @@ def test_the_command_keeps_its_compiled_programs_in_a_folder(tmp_path):
     assert sorted(p.name for p in (tmp_path / "cc").iterdir()) == files   # read, not added
     off = run({**os.environ, "RRJAX_COMPILATION_CACHE": "off"})
     assert off.stdout.splitlines()[0] == "None"
+
+
+PLUGIN = '''
+import jax.numpy as jnp
+from rrjax.components import registry
+from rrjax.components.speed import Plan, SpeedSource, plan_times
+from rrjax.dynamics.vehicle import ChassisModel, chassis_rates, register_model
+
+
+class Cruise(SpeedSource):
+    name, replans = "cruise_p", False
+
+    def plan(self, ctx):
+        s = ctx.horizon.s                   # 90 % of the offline profile
+        v = 0.9 * ctx.ref.speed(ctx.s_est + s)
+        return Plan(s, ctx.horizon.kappa, v, 0.81 * ctx.ref.accel(ctx.s_est + s),
+                    plan_times(s, v))
+
+
+class Kin(ChassisModel):        # the kinematic car, as a team's own model
+    name = "kin_p"
+
+    def rates(self, p, q, delta, ax):
+        return chassis_rates(p, "kinematic", q, delta, ax)
+
+
+registry.register("velocity", "cruise_p", f"{__name__}:Cruise")
+register_model("kin_p", f"{__name__}:Kin")
+'''
+
+
+def test_a_plugin_file_registers_a_speed_source_and_a_plant_for_the_cli(tmp_path, capsys):
+    import sys
+
+    from rrjax.components import registry
+
+    plug = tmp_path / "team_plugin.py"
+    plug.write_text(PLUGIN)
+    out = tmp_path / "sim"
+    try:
+        rc = cli.main(["simulate", "--track", "A", "--ggv", "cautious", "--laps", "1",
+                       "--velocity", "cruise_p", "--plant", "kin_p", "--quiet",
+                       "--plugin", str(plug), "--out", str(out)])
+        assert rc == 0, capsys.readouterr().err
+        doc = json.loads((out / "metrics.json").read_text())
+        lap = doc["laps"][0]
+        assert not doc["crashed"] and doc["plant"] == "kin_p"
+        # the plugin's 90 % of the offline speed: a lap ~1 / 0.9 of the raceline's
+        assert lap["lap_time_s"] / doc["raceline_lap_time_s"] == pytest.approx(1 / 0.9,
+                                                                                rel=0.04)
+    finally:
+        for slot, name in (("velocity", "cruise_p"), ("plant", "kin_p")):
+            if name in registry.names(slot):
+                registry.unregister(slot, name)
+        sys.modules.pop("rrjax_plugin_team_plugin", None)
+    # a plugin that fails to import: one line naming it, exit 2
+    bad = tmp_path / "broken.py"
+    bad.write_text("import not_a_module_anywhere\n")
+    assert cli.main(["track", "info", "A", f"--plugin={bad}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.py" in err[0] and "not_a_module_anywhere" in err[0], err

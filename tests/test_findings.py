@@ -299,15 +299,17 @@ def test_the_named_reproduce_envelopes_are_the_last_full_runs():
     import json
 
     from rrjax.experiments.reproduce.findings import REFERENCE
-    from rrjax.experiments.reproduce.runs import envelope_at, envelope_limits
-    from rrjax.stack.envelopes import REPRODUCE_SCALES, load_envelope
-    from rrjax.train.tune import REPRODUCE_EXTENDED_SCALE
+    from rrjax.stack.envelopes import (REPRODUCE_SCALES, envelope_limits, load_envelope,
+                                       search_envelope)
+    from rrjax.train.tune import TuneSettings, reference_envelope
 
     ref = json.loads(REFERENCE.read_text())["envelopes"]
-    assert REPRODUCE_SCALES == ref and REPRODUCE_EXTENDED_SCALE == ref["extended"]
+    assert REPRODUCE_SCALES == ref
+    assert envelope_limits(reference_envelope(TuneSettings())) == \
+        envelope_limits(search_envelope(ref["extended"]))
     for k, s in ref.items():
-        assert envelope_limits(load_envelope(f"reproduce-{k}")) == envelope_limits(envelope_at(s))
-        assert envelope_limits(load_envelope(k)) != envelope_limits(envelope_at(s))
+        assert envelope_limits(load_envelope(f"reproduce-{k}")) == envelope_limits(search_envelope(s))
+        assert envelope_limits(load_envelope(k)) != envelope_limits(search_envelope(s))
 
 
 def test_the_deviation_findings_of_the_extended_envelope():

@@ -1,11 +1,47 @@
 """The package's import graph, read from the source (no import runs): no cycle among rrjax's
 modules (imports inside functions count: they only postpone a cycle; ``if TYPE_CHECKING``
-blocks do not), and no private name (``_x``) imported from another module."""
+blocks do not), no module importing from a higher floor (:data:`FLOORS`, the layers of
+docs/ARCHITECTURE.md), and no private name (``_x``) imported from another module."""
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "rrjax"
+
+
+# The floors, lowest first: a module may import from its own floor and those below. A module
+# is on the floor of the longest prefix that names it (docs/ARCHITECTURE.md, "Layers").
+FLOORS = (
+    # the base; the registry of names is jax-free and read on every floor (the plant's models
+    # in dynamics, the stack's choices in stack, the CLI's choices)
+    ("rrjax", "rrjax._xla", "rrjax.numerics", "rrjax.limits", "rrjax.components.registry"),
+    ("rrjax.track",),                                             # geometry and track files
+    ("rrjax.fbga_jax", "rrjax.dynamics", "rrjax.msnn", "rrjax.raceline"),   # the models
+    ("rrjax.components", "rrjax.control"),                        # the stages' methods
+    ("rrjax.stack",),                                             # the closed loop
+    ("rrjax.scenario", "rrjax.env"),                              # runs set up from words
+    ("rrjax.train",),                                             # fitting parameters
+    ("rrjax.experiments",),                                       # runs, sweeps, data sets
+    ("rrjax.deploy",),                                            # bundles for the car
+    ("rrjax.experiments.reproduce",),                             # the paper's study
+    ("rrjax.cli", "rrjax.cli_checks", "rrjax.commands"),          # the command line
+)
+
+
+def floor_of(module: str) -> int:
+    best, floor = "", None
+    for i, prefixes in enumerate(FLOORS):
+        for pre in prefixes:
+            if (module == pre or module.startswith(pre + ".")) and len(pre) > len(best):
+                best, floor = pre, i
+    if floor is None:
+        raise KeyError(f"{module} is on no floor: add it to FLOORS")
+    return floor
+
+
+def _upward(edges: dict) -> list:
+    """``(importer, imported)`` pairs where the imported module is on a higher floor."""
+    return sorted((a, b) for a, bs in edges.items() for b in bs if floor_of(b) > floor_of(a))
 
 
 def _modules() -> dict:
@@ -100,6 +136,7 @@ def test_no_import_cycle_and_no_private_name_across_modules():
     assert "rrjax.stack.loop" in edges["rrjax.stack"]          # the walk really finds edges
     assert _cycles(edges) == []
     assert private == []
+    assert _upward(edges) == []
 
 
 def test_the_checker_sees_a_cycle_and_a_private_name():
@@ -115,3 +152,14 @@ def test_the_checker_sees_a_cycle_and_a_private_name():
     assert private == [("rrjax.x", "rrjax.y", "_hidden")]
     assert edges["rrjax.z"] == set()                      # TYPE_CHECKING is not an import
     assert _cycles(edges) == [["rrjax.x", "rrjax.y"]]
+
+
+def test_every_module_has_a_floor_and_the_checker_sees_an_upward_import():
+    mods = _modules()
+    floors = {m: floor_of(m) for m in mods}          # raises for a module on no floor
+    assert floors["rrjax.stack.loop"] < floors["rrjax.scenario.build"] < \
+        floors["rrjax.train.tune"] < floors["rrjax.experiments.sweep"] < \
+        floors["rrjax.deploy.bundle"] < floors["rrjax.experiments.reproduce.stages"] < \
+        floors["rrjax.commands"]
+    assert _upward({"rrjax.stack.loop": {"rrjax.train.tune", "rrjax.track"}}) == \
+        [("rrjax.stack.loop", "rrjax.train.tune")]

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rrjax.experiments.bundle import drive_bundle, export
-from rrjax.train.tune import (TuneSettings, _problem, check_disjoint, cvar, robust_objective,
+from rrjax.deploy.bundle import drive_bundle, export
+from rrjax.train.tune import (TuneSettings, problem_for, check_disjoint, cvar, robust_objective,
                               step_key, training_and_held_out_plants, tune)
 
 
@@ -92,14 +92,16 @@ def test_tune_rejects_unknown_parameters(tmp_path):
 
 
 def test_msnn_fine_tuning_runs_reverse_mode(tmp_path, monkeypatch):
-    import rrjax.train.tune as T
+    import rrjax.train.tune.settings as T
 
     monkeypatch.setattr(T, "FWD_MAX", 8)          # 18 parameters: reverse mode above 8
     st = TuneSettings(track="B", params=("lookahead", "msnn"), steps=1,
                       batch=1, held_out=1, horizon_s=0.6, grid_ggv=(1.0,),
                       grid_lookahead=(1.0,), eval_laps=1, baselines=(), held_out_track="",
                       mjx_seeds=0)
-    doc = tune(tmp_path / "m", st, progress=False)
+    from rrjax.experiments.msnn_data import tuning_msnn
+
+    doc = tune(tmp_path / "m", st, progress=False, msnn=tuning_msnn(st, tmp_path / "m"))
     assert doc["gradient_mode"] == "reverse" and len(doc["parameters"]) == 2 + 6 + 10
     h = doc["history"][0]
     assert h["grad_norm"] > 0 and h["crash_rate"] == 0.0
@@ -133,7 +135,7 @@ def test_robust_objective_gradient_matches_finite_differences():
     # wherever a tick's look-ahead crosses a node; over 100+ ticks they lie ~1e-3 apart in
     # log l_max, and a central difference of step 1e-2 sees half the local slope (see
     # benchmarks/RESULTS.md, "Gradient tuning")
-    prob = _problem(_small(), None)
+    prob = problem_for(_small(), None)
     key = step_key(prob.st, 0)
     th = jnp.asarray(prob.theta0) + jnp.array([0.05, -0.03, 0.02, 0.04, -0.05], jnp.float32)
     names = prob.t0.names()
@@ -155,14 +157,14 @@ def test_speed_knot_envelope_gradient_matches_finite_differences(tmp_path):
     start (so the objective is the ellipse's), the gradient of every knot's limit against
     finite differences; its tune output exported and lapped by rrdeploy."""
     st = _small(params=("ggv_knots",))
-    prob = _problem(st, None)
+    prob = problem_for(st, None)
     names = prob.t0.names()
     assert names == [f"ggv_knots.{k}[{i}]" for k in ("ax_max", "ax_min", "ay_max")
                      for i in range(3)]
     g0 = prob.base.ggv
     np.testing.assert_allclose(np.asarray(g0.v_grid), [0.0, 2.4, 4.8], rtol=1e-6)
     key = step_key(st, 0)
-    ellipse = _problem(_small(), None)
+    ellipse = problem_for(_small(), None)
     j_ell = float(ellipse.objective(jnp.asarray(ellipse.theta0), key)[0])
     j_knots = float(prob.objective(jnp.asarray(prob.theta0), key)[0])
     assert j_knots == pytest.approx(j_ell, rel=1e-5, abs=1e-5)
@@ -181,12 +183,12 @@ def test_speed_knot_envelope_gradient_matches_finite_differences(tmp_path):
                                rtol=1e-6)
     # ... and what rrjax export --from writes for rrdeploy, whose FBGA runs it (with the
     # Newton steps of a speed table) and laps the virtual car
-    from rrjax.train.tune import _describe, _ellipse_limits
+    from rrjax.train.tune import describe, ellipse_limits
 
     doc = {"settings": {"track": "B", "ggv": "reproduce", "params": ["ggv_knots"],
                         "steering": "kinematic"},
-           "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
-           "final": _describe(p, ("ggv_knots",))}
+           "raceline_envelope": ellipse_limits(prob.scenario_envelope()),
+           "final": describe(p, ("ggv_knots",))}
     (tmp_path / "tune.json").write_text(json.dumps(doc))
     export(tmp_path / "bundle", "B", "pp-kinematic-fbga", from_dir=tmp_path, progress=False)
     a, _ = _bundle(tmp_path / "bundle")
@@ -229,7 +231,7 @@ def test_tune_reaches_a_tracker_components_own_numbers(tmp_path, controller, par
     st = _small(controller=controller, params=params)
     st.check()
     assert st.fingerprint() != _small().fingerprint()
-    prob = _problem(st, None)
+    prob = problem_for(st, None)
     names = prob.t0.names()
     from rrjax.components import registry
 
@@ -252,12 +254,12 @@ def test_tune_reaches_a_tracker_components_own_numbers(tmp_path, controller, par
     for i, n in enumerate(names):
         assert float(getattr(own, n.split(".")[1])) == pytest.approx(float(np.exp(th[i])),
                                                                     rel=1e-6)
-    from rrjax.train.tune import _describe, _ellipse_limits
+    from rrjax.train.tune import describe, ellipse_limits
 
     doc = {"settings": {"track": "B", "ggv": "reproduce", "params": list(params),
                         "steering": "kinematic", "controller": controller},
-           "raceline_envelope": _ellipse_limits(prob.scenario_envelope()),
-           "final": _describe(p, params, controller, st.component_fields())}
+           "raceline_envelope": ellipse_limits(prob.scenario_envelope()),
+           "final": describe(p, params, controller, st.component_fields())}
     (tmp_path / "tune.json").write_text(json.dumps(doc))
     export(tmp_path / "bundle", "B", f"{controller}-kinematic-fbga", from_dir=tmp_path,
            progress=False)

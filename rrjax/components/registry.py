@@ -10,9 +10,11 @@ An entry names its implementation as ``"module:attribute"`` (imported when the t
 so reading names costs no jax import) and, for a path tracker, its numpy twin in ``rrdeploy``
 (the car runtime, ``rrdeploy.trackers``) by the same name.
 
-Adding a method (docs/components.md): write the component (for a tracker, a subclass of
-:class:`rrjax.components.tracker.Tracker`), then ``register("controller", "mine",
-"my_package.my_module:MyTracker")`` before building a scenario.
+Adding a method (docs/components.md): write the component (a subclass of
+:class:`rrjax.components.tracker.Tracker`, :class:`rrjax.components.steering.SteeringLaw` or
+:class:`rrjax.components.speed.SpeedSource`), then ``register("controller", "mine",
+"my_package.my_module:MyTracker")`` (slot ``"steering"`` or ``"velocity"`` for the others)
+before building a scenario.
 """
 
 from __future__ import annotations
@@ -20,7 +22,9 @@ from __future__ import annotations
 import dataclasses
 import importlib
 
-SLOTS = ("controller", "steering", "velocity")
+# the stack's slots (a Stack names one choice of each), and the plant's chassis model
+STACK_SLOTS = ("controller", "steering", "velocity")
+SLOTS = STACK_SLOTS + ("plant",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,9 +126,21 @@ register("controller", "mpc", "rrjax.control.mpc:MPC", label="MPC",
          source="a nonlinear single-track path-tracking MPC (Gauss-Newton RTI, OSQP's ADMM: "
                 "Stellato et al., Math. Prog. Comp. 2020); the differentiable MPC of "
                 "Amos et al., NeurIPS 2018")
-register("steering", "kinematic", None, label="kinematic", paper=True,
-         source="the tracker's own steering law (PP, CL: atan(rho L))")
-register("steering", "msnn", None, label="MS-NN", paper=True, source="the paper, Sec. III-C")
-register("velocity", "raceline", None, label="offline", paper=True,
+register("steering", "kinematic", "rrjax.stack.steering:Kinematic", label="kinematic",
+         paper=True, source="the tracker's own steering law (PP, CL: atan(rho L))")
+register("steering", "msnn", "rrjax.stack.steering:MSNN", label="MS-NN", paper=True,
+         source="the paper, Sec. III-C")
+register("velocity", "raceline", "rrjax.stack.speed:Raceline", label="offline", paper=True,
          source="the offline raceline's profile")
-register("velocity", "fbga", None, label="FBGA", paper=True, source="the paper, Sec. III-B")
+register("velocity", "fbga", "rrjax.stack.speed:FBGA", label="FBGA", paper=True,
+         source="the paper, Sec. III-B")
+# the plant's chassis models (VehicleConfig.model; rrjax.dynamics.vehicle): the built-in ones
+# are the vehicle module's own equations, a registered one a rrjax.dynamics.vehicle.ChassisModel
+register("plant", "kinematic", None, label="kinematic", paper=True,
+         source="kinematic single track, relaxed to hold its 6 states")
+register("plant", "linear", None, label="linear", paper=True,
+         source="dynamic single track, linear tyres (f1tenth_gym / CommonRoad)")
+register("plant", "mf", None, label="MF", paper=True,
+         source="dynamic single track, Magic Formula tyres (the default)")
+register("plant", "mjx", None, label="MJX", paper=True,
+         source="the MuJoCo MJX multibody car (the mjx extra)")

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from rrjax.components.speed import on_grid
 from rrjax.control.clothoid import g2
 from rrjax.numerics import safe_div
 
@@ -148,3 +149,12 @@ def cl_horizon(raceline, x, y, psi, rho, target: TrackingTarget, s_grid) -> Curv
     beyond = raceline.curvature(target.s + jnp.maximum(s_grid - length, 0.0))
     return CurvatureHorizon(s_grid, jnp.where(s_grid < length, near, beyond),
                             jnp.where(ok, curve.kappa0[0], rho_pp), length)
+
+
+def tracker_only(hor: CurvatureHorizon, horizon_m: float, nodes: int):
+    """The tracking curve alone: its last node (strictly before the curve's end, where the
+    horizon switches to the raceline) held to the horizon's end (``nodes`` nodes over
+    ``horizon_m`` metres)."""
+    h = horizon_m / (nodes - 1)
+    idx = jnp.clip(jnp.ceil(hor.length / h) - 1.0, 0.0, nodes - 1.0)
+    return jnp.where(hor.s < hor.length, hor.kappa, on_grid(idx * h, h, hor.kappa))

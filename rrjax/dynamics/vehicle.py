@@ -25,6 +25,11 @@ Below ``v_blend_high`` the dynamic derivatives are blended smoothly (``smoothste
 between ``v_blend_low`` and ``v_blend_high``) with the kinematic ones, so values and gradients
 are finite at ``vx = 0`` and the car does not spin up from slip-angle noise at rest.
 
+A team's own chassis model (another tyre law, a learned residual on the single track) joins
+by name: a :class:`ChassisModel` registered with :func:`register_model` is a
+``VehicleConfig.model`` like the built-in ones, driven by the same actuators, sensors and
+integrator (``docs/components.md``).
+
 The trigonometry is :mod:`rrjax.numerics`' vectorised ``sincos`` and ``atan`` (XLA's are
 scalar library calls on the CPU, most of a step's time); ``tan(delta)`` is ``sin / cos``.
 """
@@ -37,12 +42,39 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from rrjax.components import registry
 from rrjax.numerics import atan, once, sin, sincos
 
 G = 9.81
 
 
+# the built-in plant models (models(): with the registered ones)
 MODELS = ("kinematic", "linear", "mf", "mjx")
+
+
+class ChassisModel:
+    """A plant model of the chassis: ``rates(p, q, delta, ax)`` returns the six rates
+    ``(x', y', psi', vx', vy', r')`` of ``q = (x, y, psi, vx, vy, r)`` (a tuple of arrays) for
+    the steering angle ``delta`` the servo reached and the drive's acceleration ``ax``, from the
+    car's :class:`VehicleParams` ``p`` (pure jax, NaN-free at standstill: the built-in models
+    blend into the kinematic car below ``v_blend_high``). Registered in slot ``"plant"`` of
+    :mod:`rrjax.components.registry` (:func:`register_model`), it is a ``VehicleConfig.model``."""
+
+    name: str = ""
+
+    def rates(self, p, q, delta, ax) -> tuple:
+        raise NotImplementedError
+
+
+def register_model(name: str, target: str, **kw):
+    """Register a :class:`ChassisModel` (``"module:attribute"``) as plant model ``name``."""
+    return registry.register("plant", name, target, **kw)
+
+
+def models() -> tuple:
+    """Every plant model a ``VehicleConfig`` may name: the built-in :data:`MODELS`, then the
+    registered ones."""
+    return registry.names("plant")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,8 +128,8 @@ class VehicleConfig:
     mjx: MJXCar = MJXCar()  # the multibody car's extra geometry (model "mjx" only)
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise ValueError(f"model must be one of {MODELS}, got {self.model!r}")
+        if self.model not in models():
+            raise ValueError(f"model must be one of {models()}, got {self.model!r}")
         if self.substeps < 1 or self.dt <= 0:
             raise ValueError("substeps must be >= 1 and dt > 0")
         if self.steer_delay_ticks < 0 or self.sensor_delay_ticks < 0:
@@ -275,7 +307,10 @@ def chassis_rates(p: VehicleParams, model: str, q, delta, ax):
     rates are one concatenation kernel per integrator stage, and XLA's CPU backend would
     otherwise copy the forces (two Magic Formulas) into the kernel of every rate that reads
     them, and a stage into every later stage. Same values to the bit; at batch 1024 the step
-    is ~3x faster with the vectorised trigonometry (``benchmarks/plant.py``)."""
+    is ~3x faster with the vectorised trigonometry (``benchmarks/plant.py``). A registered
+    model's rates are its own (:class:`ChassisModel`)."""
+    if model not in MODELS:
+        return tuple(once(k) for k in registry.component("plant", model).rates(p, q, delta, ax))
     x, y, psi, vx, vy, r = q
     s, c = sincos(psi)
     s_d, c_d = sincos(delta)

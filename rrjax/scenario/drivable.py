@@ -119,7 +119,7 @@ def drivable_reference(track, env, *, stack="pp-kinematic-fbga", preset="paper",
     smallest margin, narrowing), whether the returned line laps (``laps``) and whether it is
     the first line (``resolved`` False)."""
     from rrjax.dynamics import preset as vehicle_preset
-    from rrjax.experiments.simulate import run_scenario
+    from rrjax.stack.drive import run_scenario
     from rrjax.scenario.build import build
     from rrjax.scenario.resolve import reference, resolve_track
 

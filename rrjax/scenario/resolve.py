@@ -68,7 +68,7 @@ def reference(track, ggv, *, n_knots: int | None = None, vehicle=None):
 def resolve_msnn(spec):
     """An :class:`~rrjax.msnn.MSNN` from itself or an MS-NN directory / ``params.json``
     (:func:`rrjax.msnn.io.load`); ``None`` stays ``None`` (training a default one is
-    :func:`rrjax.train.msnn_data.msnn_or_default`, a higher floor)."""
+    :func:`rrjax.experiments.msnn_data.msnn_or_default`, a higher floor)."""
     from rrjax.msnn.io import load
     from rrjax.msnn.model import MSNN
 

@@ -32,27 +32,30 @@ class _Choices(Mapping):
     selects them by."""
 
     def __getitem__(self, slot):
-        if slot not in registry.SLOTS:
+        if slot not in registry.STACK_SLOTS:
             raise KeyError(slot)
         return registry.names(slot)
 
     def __iter__(self):
-        return iter(registry.SLOTS)
+        return iter(registry.STACK_SLOTS)
 
     def __len__(self):
-        return len(registry.SLOTS)
+        return len(registry.STACK_SLOTS)
 
 
 CHOICES = _Choices()
 # the paper's two trackers: what a config's controller "switch" selects between
 PAPER_CONTROLLERS = ("pp", "cl")
+# what a config's "switch" selects between in each slot: the paper's two
+PAPER_CHOICES = {"controller": PAPER_CONTROLLERS, "steering": ("kinematic", "msnn"),
+                 "velocity": ("raceline", "fbga")}
 
 
-def candidates(cfg_value: str | tuple) -> tuple:
-    """The trackers a config's ``controller`` runs: one name, ``"switch"`` (the paper's
-    two) or a tuple of registered names (a switch over them)."""
+def candidates(cfg_value: str | tuple, slot: str = "controller") -> tuple:
+    """The components a config's ``slot`` runs: one name, ``"switch"`` (the paper's two) or
+    a tuple of registered names (a switch over them)."""
     if cfg_value == "switch":
-        return PAPER_CONTROLLERS
+        return PAPER_CHOICES[slot]
     return tuple(cfg_value) if isinstance(cfg_value, tuple) else (cfg_value,)
 
 
@@ -110,7 +113,7 @@ class Stack:
             vals = {getattr(s, slot) for s in stacks}
             if len(vals) == 1:
                 out[slot] = vals.pop()
-            elif slot == "controller" and vals != set(PAPER_CONTROLLERS):
+            elif vals != set(PAPER_CHOICES[slot]):
                 out[slot] = tuple(n for n in CHOICES[slot] if n in vals)   # a switch over them
             else:
                 out[slot] = "switch"
@@ -153,8 +156,8 @@ class StackConfig:
 
     controller: str | tuple = "pp"     # a registered tracker, "switch" (PP or CL per run)
     #                                     or a tuple of them (a switch over those)
-    steering: str = "kinematic"
-    velocity: str = "raceline"
+    steering: str | tuple = "kinematic"   # a registered steering law, "switch" or a tuple
+    velocity: str | tuple = "raceline"    # a registered speed source, "switch" or a tuple
     horizon_m: float = 8.0
     horizon_nodes: int = 41
     replan_every: int = 1
@@ -212,17 +215,21 @@ class StackConfig:
     # value).
 
     def __post_init__(self):
-        if isinstance(self.controller, (tuple, list)):
-            object.__setattr__(self, "controller", tuple(self.controller))
-            bad = [c for c in self.controller if c not in CHOICES["controller"]]
-            if bad or len(self.controller) < 2 or len(set(self.controller)) != len(self.controller):
-                raise ValueError(f"stack controller: a switch over 2 or more distinct registered "
-                                 f"trackers ({CHOICES['controller']}), got {self.controller}")
-        for name, val, allowed in (("controller", self.controller if isinstance(
-                                        self.controller, str) else "switch",
+        for slot in CHOICES:
+            val = getattr(self, slot)
+            if isinstance(val, (tuple, list)):
+                object.__setattr__(self, slot, tuple(val))
+                bad = [c for c in val if c not in CHOICES[slot]]
+                if bad or len(val) < 2 or len(set(val)) != len(val):
+                    raise ValueError(f"stack {slot}: a switch over 2 or more distinct registered "
+                                     f"choices ({CHOICES[slot]}), got {tuple(val)}")
+        sw = lambda v: v if isinstance(v, str) else "switch"
+        for name, val, allowed in (("controller", sw(self.controller),
                                     CHOICES["controller"] + ("switch",)),
-                                   ("steering", self.steering, CHOICES["steering"] + ("switch",)),
-                                   ("velocity", self.velocity, CHOICES["velocity"] + ("switch",)),
+                                   ("steering", sw(self.steering),
+                                    CHOICES["steering"] + ("switch",)),
+                                   ("velocity", sw(self.velocity),
+                                    CHOICES["velocity"] + ("switch",)),
                                    ("fbga_curvature", self.fbga_curvature,
                                     FBGA_CURVATURES + ("switch",)),
                                    ("msnn_curvature", self.msnn_curvature,
@@ -305,24 +312,34 @@ def make_params(vehicle: VehicleParams, ggv: GGV, lookahead: LookaheadSchedule |
                        components=component_params(config, vehicle, components))
 
 
+def component_key(slot: str, name: str) -> str:
+    """Where :attr:`StackParams.components` holds a component's own parameters: a tracker's
+    under its name, a steering law's and a speed source's under ``steering.NAME`` and
+    ``velocity.NAME``."""
+    return name if slot == "controller" else f"{slot}.{name}"
+
+
 def component_params(config: StackConfig, vehicle: VehicleParams,
                      given: dict | None = None) -> dict:
-    """The own parameters of each of ``config``'s trackers that has some: ``given[name]``
-    or the tracker's defaults for ``vehicle``."""
+    """The own parameters of each of ``config``'s components that has some (keyed by
+    :func:`component_key`): ``given[key]`` or the component's defaults for ``vehicle``."""
     given = dict(given or {})
-    out = {}
-    for name in candidates(config.controller):
-        if name in given:
-            out[name] = given.pop(name)
-            continue
-        if name in PAPER_CONTROLLERS:
-            continue
-        own = registry.component("controller", name).init_params(vehicle, config)
-        if own is not None:
-            out[name] = own
+    out, runs = {}, []
+    for slot in CHOICES:
+        for name in candidates(getattr(config, slot), slot):
+            key = component_key(slot, name)
+            runs.append(key)
+            if key in given:
+                out[key] = given.pop(key)
+                continue
+            if name in PAPER_CHOICES[slot]:
+                continue
+            own = registry.component(slot, name).init_params(vehicle, config)
+            if own is not None:
+                out[key] = own
     if given:
         raise ValueError(f"parameters given for {sorted(given)}, which the stack does not run "
-                         f"(its trackers: {candidates(config.controller)})")
+                         f"(its components: {runs})")
     return out
 
 

@@ -38,6 +38,14 @@ def search_envelope(scale: float) -> GGV:
                        ay_max=b["ay_max"] * scale, v_max=TOP_SPEED)
 
 
+def envelope_limits(g: GGV) -> dict:
+    """The envelope's limits at its first speed knot, scales and grip applied, and its top
+    speed [m/s^2, m/s] (how reports and ``stages/envelopes.json`` name an envelope)."""
+    return {"ay_max": float(g.ay_max[0] * g.ay_scale * g.grip),
+            "ax_max": float(g.ax_max[0] * g.ax_scale * g.grip),
+            "ax_min": float(g.ax_min[0] * g.ax_scale * g.grip), "v_max": float(g.v_max)}
+
+
 def nominal() -> GGV:
     return GGV.ellipse(ax_max=2.0, ax_min=-2.2, ay_max=5.8, v_max=TOP_SPEED)
 

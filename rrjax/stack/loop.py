@@ -36,32 +36,27 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from rrjax.components import registry
+from rrjax.components.speed import Plan, PlanContext, on_grid, plan_times  # noqa: F401
+from rrjax.components.steering import SteerContext
 from rrjax.components.tracker import TrackContext, TrackOut
+from rrjax.control.tracking import tracker_only
 from rrjax.dynamics import plant
 from rrjax.dynamics.vehicle import VehicleParams
-from rrjax.fbga_jax.planner import solve_profile
-from rrjax.msnn.model import predict
 from rrjax.numerics import safe_div
-from rrjax.stack.config import StackConfig, StackParams, candidates, detail_is
+from rrjax.stack.config import (StackConfig, StackParams, candidates, component_key,
+                                detail_is)
 from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
                                  lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
-
-
-class Plan(NamedTuple):
-    """The horizon's plan in the car's frame: nodes ``s (N,)`` [m] from the car, curvature,
-    speed, acceleration at the nodes, arrival times ``t (N,)`` [s]."""
-
-    s: jax.Array
-    kappa: jax.Array
-    v: jax.Array
-    ax: jax.Array
-    t: jax.Array
+from rrjax.stack.speed import GPU_UNROLL, fbga_unrolled  # noqa: F401  (re-exported)
+from rrjax.stack.steering import kinematic_angle
 
 
 @struct.dataclass
@@ -88,9 +83,6 @@ class LoopState:
 
 
 BARRIER_EPS = 0.02
-# FBGA's unroll factor on a GPU where StackConfig.fbga_unroll is None: 5 ran 1.54x faster than
-# the loops on an H200 (181 -> 67 kernel launches per tick; benchmarks/RESULTS.md, issue 42)
-GPU_UNROLL = 5
 BARRIER_BUFFER = 0.05   # [m] the barrier starts this far inside the bounds
 
 
@@ -112,35 +104,14 @@ def _by_detail(p: StackParams, cfg: StackConfig, name: str, options: dict):
     return out
 
 
-def _on_grid(x, h, fp):
-    """Linear interpolation of node values ``fp (N,)`` at spacing ``h``, clamped at the ends.
-
-    Written as hat-function weights (``max(0, 1 - |x/h - i|)``) contracted with ``fp``: no
-    gathers, which under ``vmap`` on a CPU cost far more than the N multiply-adds.
-    """
-    n = fp.shape[-1]
-    u = jnp.clip(x / h, 0.0, n - 1.0)
-    hat = jnp.maximum(0.0, 1.0 - jnp.abs(u[..., None] - jnp.arange(n, dtype=fp.dtype)))
-    return jnp.sum(hat * fp, axis=-1)
-
-
 def _s_at_time(tq, t, s):
     """Arc length reached at times ``tq`` along a plan with increasing node times ``t``:
     ``s(t) = s_0 + sum_i clip((t - t_i) / (t_{i+1} - t_i), 0, 1) (s_{i+1} - s_i)`` (clamped
-    at the ends; gather-free, like :func:`_on_grid`)."""
+    at the ends; gather-free, like :func:`rrjax.components.speed.on_grid`)."""
     dt = t[1:] - t[:-1]
     ok = dt > 0
     frac = safe_div(tq[..., None] - t[:-1], dt, ok, (tq[..., None] >= t[1:]).astype(t.dtype))
     return s[0] + jnp.sum(jnp.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
-
-
-def _times(s, v):
-    """Arrival times along nodes at speeds ``v`` (trapezoid, guarded at standstill)."""
-    ds = jnp.diff(s)
-    vs = v[:-1] + v[1:]
-    ok = vs > 1e-3
-    dt = safe_div(2.0 * ds, vs, ok, 2.0 * ds / 1e-3)
-    return jnp.concatenate([jnp.zeros_like(s[:1]), jnp.cumsum(dt)])
 
 
 def _track(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid) -> TrackOut:
@@ -157,69 +128,41 @@ def _track(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid)
         return outs[0]
     own = any(o.steer is not None for o in outs)
     if own:
-        outs = [o if o.steer is not None else o._replace(steer=_kinematic(p, cfg, o.horizon,
-                                                                         est.v))
+        outs = [o if o.steer is not None else o._replace(steer=kinematic_angle(p, cfg, o.horizon,
+                                                                              est.v))
                 for o in outs]
+    return _select_by(p, "controller", names, outs)
+
+
+def _select_by(p: StackParams, slot: str, names: tuple, outs: list):
+    """The run's own of ``outs`` (one per candidate ``names`` of ``slot``), selected by its
+    id (``controller_id``, ``steering_id``, ``velocity_id``: the registry's index)."""
+    if len(outs) == 1:
+        return outs[0]
+    ids = {"controller": p.controller_id, "steering": p.steering_id, "velocity": p.velocity_id}
     out = outs[-1]
     for name, o in zip(reversed(names[:-1]), reversed(outs[:-1])):
-        out = _select(p.controller_id == registry.index("controller", name), o, out)
+        out = _select(ids[slot] == registry.index(slot, name), o, out)
     return out
 
 
-def _kinematic(p: StackParams, cfg: StackConfig, hor, v_est):
-    """delta(s) = atan(rho(s) L) read where the car will be when the command takes effect
-    (for CL, rho(0) is the car's own measured curvature: no feedback at s = 0)."""
-    h = cfg.horizon_m / (cfg.horizon_nodes - 1)
-    rho_k = _on_grid(jnp.maximum(v_est, 0.0) * p.steer_preview, h, hor.kappa)
-    return jnp.arctan(rho_k * p.wheelbase)
-
-
-def _tracker_only(hor, cfg: StackConfig):
-    """The tracking curve alone: its last node (strictly before the curve's end, where the
-    horizon switches to the raceline) held to the horizon's end."""
-    h = cfg.horizon_m / (cfg.horizon_nodes - 1)
-    idx = jnp.clip(jnp.ceil(hor.length / h) - 1.0, 0.0, cfg.horizon_nodes - 1.0)
-    return jnp.where(hor.s < hor.length, hor.kappa, _on_grid(idx * h, h, hor.kappa))
+def replans(cfg: StackConfig) -> bool:
+    """Whether the config's speed source plans online (any of a switch's candidates does):
+    then the plan is made every ``replan_every`` ticks and held in between."""
+    return any(registry.component("velocity", n).replans for n in candidates(cfg.velocity, "velocity"))
 
 
 def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
           v_start=None) -> Plan:
-    """The velocity plan over the horizon: the offline profile, or FBGA from ``v_start``
-    (default the measured speed) over the curvature :attr:`StackConfig.fbga_curvature`
-    names, to the end speed :attr:`StackConfig.fbga_end` names."""
-    s_grid = hor.s
-    if cfg.velocity in ("raceline", "switch"):
-        v_r = p.speed_scale * ref.speed(s_est + s_grid)
-        ax_r = p.speed_scale ** 2 * ref.accel(s_est + s_grid)
-        plan_r = Plan(s_grid, hor.kappa, v_r, ax_r, _times(s_grid, v_r))
-    if cfg.velocity in ("fbga", "switch"):
-        steps = 8 if cfg.fbga_newton_steps is None else cfg.fbga_newton_steps
-        k_f = _by_detail(p, cfg, "fbga_curvature", {
-            "tracker+raceline": lambda: hor.kappa,
-            "tracker": lambda: _tracker_only(hor, cfg),
-            "raceline": lambda: ref.line.curvature(s_est + s_grid)})
-        v0 = jnp.maximum(est.v, 0.0) if v_start is None else v_start
-        v_end = p.ggv.v_max
-        if cfg.fbga_end == "raceline":
-            v_end = jnp.minimum(p.speed_scale * ref.speed(s_est + cfg.horizon_m), v_end)
-        prof = solve_profile(s_grid, k_f, v0, v_end, p.ggv, "exact", steps, fbga_unrolled(cfg))
-        ax_n = jnp.concatenate([prof.ax, prof.ax[-1:]])
-        v_f = jnp.where(jnp.isfinite(prof.v), prof.v, 0.0)
-        plan_f = Plan(s_grid, hor.kappa, v_f, jnp.where(jnp.isfinite(ax_n), ax_n, 0.0),
-                      _times(s_grid, v_f))
-    if cfg.velocity == "raceline":
-        return plan_r
-    if cfg.velocity == "fbga":
-        return plan_f
-    return _select(p.velocity_id == 1, plan_f, plan_r)
-
-
-def fbga_unrolled(cfg: StackConfig) -> int:
-    """The unroll factor of the tick's FBGA passes (:attr:`StackConfig.fbga_unroll`; None:
-    :data:`GPU_UNROLL` on a GPU, loops elsewhere)."""
-    if cfg.fbga_unroll is not None:
-        return int(cfg.fbga_unroll)
-    return GPU_UNROLL if jax.default_backend() == "gpu" else 1
+    """The velocity plan over the horizon: the config's speed source
+    (:mod:`rrjax.components.speed`; the paper's: :mod:`rrjax.stack.speed`), or every
+    candidate of a switch and the run's own selected (:attr:`StackParams.velocity_id`)."""
+    names = candidates(cfg.velocity, "velocity")
+    detail = lambda name, options: _by_detail(p, cfg, name, options)
+    outs = [registry.component("velocity", n).plan(PlanContext(
+        ref, p, cfg, est, s_est, hor, v_start, p.components.get(component_key("velocity", n)), detail))
+        for n in names]
+    return _select_by(p, "velocity", names, outs)
 
 
 def _windows(plan: Plan, cfg: StackConfig, t0):
@@ -228,9 +171,9 @@ def _windows(plan: Plan, cfg: StackConfig, t0):
     tj = t0 + cfg.msnn.ts * jnp.arange(w + 1, dtype=plan.s.dtype)
     h = cfg.horizon_m / (cfg.horizon_nodes - 1)
     sj = _s_at_time(tj, plan.t, plan.s)
-    rho = _on_grid(sj, h, plan.kappa)
-    v = _on_grid(sj, h, plan.v)
-    ax = _on_grid(sj, h, plan.ax)
+    rho = on_grid(sj, h, plan.kappa)
+    v = on_grid(sj, h, plan.v)
+    ax = on_grid(sj, h, plan.ax)
     return rho, v, rho * v * v, ax
 
 
@@ -341,13 +284,13 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
 
     # velocity plan (re-planned every k ticks; held and advanced in between)
     with jax.named_scope("velocity"):
-        if replan or cfg.velocity == "raceline":
+        if replan or not replans(cfg):
             v_start = None
-            if cfg.fbga_start != "measured" and cfg.velocity != "raceline":
+            if cfg.fbga_start != "measured" and replans(cfg):
                 # the previous plan read where the car is now (the first plan: measured)
                 t_now = (st.plan_age + 1).astype(dtype) * dt
                 h = cfg.horizon_m / (cfg.horizon_nodes - 1)
-                v_prev = _on_grid(_s_at_time(t_now, st.plan.t, st.plan.s), h, st.plan.v)
+                v_prev = on_grid(_s_at_time(t_now, st.plan.t, st.plan.s), h, st.plan.v)
                 fresh = ((st.plan_age < 10 ** 5) & (t_now < st.plan.t[-1])
                          & detail_is(p, cfg, "fbga_start", "plan"))
                 v_start = jnp.where(fresh, v_prev, jnp.maximum(est.v, 0.0))
@@ -361,9 +304,9 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("speed_command"):
         s_cmd = _s_at_time(t0 + _speed_lead(p, cfg), plan.t, plan.s)
         h_grid = cfg.horizon_m / (cfg.horizon_nodes - 1)
-        v_cmd = _on_grid(s_cmd, h_grid, plan.v)
+        v_cmd = on_grid(s_cmd, h_grid, plan.v)
         if cfg.speed_command == "preview+ff":
-            v_cmd = v_cmd + p.speed_ff * _on_grid(s_cmd, h_grid, plan.ax)
+            v_cmd = v_cmd + p.speed_ff * on_grid(s_cmd, h_grid, plan.ax)
     if command is not None:
         steer, v_cmd = command(steer, v_cmd)
     late, pending = st.late, st.pending
@@ -381,13 +324,17 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
 
 def _speed_lead(p: StackParams, cfg: StackConfig):
     """How far ahead along the plan the speed command reads [s]: ``speed_preview``, except
-    for the offline speed with ``raceline_speed = "position"`` (read at the car: 0)."""
-    if cfg.raceline_speed == "preview" or cfg.velocity == "fbga":
+    for an offline profile with ``raceline_speed = "position"`` (read at the car: 0)."""
+    names = candidates(cfg.velocity, "velocity")
+    offline = [n for n in names if registry.component("velocity", n).offline]
+    if cfg.raceline_speed == "preview" or not offline:
         return p.speed_preview
     at_car = jnp.asarray(detail_is(p, cfg, "raceline_speed", "position"))  # traced if "switch"
-    if cfg.velocity == "raceline":
+    if len(names) == 1:
         return jnp.where(at_car, 0.0, p.speed_preview)
-    return jnp.where((p.velocity_id == 1) | ~at_car, p.speed_preview, 0.0)
+    on_offline = functools.reduce(jnp.logical_or, [
+        p.velocity_id == registry.index("velocity", n) for n in offline])
+    return jnp.where(on_offline & at_car, 0.0, p.speed_preview)
 
 
 def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):
@@ -400,7 +347,7 @@ def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):
 
     def share(slot, choice):    # 1 where the stack runs ``choice`` in ``slot`` (traced)
         val = getattr(cfg, slot)
-        if slot == "controller" and not isinstance(val, str) or val == "switch":
+        if not isinstance(val, str) or val == "switch":
             return (ids[slot] == registry.index(slot, choice)).astype(dtype)
         return jnp.asarray(float(val == choice), dtype)
 
@@ -412,9 +359,11 @@ def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):
     else:
         track = sum(share("controller", n) * m[0] for n, m in zip(names, track_means))
     fbga = sum(share("controller", n) * m[1] for n, m in zip(names, track_means))
-    means = jnp.stack([track,
-                       share("velocity", "fbga") * fbga * (1.0 if replan else 0.0),
-                       share("steering", "msnn") * veh.compute_msnn])
+    plan = sum(share("velocity", n) * registry.component("velocity", n).compute_mean(
+        veh, fbga, p.components.get(component_key("velocity", n))) for n in candidates(cfg.velocity, "velocity"))
+    steer = sum(share("steering", n) * registry.component("steering", n).compute_mean(
+        veh, p.components.get(component_key("steering", n))) for n in candidates(cfg.steering, "steering"))
+    means = jnp.stack([track, plan * (1.0 if replan else 0.0), steer])
     z = jax.random.normal(key, (3,), means.dtype)
     sig = veh.compute_spread
     return jnp.sum(means * jnp.exp(sig * z - 0.5 * sig * sig))
@@ -445,26 +394,23 @@ def _deliver(st: LoopState, steer, v_cmd, c, cfg: StackConfig):
 
 
 def _steer(p: StackParams, cfg: StackConfig, plan: Plan, tracked: TrackOut, t0, v_est):
-    """The steering command: the tracker's own law (``kinematic``: for PP and CL
-    ``atan(rho L)`` at the preview) or the MS-NN on the plan's windows. ``tracked``: the
-    tracker's :class:`TrackOut`, or a bare curvature horizon (no steering of its own)."""
+    """The steering command: the config's steering law (:mod:`rrjax.components.steering`;
+    the paper's, :mod:`rrjax.stack.steering`: ``kinematic``, the tracker's own law or
+    ``atan(rho L)`` at the preview, and the MS-NN on the plan's windows), or every candidate
+    of a switch and the run's own selected. ``tracked``: the tracker's :class:`TrackOut`, or
+    a bare curvature horizon (no steering of its own)."""
     if not isinstance(tracked, TrackOut):
         tracked = TrackOut(tracked)
     hor = tracked.horizon
     plan = plan._replace(kappa=_by_detail(p, cfg, "msnn_curvature", {
         "tracker+raceline": lambda: plan.kappa,
-        "tracker": lambda: _tracker_only(hor, cfg)}))
-    rho_w, v_w, ay_w, ax_w = _windows(plan, cfg, t0)
-    if cfg.steering in ("kinematic", "switch"):
-        d_kin = _kinematic(p, cfg, hor, v_est) if tracked.steer is None else tracked.steer
-    if cfg.steering in ("msnn", "switch"):
-        rho_m = rho_w.at[0].set(hor.rho0)
-        d_nn = predict(p.msnn, cfg.msnn, rho_m, v_w, rho_m * v_w * v_w, ax_w)
-    if cfg.steering == "kinematic":
-        return d_kin
-    if cfg.steering == "msnn":
-        return d_nn
-    return jnp.where(p.steering_id == 1, d_nn, d_kin)
+        "tracker": lambda: tracker_only(hor, cfg.horizon_m, cfg.horizon_nodes)}))
+    windows = _windows(plan, cfg, t0)
+    names = candidates(cfg.steering, "steering")
+    outs = [registry.component("steering", n).steer(SteerContext(
+        p, cfg, tracked, plan, t0, v_est, windows, p.components.get(component_key("steering", n))))
+        for n in names]
+    return _select_by(p, "steering", names, outs)
 
 
 def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, new_plant, fe,
@@ -555,7 +501,7 @@ def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int,
     ``checkpoint``: rematerialise each period in the backward pass (long horizons).
     """
     st = init_state(ref, p, cfg, key, s0, v0, n0)
-    k = cfg.replan_every if cfg.velocity != "raceline" else 1
+    k = cfg.replan_every if replans(cfg) else 1
     n_periods = -(-n_ticks // k)
     keep_log = cfg.log_every > 0
 

@@ -79,7 +79,7 @@ def carrot():
 
 
 def test_own_tracker_in_a_sweep_beside_pp(carrot, tmp_path):
-    from rrjax.train.sweep import load_spec, run_sweep
+    from rrjax.experiments.sweep import load_spec, run_sweep
 
     cfg = tmp_path / "sweep.yaml"
     cfg.write_text("track: A\nlaps: 1\ngrid:\n  controller: [pp, carrot]\nplants: 2\nbatch: 4\n")
@@ -97,7 +97,7 @@ def test_own_tracker_exported_and_driven_by_rrdeploy(carrot, tmp_path):
     import dataclasses
 
     from rrjax.dynamics import preset
-    from rrjax.experiments.bundle import write_bundle
+    from rrjax.deploy.bundle import write_bundle
     from rrjax.fbga_jax import GGV
     from rrjax.stack import StackConfig, cast_floats, make_params, rollout, straight_start
     from rrjax.stack.reference import cached_reference

@@ -11,7 +11,7 @@ import pytest
 from flax import linen as nn
 
 from rrjax.env import FRENET_FIELDS, RoboRacerEnv
-from rrjax.experiments.bundle import drive_bundle, residual_arrays, write_bundle
+from rrjax.deploy.bundle import drive_bundle, residual_arrays, write_bundle
 from rrjax.scenario import build
 
 rrdeploy = pytest.importorskip("rrdeploy")

@@ -22,7 +22,7 @@ from rrdeploy import schema  # noqa: E402
 from rrdeploy.bundle import BundleError, array_sha256, load_bundle  # noqa: E402
 
 from rrjax.dynamics import plant, preset  # noqa: E402
-from rrjax.experiments.bundle import write_bundle  # noqa: E402
+from rrjax.deploy.bundle import write_bundle  # noqa: E402
 from rrjax.fbga_jax import GGV  # noqa: E402
 from rrjax.msnn import MSNNConfig, MSNNParams  # noqa: E402
 from rrjax.stack import StackConfig, make_params, rollout  # noqa: E402

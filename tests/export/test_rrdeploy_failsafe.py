@@ -19,7 +19,7 @@ from rrdeploy import ros2_node  # noqa: E402
 from rrdeploy.bundle import BundleError, array_sha256, load_bundle  # noqa: E402
 from rrdeploy.controller import HOLD_LIMIT_S  # noqa: E402
 
-from rrjax.experiments.bundle import write_bundle  # noqa: E402
+from rrjax.deploy.bundle import write_bundle  # noqa: E402
 from rrjax.fbga_jax import GGV  # noqa: E402
 
 from tests.export.test_rrdeploy import _stack  # noqa: E402

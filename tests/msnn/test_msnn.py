@@ -329,7 +329,7 @@ def test_fit_rejects_mismatched_windows():
 
 def test_default_msnn_takes_the_wheelbase_of_the_car_its_logs_come_from():
     from rrjax.dynamics import preset
-    from rrjax.train.msnn_data import default_msnn
+    from rrjax.experiments.msnn_data import default_msnn
 
     log = synthetic_log(np.random.default_rng(0), T=24.0, wheelbase=0.307)
     for name in ("paper", "forzaeth"):

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from rrjax.train.sweep import load_spec, run_sweep
+from rrjax.experiments.sweep import load_spec, run_sweep
 
 CONFIG = """
 track: A
@@ -103,7 +103,7 @@ def test_sweep_plant_key_selects_the_vehicle_model(tmp_path):
 def test_a_nan_plant_is_a_crash_in_the_summary(tmp_path):
     """A plant whose numbers go NaN (here a NaN grip spread, which load_spec refuses, given
     to run_sweep directly) is counted as crashed, non-finite, in summary.md and .json."""
-    from rrjax.train.sweep import SweepSpec
+    from rrjax.experiments.sweep import SweepSpec
 
     spec = SweepSpec(track="A", laps=1, plants=2, spreads=(("mu", float("nan")),), batch=2)
     # the spread check runs first: a NaN spread is refused before any database is made
@@ -153,7 +153,7 @@ def test_resume_refuses_changed_inputs_and_bad_configs_leave_no_fingerprint(tmp_
     with pytest.raises(ValueError):
         load_spec(bad)
     bad.write_text("track: A\nlaps: 1\nplants: 1\nbatch: 1\n")
-    from rrjax.train.sweep import SweepSpec
+    from rrjax.experiments.sweep import SweepSpec
 
     with pytest.raises(ValueError):
         run_sweep(SweepSpec(track="A", laps=1, spreads=(("nope", 0.1),)), tmp_path / "o2",
@@ -166,7 +166,7 @@ def test_resume_refuses_changed_inputs_and_bad_configs_leave_no_fingerprint(tmp_
 def test_batch_auto_is_the_devices_size_at_most_the_rows(tmp_path, monkeypatch):
     import jax
 
-    from rrjax.train import sweep as S
+    from rrjax.experiments import sweep as S
 
     cfg = tmp_path / "sweep.yaml"
     cfg.write_text("track: A\nlaps: 1\nbatch: auto\n")

@@ -12,7 +12,8 @@ import jax.numpy as jnp
 from rrjax.control.tracking import CurvatureHorizon
 from rrjax.scenario import build
 from rrjax.stack import Plan, StackConfig, init_state, tick
-from rrjax.stack.loop import _plan, _times
+from rrjax.components.speed import plan_times as _times
+from rrjax.stack.loop import _plan
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +83,7 @@ def test_fbga_curvature_raceline_plans_over_the_raceline_from_the_foot_point(sc)
     assert float(default.v.max()) <= v_tight + 1e-6
     assert float(own.v.max()) > 1.3 * v_tight
     # rrdeploy runs the default: the export refuses the experiment
-    from rrjax.experiments.bundle import write_bundle
+    from rrjax.deploy.bundle import write_bundle
 
     rl = sc.with_config(fbga_curvature="raceline")
     with pytest.raises(ValueError, match="rrdeploy runs fbga_curvature = 'tracker.raceline'"):
@@ -110,7 +111,7 @@ def test_msnn_curvature_tracker_feeds_the_msnn_the_curve_alone(sc):
     def spy(params, config, rho, v, ay, ax):
         seen["rho"] = rho
         return jnp.zeros(())
-    import rrjax.stack.loop as L
+    import rrjax.stack.steering as L            # the MS-NN steering law's model call
 
     orig = L.predict
     L.predict = spy
@@ -209,7 +210,7 @@ def test_raceline_speed_position_reads_the_offline_speed_at_the_car():
     np.testing.assert_array_equal(np.asarray(c.v_cmd), np.asarray(d.v_cmd))
     with pytest.raises(ValueError, match="raceline_speed must be one of"):
         StackConfig(raceline_speed="ahead")
-    from rrjax.experiments.bundle import write_bundle
+    from rrjax.deploy.bundle import write_bundle
 
     pos = base.with_config(raceline_speed="position")
     with pytest.raises(ValueError, match="rrdeploy runs raceline_speed = 'preview' only"):

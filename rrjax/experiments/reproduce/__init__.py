@@ -52,7 +52,7 @@ from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
                                               Settings, json_default, base_envelope,
-                                              envelope_at, run_batch, search)
+                                              run_batch, search)
 from rrjax.experiments.reproduce.stages import (load_msnn, stage_compute, stage_envelopes,
                                                 stage_msnn, stage_msnn_target,
                                                 stage_sim_to_real, stage_table3, stage_table4)

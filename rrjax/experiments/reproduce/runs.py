@@ -17,7 +17,7 @@ from rrjax.dynamics import preset as vehicle_preset
 from rrjax.fbga_jax import GGV
 from rrjax.scenario import Stack, build
 from rrjax.stack.batch import batched_runner, stack_params
-from rrjax.stack.envelopes import search_envelope
+from rrjax.stack.envelopes import envelope_limits, search_envelope
 from rrjax.stack.metrics import NON_FINITE
 from rrjax.stack.reference import stack_references
 
@@ -103,16 +103,6 @@ def base_envelope() -> GGV:
     """The conservative starting point of the search (:data:`rrjax.stack.envelopes.
     SEARCH_BASE`: an ellipse ``ay 3.5, ax +1.2/-1.3``), top speed ``TOP_SPEED``."""
     return search_envelope(1.0)
-
-
-def envelope_at(scale: float) -> GGV:
-    return search_envelope(scale)
-
-
-def envelope_limits(g: GGV) -> dict:
-    return {"ay_max": float(g.ay_max[0] * g.ay_scale * g.grip),
-            "ax_max": float(g.ax_max[0] * g.ax_scale * g.grip),
-            "ax_min": float(g.ax_min[0] * g.ax_scale * g.grip), "v_max": float(g.v_max)}
 
 
 class Context:
@@ -210,7 +200,7 @@ def run_batch(ctx: Context, scenarios, seeds=(0,), vehicles=(None,), details=Non
 def search(ctx: Context, scales, stacks, label: str):
     """The largest scale of ``scales`` (increasing) at which every stack and seed is healthy,
     with all smaller scales healthy too. Returns ``(scale, rows)``."""
-    envs = [envelope_at(float(s)) for s in scales]
+    envs = [search_envelope(float(s)) for s in scales]
     ctx.say(f"{label}: {len(scales)} racelines (Track B) ...")
     scs = [ctx.scenario("B", e, stacks, ctx.settings.search_laps) for e in envs]
     refs = [sc.ref64 for sc in scs]
@@ -237,7 +227,7 @@ def search(ctx: Context, scales, stacks, label: str):
     if best is None:
         best = float(scales[0])
         ctx.say(f"{label}: even the smallest scale failed; using it")
-    ctx.say(f"{label}: scale {best:g} ({envelope_limits(envelope_at(best))})")
+    ctx.say(f"{label}: scale {best:g} ({envelope_limits(search_envelope(best))})")
     return best, rows
 
 

@@ -11,16 +11,16 @@ import numpy as np
 
 from rrjax.experiments import paper
 from rrjax.experiments.reproduce.figures import plot_search, plot_table3, plot_table4
-from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, Context, lap_summary,
-                                              envelope_limits, base_envelope, envelope_at, run_batch,
-                                              search)
+from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, Context, base_envelope,
+                                              lap_summary, run_batch, search)
+from rrjax.stack.envelopes import envelope_limits, search_envelope
 
 
 DATA_ROUNDS = 3     # rounds of MS-NN data collection on the nominal raceline
 
 
 def stage_envelopes(ctx: Context) -> dict:
-    from rrjax.train.msnn_data import collect_logs, default_msnn
+    from rrjax.experiments.msnn_data import collect_logs, default_msnn
     from rrjax.train.msnn_fit import FitConfig
 
     st = ctx.settings
@@ -34,7 +34,7 @@ def stage_envelopes(ctx: Context) -> dict:
     def train_on(scale, what):
         ctx.say(f"MS-NN data: PP + kinematic on the {what} raceline of Track B (scale "
                 f"{scale:g}, 24 s) ...")
-        log = collect_logs("B", f"scale{scale:.4f}", envelope=envelope_at(scale),
+        log = collect_logs("B", f"scale{scale:.4f}", envelope=search_envelope(scale),
                            preset=st.preset)
         return default_msnn(ctx.out / "msnn" / "extended_n1_w9", progress=False,
                             recipe=FitConfig.paper(epochs=st.msnn_epochs), log=log,
@@ -65,8 +65,8 @@ def stage_envelopes(ctx: Context) -> dict:
     doc = {"base": envelope_limits(base_envelope()), "data_scale": data_scale,
            "data_stack_scale": first, "data_rounds": rounds,
            "data_within_nominal": data_scale <= nominal, "nominal_scale": nominal,
-           "extended_scale": extended, "nominal": envelope_limits(envelope_at(nominal)),
-           "extended": envelope_limits(envelope_at(extended)),
+           "extended_scale": extended, "nominal": envelope_limits(search_envelope(nominal)),
+           "extended": envelope_limits(search_envelope(extended)),
            "criteria": {"max_dev_m": MAX_DEV_M, "max_rms_v_err_mps": MAX_RMS_V_ERR,
                         "crash": "footprint outside the bounds", "laps": st.search_laps,
                         "seeds": st.search_seeds},
@@ -211,7 +211,7 @@ ENVELOPE_NAMES = ("nominal", "extended")
 
 def table4_scenarios(ctx: Context, env_doc: dict, **kw):
     """Track B with the nominal and the extended envelope, the Table IV stacks."""
-    return [ctx.scenario("B", envelope_at(env_doc[f"{k}_scale"]), [s for _, _, s in T4_STACKS],
+    return [ctx.scenario("B", search_envelope(env_doc[f"{k}_scale"]), [s for _, _, s in T4_STACKS],
                          ctx.settings.laps, **kw) for k in ENVELOPE_NAMES]
 
 
@@ -285,7 +285,7 @@ def stage_compute(ctx: Context) -> dict:
     if done is not None:
         return done
     ctx.say("compute times per module (one car, float32, this machine) ...")
-    env = envelope_at(ctx.stage("envelopes")["nominal_scale"])
+    env = search_envelope(ctx.stage("envelopes")["nominal_scale"])
     sc = ctx.scenario("B", env, ["pp-msnn-fbga"], 1)
     times = module_times(sc.ref, sc.params, sc.config, ctx.settings.timing_calls)
     plot_times(times, ctx.out / "figures" / "compute_times.png", paper.COMPUTE_MS)

@@ -23,7 +23,8 @@ import numpy as np
 import jax
 
 from rrjax.components import registry
-from rrjax.experiments.reproduce.runs import Context, lap_summary, envelope_at, run_batch
+from rrjax.experiments.reproduce.runs import Context, lap_summary, run_batch
+from rrjax.stack.envelopes import search_envelope
 
 REAL_TRACKS = {"JFR_racingv6": "JFR_racingv6/global_waypoints.json",
                "hangar": "hangar/global_waypoints.json"}
@@ -59,7 +60,7 @@ def _p99(ctx: Context, env, stacks, steps: int) -> dict:
         return {}
     import jax.numpy as jnp
 
-    from rrjax.experiments.bundle import write_bundle
+    from rrjax.deploy.bundle import write_bundle
     from rrjax.stack import cast_floats
 
     out = {}
@@ -105,7 +106,7 @@ def run(ctx: Context, env_doc: dict) -> dict:
     for tname, spec in tracks.items():
         for e in envs:
             try:
-                scs.append(ctx.scenario(spec, envelope_at(env_doc[f"{e}_scale"]), stacks,
+                scs.append(ctx.scenario(spec, search_envelope(env_doc[f"{e}_scale"]), stacks,
                                         laps))
             except (RuntimeError, ValueError) as err:
                 if tname in ("A", "B"):
@@ -135,7 +136,7 @@ def run(ctx: Context, env_doc: dict) -> dict:
     wall = time.perf_counter() - t0
     mjx = _mjx_rows(ctx, env_doc, stacks, envs) if not quick else {"skipped": "quick run"}
     calls = 300 if not quick else 100
-    p99 = _p99(ctx, envelope_at(env_doc["nominal_scale"]), stacks, calls)
+    p99 = _p99(ctx, search_envelope(env_doc["nominal_scale"]), stacks, calls)
     return {"rows": rows, "mjx": mjx, "rrdeploy_p99_ms": p99, "p99_calls": calls, "wall_s": wall,
             "skipped": skipped,
             "stacks": stacks, "tracks": list(tracks), "envelopes": list(envs),
@@ -151,7 +152,7 @@ def _mjx_rows(ctx: Context, env_doc: dict, stacks, envs) -> dict:
         return {"skipped": str(e)}
     ctx.say(f"trackers on the MuJoCo car: {len(stacks)} stacks x Track B x {len(envs)} "
             "envelopes ...")
-    scs = [ctx.scenario("B", envelope_at(env_doc[f"{e}_scale"]), stacks, 1, plant="mjx")
+    scs = [ctx.scenario("B", search_envelope(env_doc[f"{e}_scale"]), stacks, 1, plant="mjx")
            for e in envs]
     jobs = run_batch(ctx, scs)
     rows = []

@@ -80,6 +80,19 @@ def default_msnn(out_dir=None, progress: bool = True, kind: str = "extended", n:
     return msnn
 
 
+def tuning_msnn(settings, out_dir, say=lambda m: None):
+    """The MS-NN a ``rrjax tune`` run of ``settings`` starts from: None for kinematic steering,
+    else the default MS-NN fitted by the paper's recipe in ``out_dir/msnn`` (reused when there:
+    a resumed run does not fit again)."""
+    if settings.steering != "msnn":
+        return None
+    from rrjax.train.msnn_fit import FitConfig
+
+    say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
+    return msnn_or_default(None, train_to=Path(out_dir) / "msnn", progress=False,
+                           recipe=FitConfig.paper())
+
+
 def msnn_or_default(spec, *, train_to=None, progress: bool = True, recipe=None):
     """:func:`rrjax.scenario.resolve_msnn`, and for ``None`` with ``train_to`` (a directory)
     the default MS-NN fitted on closed-loop logs of the virtual car there (reused if already

@@ -180,10 +180,10 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
                                              source=f"{src / 'tune.json'} final.msnn vs "
                                                     f"{src / 'msnn'}")
         elif (src / "stages" / "envelopes.json").exists():
-            from rrjax.experiments.reproduce.runs import envelope_at
+            from rrjax.stack.envelopes import search_envelope
 
             doc = json.loads((src / "stages" / "envelopes.json").read_text())
-            env, key = envelope_at(doc["nominal_scale"]), f"scale{doc['nominal_scale']:.4f}"
+            env, key = search_envelope(doc["nominal_scale"]), f"scale{doc['nominal_scale']:.4f}"
             meta["envelope"] = doc["nominal"]
             if steering == "msnn":
                 msnn = load_msnn(src / "msnn" / "extended_n1_w9")
@@ -199,38 +199,31 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         from rrjax.train.msnn_fit import FitConfig
 
         say("training the default MS-NN on closed-loop logs of the virtual car ...")
-        from rrjax.train.msnn_data import msnn_or_default
+        from rrjax.experiments.msnn_data import msnn_or_default
 
         msnn = msnn_or_default(None, train_to=Path(out) / "msnn_fit", progress=False,
                             recipe=FitConfig.paper())
     say(f"raceline ({key}) on {track_label(track)} ...")
-    la = paper_lookahead(controller)
-    if tuned is not None and "lookahead" in tuned["final"]:
-        t = tuned["final"]["lookahead"]
-        la = la.replace(l_min=jnp.asarray(float(t["l_min"])), l_max=jnp.asarray(float(t["l_max"])))
     if track_options:
         track = resolve_track(track, **track_options)
-    sc = build(track, stack, env, preset, msnn, dtype=jnp.float64, lookahead=la, v_max=v_max)
+    sc = build(track, stack, env, preset, msnn, dtype=jnp.float64,
+               lookahead=paper_lookahead(controller), v_max=v_max)
     p = sc.params
-    if tuned is not None and "preview" in tuned["final"]:
-        p = p.replace(speed_preview=jnp.asarray(
-            float(tuned["final"]["preview"]["speed_preview"]), jnp.float64))
-    if tuned is not None and "ggv" in tuned["final"]:
-        t = tuned["final"]["ggv"]
-        p = p.replace(ggv=p.ggv.replace(ax_scale=jnp.asarray(float(t["ax_scale"]), jnp.float64),
-                                        ay_scale=jnp.asarray(float(t["ay_scale"]), jnp.float64)))
-    if tuned is not None and "ggv_knots" in tuned["final"]:
-        # FBGA's tuned speed table (the raceline keeps the envelope it was tuned on); its
-        # scales and exponents are the envelope's, as in the tuned loop
-        t = tuned["final"]["ggv_knots"]
-        f64 = lambda k: jnp.asarray(np.asarray(t[k], dtype=float), jnp.float64)
-        p = p.replace(ggv=p.ggv.replace(v_grid=f64("v_grid"), ax_max=f64("ax_max"),
-                                        ax_min=f64("ax_min"), ay_max=f64("ay_max")))
-    if tuned is not None and tuned["own"] and tuned["controller"] in p.components:
-        # the tracker's tuned gains or weights (rrjax tune --params NAME)
-        own = p.components[tuned["controller"]]
-        p = p.replace(components={**p.components, tuned["controller"]: own.replace(
-            **{k: jnp.asarray(float(v), jnp.float64) for k, v in tuned["own"].items()})})
+    if tuned is not None:
+        # the tuned values as rrjax tune recorded them, put back by the tuning's own
+        # coordinates (the MS-NN's weights went in above, checked against its structure)
+        from rrjax.train.tune import Tunables, speed_knots
+
+        groups = tuple(g for g in tuned["params"] if g != "msnn")
+        if "ggv_knots" in groups:
+            # FBGA's tuned speed table (the raceline keeps the envelope it was tuned on); its
+            # scales and exponents are the envelope's, as in the tuned loop
+            v_grid = np.asarray(tuned["final"]["ggv_knots"]["v_grid"], dtype=float)
+            table = speed_knots(p.ggv, v_grid.size)     # its speeds as recorded (float32 runs)
+            p = p.replace(ggv=table.replace(v_grid=jnp.asarray(v_grid, table.v_grid.dtype)))
+        ctrl = tuned["controller"]
+        final = {k: v for k, v in tuned["final"].items() if k != ctrl or ctrl in p.components}
+        p = Tunables.from_final(final, groups, ctrl).apply(p)
     return write_bundle(out, sc.ref, p, sc.config, meta)
 
 
@@ -290,7 +283,7 @@ def _read_tune(path: Path) -> dict:
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"{path}: raceline_envelope (ax_max, ax_min, ay_max, v_max) is "
                              f"needed with settings.ggv 'reproduce': {err}") from None
-    return {"track": track, "ggv": ggv, "envelope": envelope, "final": final,
+    return {"track": track, "ggv": ggv, "envelope": envelope, "final": final, "params": names,
             "stack": f"{controller}-{steering}-fbga", "controller": controller, "own": own,
             "preset": str(st.get("preset", "paper")), "v_max": st.get("v_max")}
 

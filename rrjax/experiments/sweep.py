@@ -200,10 +200,10 @@ def load_spec(path) -> SweepSpec:
             if not isinstance(v, (str, int, float)) or isinstance(v, bool):
                 raise ValueError(f"{path}: {k} must be a {typ.__name__}, got {v!r}")
             kw[k] = typ(v)
-    from rrjax.dynamics.vehicle import MODELS
+    from rrjax.dynamics.vehicle import models
 
-    if "plant" in kw and kw["plant"] not in MODELS:
-        raise ValueError(f"{path}: plant must be one of {MODELS}, got {kw['plant']!r}")
+    if "plant" in kw and kw["plant"] not in models():
+        raise ValueError(f"{path}: plant must be one of {models()}, got {kw['plant']!r}")
     if "track" in kw:
         from rrjax.scenario import check_track_spec
 
@@ -324,7 +324,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
                          dict(spec.spreads) if spec.spreads else None)
     msnn = None
     if "msnn" in spec.steering:
-        from rrjax.train.msnn_data import msnn_or_default
+        from rrjax.experiments.msnn_data import msnn_or_default
 
         msnn = msnn_or_default(spec.msnn, train_to=out / "msnn", progress=progress)
     db = _open_db(db_path, spec)
