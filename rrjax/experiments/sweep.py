@@ -295,8 +295,9 @@ def _open_db(path: Path, spec: SweepSpec):
 
 
 def _shard(tree, n_dev):
+    """``tree`` on the devices: split over ``n_dev`` of them, or whole on the default one."""
     if n_dev <= 1:
-        return tree
+        return jax.device_put(tree, jax.devices()[0])
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
     mesh = Mesh(np.array(jax.devices()), ("batch",))
@@ -352,17 +353,22 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         sc = build(spec.track, stacks, g, spec.preset, msnn, spec.plant, dtype,
                    laps=spec.laps)
         ref, cfg, n_ticks = sc.ref, sc.config, sc.n_ticks()
-        params = []
-        for r in ch:
-            car = jax.tree_util.tree_map(lambda a: a[r["plant"]], cars)
-            params.append(sc.params_for(Stack(r["controller"], r["steering"], r["velocity"]),
-                                        vehicle=car, lookahead_scale=r["lookahead_scale"]))
-        pad = batch - len(params)
-        params += [params[-1]] * pad
-        keys = [jax.random.fold_in(jax.random.PRNGKey(spec.seed), r["plant"]) for r in ch]
-        keys += [keys[-1]] * pad
-        P = _shard(stack_params(params), n_dev)
-        K = _shard(jnp.stack(keys), n_dev)
+        # each row's numbers are made on the CPU (thousands of tiny ops: on a GPU each is a
+        # kernel launch) and the chunk's arrays go to the devices once
+        with jax.default_device(jax.devices("cpu")[0]):
+            params = []
+            host_cars = jax.device_get(cars)
+            for r in ch:
+                car = jax.tree_util.tree_map(lambda a: a[r["plant"]], host_cars)
+                params.append(sc.params_for(Stack(r["controller"], r["steering"],
+                                                  r["velocity"]),
+                                            vehicle=car, lookahead_scale=r["lookahead_scale"]))
+            pad = batch - len(params)
+            params += [params[-1]] * pad
+            keys = [jax.random.fold_in(jax.random.PRNGKey(spec.seed), r["plant"]) for r in ch]
+            keys += [keys[-1]] * pad
+            P, K = stack_params(params), stack_params(keys)
+        P, K = _shard(P, n_dev), _shard(K, n_dev)
         t0 = time.perf_counter()
         m, _ = batched_runner(cfg, n_ticks)(ref, P, K, sc.s0)
         m = {k: np.asarray(v) for k, v in m.items()}

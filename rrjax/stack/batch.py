@@ -73,5 +73,14 @@ def _split_over_cpus(f, axes):
 
 
 def stack_params(params_list):
-    """Stack a list of parameter pytrees on a leading batch axis."""
-    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
+    """Stack a list of parameter pytrees (or PRNG keys) on a leading batch axis.
+
+    Stacked on the host, one transfer per leaf: ``jnp.stack`` of thousands of arrays is one
+    XLA concatenation with as many operands, which a GPU compiles for minutes (a 6144-row
+    sweep chunk on an H200 did not get past it in 240 s; benchmarks/RESULTS.md). The same
+    values and dtypes; a weakly typed leaf keeps ``jnp.stack`` (its weak type)."""
+    first = jax.tree_util.tree_leaves(params_list[0])
+    if any(getattr(a, "weak_type", False) for a in first):
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *params_list)
+    host = jax.device_get(list(params_list))
+    return jax.tree_util.tree_map(lambda *a: jnp.asarray(np.stack(a)), *host)

@@ -167,22 +167,28 @@ class Problem:
         n_ticks = sc.n_ticks()
         ncar = jax.tree_util.tree_leaves(cars)[0].shape[0]
         params, keys = [], []
-        for th in thetas:
-            for c in range(ncar):
-                car = jax.tree_util.tree_map(lambda a: a[c], cars)
-                p = sc.params.replace(vehicle=car)
-                params.append(p if th is None else self.unravel(jnp.asarray(th)).apply(p))
-                keys.append(jax.random.PRNGKey(seed + c))
+        # the rows are made on the CPU (tiny ops: on a GPU each is a kernel launch), each
+        # chunk goes to the device once (stack_params)
+        with jax.default_device(jax.devices("cpu")[0]):
+            host_cars, base = jax.device_get((cars, sc.params))
+            for th in thetas:
+                for c in range(ncar):
+                    car = jax.tree_util.tree_map(lambda a: a[c], host_cars)
+                    p = base.replace(vehicle=car)
+                    params.append(p if th is None else self.unravel(jnp.asarray(th)).apply(p))
+                    keys.append(jax.random.PRNGKey(seed + c))
         # in chunks of one size (the last one padded): one compile per scenario, whatever the
         # number of candidates (the grid, the held-out set and a resumed run share it)
         run = batched_runner(sc.config, n_ticks)
         n = len(params)
-        chunk = self.st.eval_chunk if n >= self.st.eval_chunk else 1 << (n - 1).bit_length()
+        size = self.st.eval_chunk or (32 if jax.default_backend() == "cpu" else 4096)
+        chunk = size if n >= size else 1 << (n - 1).bit_length()
         parts = []
         for i in range(0, n, chunk):
             idx = [min(j, n - 1) for j in range(i, i + chunk)]
-            mi, _ = run(sc.ref, stack_params([params[j] for j in idx]),
-                        jnp.stack([keys[j] for j in idx]), sc.s0)
+            P, K = jax.device_put((stack_params([params[j] for j in idx]),
+                                   stack_params([keys[j] for j in idx])), jax.devices()[0])
+            mi, _ = run(sc.ref, P, K, sc.s0)
             parts.append({k: np.asarray(v)[:min(chunk, n - i)] for k, v in mi.items()})
         m = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
         out = []

@@ -76,7 +76,10 @@ class TuneSettings:
     grid_ggv: tuple = (0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
     grid_lookahead: tuple = (0.8, 1.0, 1.2)
     eval_laps: int = 2
-    eval_chunk: int = 32          # full-lap evaluations per compiled batch
+    # full-lap evaluations per compiled batch; None: 32 on a CPU, 4096 on a GPU (where a
+    # small batch costs what its kernel launches cost: the 12 x 1024 grid of tune --quick
+    # --batch 1024 did not finish in 230 s on an H200 in chunks of 32)
+    eval_chunk: int | None = None
     held_out_track: str = "auto"  # "auto": A when tuned on B, B when on A; "" none
     mjx_seeds: int = 2            # held-out laps on the MuJoCo car (sensor seeds; 0 none)
     seed: int = 0
