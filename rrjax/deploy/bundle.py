@@ -196,13 +196,10 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
         env = resolve_envelope(ggv, v_max=v_max, preset=preset)
         meta["envelope"] = ggv
     if steering == "msnn" and msnn is None:
-        from rrjax.train.msnn_fit import FitConfig
+        from rrjax.experiments.msnn_data import paper_msnn
 
         say("training the default MS-NN on closed-loop logs of the virtual car ...")
-        from rrjax.experiments.msnn_data import msnn_or_default
-
-        msnn = msnn_or_default(None, train_to=Path(out) / "msnn_fit", progress=False,
-                            recipe=FitConfig.paper())
+        msnn = paper_msnn(Path(out) / "msnn_fit")
     say(f"raceline ({key}) on {track_label(track)} ...")
     if track_options:
         track = resolve_track(track, **track_options)

@@ -86,11 +86,15 @@ def tuning_msnn(settings, out_dir, say=lambda m: None):
     a resumed run does not fit again)."""
     if settings.steering != "msnn":
         return None
+    say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
+    return paper_msnn(Path(out_dir) / "msnn")
+
+
+def paper_msnn(train_to):
+    """The default MS-NN fitted by the paper's recipe in ``train_to`` (reused when there)."""
     from rrjax.train.msnn_fit import FitConfig
 
-    say("MS-NN: supervised fit on closed-loop logs (the paper's recipe) ...")
-    return msnn_or_default(None, train_to=Path(out_dir) / "msnn", progress=False,
-                           recipe=FitConfig.paper())
+    return msnn_or_default(None, train_to=train_to, progress=False, recipe=FitConfig.paper())
 
 
 def msnn_or_default(spec, *, train_to=None, progress: bool = True, recipe=None):

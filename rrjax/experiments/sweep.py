@@ -346,6 +346,7 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         print(f"sweep: {len(rows)} rollouts in {len(chunks)} chunks of <= {batch} "
               f"({n_dev} device(s)); {len(chunks) - len(todo)} chunks already done",
               file=sys.stderr, flush=True)
+    host_cars = jax.device_get(cars)         # the rows' plants, read on the host
     t_start = time.perf_counter()
     for n_run, (ci, g, ch) in enumerate(todo):
         if _stop_after_chunks is not None and n_run >= _stop_after_chunks:
@@ -357,7 +358,6 @@ def run_sweep(spec: SweepSpec, out_dir, progress: bool = True, distributed: bool
         # kernel launch) and the chunk's arrays go to the devices once
         with jax.default_device(jax.devices("cpu")[0]):
             params = []
-            host_cars = jax.device_get(cars)
             for r in ch:
                 car = jax.tree_util.tree_map(lambda a: a[r["plant"]], host_cars)
                 params.append(sc.params_for(Stack(r["controller"], r["steering"],

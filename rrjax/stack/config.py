@@ -164,8 +164,8 @@ class StackConfig:
     fbga_newton_steps: int | None = None   # None: 8; 0 is exact for constant ellipses/boxes
                                            # (see :func:`newton_steps_for`)
     # FBGA's passes (and Newton steps) unrolled by this factor: 1 loops, >= horizon_nodes - 1
-    # straight-line code; None: loop.GPU_UNROLL on a GPU, 1 elsewhere (on a CPU unrolling
-    # only costs: 4 ran 3.4x slower and compiled 1.3x longer, benchmarks/RESULTS.md)
+    # straight-line code; None: stack.speed.GPU_UNROLL on a GPU, 1 elsewhere (on a CPU
+    # unrolling only costs: 4 ran 3.4x slower and compiled 1.3x longer, benchmarks/RESULTS.md)
     fbga_unroll: int | None = None
     msnn: MSNNConfig = MSNNConfig()
     vehicle: VehicleConfig = VehicleConfig()

@@ -34,16 +34,15 @@ profiles and HLO dumps name it.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import functools
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from rrjax.components import registry
-from rrjax.components.speed import Plan, PlanContext, on_grid, plan_times  # noqa: F401
+from rrjax.components.speed import Plan, PlanContext, on_grid
 from rrjax.components.steering import SteerContext
 from rrjax.components.tracker import TrackContext, TrackOut
 from rrjax.control.tracking import tracker_only
@@ -55,7 +54,6 @@ from rrjax.stack.config import (StackConfig, StackParams, candidates, component_
 from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
                                  lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
-from rrjax.stack.speed import GPU_UNROLL, fbga_unrolled  # noqa: F401  (re-exported)
 from rrjax.stack.steering import kinematic_angle
 
 
@@ -114,24 +112,27 @@ def _s_at_time(tq, t, s):
     return s[0] + jnp.sum(jnp.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
 
 
+def _each(cfg: StackConfig, slot: str, p: StackParams | None = None) -> list:
+    """``[(name, component, own parameters)]`` for every candidate the config's ``slot`` runs
+    (one, or a switch's), in id order; the parameters from ``p`` (None without it)."""
+    return [(n, registry.component(slot, n),
+             None if p is None else p.components.get(component_key(slot, n)))
+            for n in candidates(getattr(cfg, slot), slot)]
+
+
 def _track(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, s_grid) -> TrackOut:
     """The path tracker's horizon and steering (:mod:`rrjax.components.tracker`): the
     config's tracker, or every candidate of a switch and the run's own selected
     (:attr:`StackParams.controller_id`, the registry's id). Where no candidate steers by its
     own law the steering is read off the selected horizon (the paper's PP and CL)."""
-    names = candidates(cfg.controller)
-    outs = []
-    for name in names:
-        ctx = TrackContext(ref, p, cfg, est, s_est, s_grid, p.components.get(name))
-        outs.append(registry.component("controller", name).track(ctx))
+    each = _each(cfg, "controller", p)
+    outs = [c.track(TrackContext(ref, p, cfg, est, s_est, s_grid, own)) for _, c, own in each]
     if len(outs) == 1:
         return outs[0]
-    own = any(o.steer is not None for o in outs)
-    if own:
-        outs = [o if o.steer is not None else o._replace(steer=kinematic_angle(p, cfg, o.horizon,
-                                                                              est.v))
-                for o in outs]
-    return _select_by(p, "controller", names, outs)
+    if any(o.steer is not None for o in outs):
+        outs = [o if o.steer is not None else
+                o._replace(steer=kinematic_angle(p, cfg, o.horizon, est.v)) for o in outs]
+    return _select_by(p, "controller", [n for n, _, _ in each], outs)
 
 
 def _select_by(p: StackParams, slot: str, names: tuple, outs: list):
@@ -149,7 +150,7 @@ def _select_by(p: StackParams, slot: str, names: tuple, outs: list):
 def replans(cfg: StackConfig) -> bool:
     """Whether the config's speed source plans online (any of a switch's candidates does):
     then the plan is made every ``replan_every`` ticks and held in between."""
-    return any(registry.component("velocity", n).replans for n in candidates(cfg.velocity, "velocity"))
+    return any(c.replans for _, c, _ in _each(cfg, "velocity"))
 
 
 def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
@@ -157,12 +158,11 @@ def _plan(ref: Reference, p: StackParams, cfg: StackConfig, est, s_est, hor,
     """The velocity plan over the horizon: the config's speed source
     (:mod:`rrjax.components.speed`; the paper's: :mod:`rrjax.stack.speed`), or every
     candidate of a switch and the run's own selected (:attr:`StackParams.velocity_id`)."""
-    names = candidates(cfg.velocity, "velocity")
     detail = lambda name, options: _by_detail(p, cfg, name, options)
-    outs = [registry.component("velocity", n).plan(PlanContext(
-        ref, p, cfg, est, s_est, hor, v_start, p.components.get(component_key("velocity", n)), detail))
-        for n in names]
-    return _select_by(p, "velocity", names, outs)
+    each = _each(cfg, "velocity", p)
+    outs = [c.plan(PlanContext(ref, p, cfg, est, s_est, hor, v_start, own, detail))
+            for _, c, own in each]
+    return _select_by(p, "velocity", [n for n, _, _ in each], outs)
 
 
 def _windows(plan: Plan, cfg: StackConfig, t0):
@@ -325,12 +325,12 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
 def _speed_lead(p: StackParams, cfg: StackConfig):
     """How far ahead along the plan the speed command reads [s]: ``speed_preview``, except
     for an offline profile with ``raceline_speed = "position"`` (read at the car: 0)."""
-    names = candidates(cfg.velocity, "velocity")
-    offline = [n for n in names if registry.component("velocity", n).offline]
+    each = _each(cfg, "velocity")
+    offline = [n for n, c, _ in each if c.offline]
     if cfg.raceline_speed == "preview" or not offline:
         return p.speed_preview
     at_car = jnp.asarray(detail_is(p, cfg, "raceline_speed", "position"))  # traced if "switch"
-    if len(names) == 1:
+    if len(each) == 1:
         return jnp.where(at_car, 0.0, p.speed_preview)
     on_offline = functools.reduce(jnp.logical_or, [
         p.velocity_id == registry.index("velocity", n) for n in offline])
@@ -351,18 +351,17 @@ def compute_time(p: StackParams, cfg: StackConfig, key, replan: bool = True):
             return (ids[slot] == registry.index(slot, choice)).astype(dtype)
         return jnp.asarray(float(val == choice), dtype)
 
-    names = candidates(cfg.controller)
-    track_means = [registry.component("controller", n).compute_means(veh, p.components.get(n))
-                   for n in names]
-    if len(names) == 1:
-        track = track_means[0][0]
+    trackers = _each(cfg, "controller", p)
+    track_means = [(n, c.compute_means(veh, own)) for n, c, own in trackers]
+    if len(track_means) == 1:
+        track = track_means[0][1][0]
     else:
-        track = sum(share("controller", n) * m[0] for n, m in zip(names, track_means))
-    fbga = sum(share("controller", n) * m[1] for n, m in zip(names, track_means))
-    plan = sum(share("velocity", n) * registry.component("velocity", n).compute_mean(
-        veh, fbga, p.components.get(component_key("velocity", n))) for n in candidates(cfg.velocity, "velocity"))
-    steer = sum(share("steering", n) * registry.component("steering", n).compute_mean(
-        veh, p.components.get(component_key("steering", n))) for n in candidates(cfg.steering, "steering"))
+        track = sum(share("controller", n) * m[0] for n, m in track_means)
+    fbga = sum(share("controller", n) * m[1] for n, m in track_means)
+    plan = sum(share("velocity", n) * c.compute_mean(veh, fbga, own)
+               for n, c, own in _each(cfg, "velocity", p))
+    steer = sum(share("steering", n) * c.compute_mean(veh, own)
+                for n, c, own in _each(cfg, "steering", p))
     means = jnp.stack([track, plan * (1.0 if replan else 0.0), steer])
     z = jax.random.normal(key, (3,), means.dtype)
     sig = veh.compute_spread
@@ -406,11 +405,10 @@ def _steer(p: StackParams, cfg: StackConfig, plan: Plan, tracked: TrackOut, t0, 
         "tracker+raceline": lambda: plan.kappa,
         "tracker": lambda: tracker_only(hor, cfg.horizon_m, cfg.horizon_nodes)}))
     windows = _windows(plan, cfg, t0)
-    names = candidates(cfg.steering, "steering")
-    outs = [registry.component("steering", n).steer(SteerContext(
-        p, cfg, tracked, plan, t0, v_est, windows, p.components.get(component_key("steering", n))))
-        for n in names]
-    return _select_by(p, "steering", names, outs)
+    each = _each(cfg, "steering", p)
+    outs = [c.steer(SteerContext(p, cfg, tracked, plan, t0, v_est, windows, own))
+            for _, c, own in each]
+    return _select_by(p, "steering", [n for n, _, _ in each], outs)
 
 
 def _account(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState, new_plant, fe,

@@ -65,10 +65,12 @@ def own():
     registry.unregister("steering", "damped")
 
 
+_ROLLOUT = jax.jit(rollout, static_argnums=(2, 4))
+
+
 def _run(sc, p, n=300):
     cfg = dataclasses.replace(sc.config, log_every=1)
-    return jax.jit(rollout, static_argnums=(2, 4))(sc.ref, p, cfg, jax.random.PRNGKey(0), n,
-                                                   sc.s0)
+    return _ROLLOUT(sc.ref, p, cfg, jax.random.PRNGKey(0), n, sc.s0)
 
 
 def test_own_speed_source_and_steering_law_drive_and_switch(own):

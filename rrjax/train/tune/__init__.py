@@ -55,10 +55,9 @@ import optax
 
 from rrjax.train import search
 from rrjax.train.tune.problem import (Problem, better, check_disjoint, cvar,  # noqa: F401
-                                      gradient_mode,
-                                      grid_point, problem_for, robust_objective,
-                                      speed_knots, training_and_held_out_plants,
-                                      tuning_scenario)
+                                      gradient_mode, grid_point, problem_for,
+                                      robust_objective, speed_knots,
+                                      training_and_held_out_plants, tuning_scenario)
 from rrjax.train.tune.report import (ellipse_limits, held_out_mjx, held_out_track,  # noqa: F401
                                      msnn_gain, plot_curve, plot_vs_wall, reference_scenario)
 from rrjax.train.tune.settings import (KNOWN, ROBUST_SPREADS, SPREADS,  # noqa: F401
