@@ -241,16 +241,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "CMA-ES and dense random search at the same wall clock")
     _add_scenario_args(tn, track_default="B", ggv_default="reproduce")
     tn.add_argument("--params", default="ggv,lookahead,msnn,preview",
-                    help="comma list of ggv, ggv_knots, lookahead, msnn, preview, the "
-                         "controller's name (all its tunable gains or weights, e.g. stanley, "
-                         "mpc) or NAME.FIELD (e.g. map.m_l1) (default: "
-                         "ggv,lookahead,msnn,preview)")
+                    help="comma list of ggv, ggv_knots, lookahead, msnn, preview, a "
+                         "component's name (the stack's tracker, steering law or speed "
+                         "source: all its tunable fields, e.g. stanley, mpc) or NAME.FIELD "
+                         "(e.g. map.m_l1) (default: ggv,lookahead,msnn,preview)")
     tn.add_argument("--controller", default="pp", choices=names("controller"),
                     help="the tuned stack's path tracker (default pp)")
     tn.add_argument("--ggv-knots", dest="ggv_knots", type=int, default=None,
                     help="speed knots of the ggv_knots group, 0 to the top speed (default 3)")
-    tn.add_argument("--steering", default="msnn", choices=["msnn", "kinematic"],
-                    help="the stack is the controller + this + FBGA (default msnn)")
+    tn.add_argument("--steering", default="msnn", choices=names("steering"),
+                    help="the tuned stack's steering law (default msnn)")
+    tn.add_argument("--velocity", default="fbga", choices=names("velocity"),
+                    help="the tuned stack's speed source (default fbga)")
     tn.add_argument("--reference", default="",
                     help="a rrjax reproduce directory: its extended envelope is the reference "
                          "(and --ggv reproduce's start); default the recorded full run's")

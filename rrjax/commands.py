@@ -354,7 +354,7 @@ def _cmd_tune(args) -> int:
     kw = {"track": args.track.upper() if is_builtin(args.track) else args.track,
           "params": names, "ggv": args.ggv, "preset": args.preset, "v_max": args.v_max,
           "steering": args.steering, "reference": args.reference,
-          "controller": args.controller,
+          "controller": args.controller, "velocity": args.velocity,
           "track_options": tuple(sorted(track_options(args).items()))}
     for k in ("steps", "w_risk", "risk_alpha", "ggv_knots", "batch"):
         if getattr(args, k) is not None:

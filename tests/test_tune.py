@@ -259,7 +259,7 @@ def test_tune_reaches_a_tracker_components_own_numbers(tmp_path, controller, par
     doc = {"settings": {"track": "B", "ggv": "reproduce", "params": list(params),
                         "steering": "kinematic", "controller": controller},
            "raceline_envelope": ellipse_limits(prob.scenario_envelope()),
-           "final": describe(p, params, controller, st.component_fields())}
+           "final": describe(p, params, st.component_fields())}
     (tmp_path / "tune.json").write_text(json.dumps(doc))
     export(tmp_path / "bundle", "B", f"{controller}-kinematic-fbga", from_dir=tmp_path,
            progress=False)

@@ -4,8 +4,10 @@
     ctrl = rrdeploy.load("bundle/")            # verifies schema, names, shapes, sha256
     cmd = ctrl.step((x, y, psi, v, r, ax, ay)) # Command(steer, speed, diagnostics)
 
-Supported stacks: Pure Pursuit; the offline speed profile or FBGA re-planning (speed-
-independent ellipse or box envelopes: the closed-form solver); kinematic or MS-NN steering.
+Supported stacks: the components with a registered twin (``rrdeploy.twins``): Pure Pursuit,
+the clothoid tracker, Stanley, MAP and the MPC; the offline speed profile or FBGA re-planning
+(speed-independent ellipse or box envelopes: the closed-form solver); kinematic or MS-NN
+steering; and a team's own, once its twins are registered.
 Fail safe: unusable estimates hold the last command for at most ``hold_limit_s`` (0.1 s),
 then the car brakes to a stop with the steering held (``Controller.status`` says why).
 """

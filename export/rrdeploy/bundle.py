@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from rrdeploy import schema
+from rrdeploy.twins import check_supported
 
 SCHEMA_VERSION = schema.SCHEMA_VERSION
 READS = (1, 2, SCHEMA_VERSION)
@@ -69,6 +70,7 @@ def load_bundle(path) -> tuple[dict, dict]:
                               "(edited, tampered or corrupted)")
     try:
         schema.check_stack(manifest.get("stack"), str(mf))
+        check_supported(manifest["stack"], str(mf))
     except ValueError as e:
         raise BundleError(str(e)) from None
     listed = manifest.get("arrays")

@@ -1,6 +1,7 @@
-"""The car-side stack step in numpy: Frenet projection, Pure Pursuit, the offline speed
-profile or FBGA re-planning along the horizon, time-sampled references, kinematic or MS-NN
-steering, the speed command; with the paper's real-time behaviour and input guards.
+"""The car-side stack step in numpy: Frenet projection, the path tracker, the speed source
+along the horizon, time-sampled references, the steering law (each a registered twin,
+:mod:`rrdeploy.twins`), the speed command; with the paper's real-time behaviour and input
+guards.
 
 The arithmetic mirrors rrjax's ``rrjax.stack.loop.tick`` (controller part) operation for
 operation, so commands agree to float64 rounding on the same estimates.
@@ -16,8 +17,8 @@ import numpy as np
 
 from rrdeploy import schema
 from rrdeploy.bundle import BundleError, load_bundle
-from rrdeploy.trackers import TWINS
-from rrdeploy.fbga import Envelope, plan
+from rrdeploy.steering import SteerInputs, on_grid, s_at_time
+from rrdeploy.twins import builtins, check_supported
 
 BUDGET_S = 1.0 / 150.0      # the 150 Hz cycle
 TIMEOUT_S = 0.010           # past this the cycle is skipped (the paper's loop)
@@ -34,8 +35,9 @@ HEADING_ERROR_MAX = 0.5 * math.pi   # [rad] facing further from the raceline's d
 #                                     reversed (or spun), not drivable by the tracker
 # the runtime's states (Controller.status["state"])
 OK, HELD, BRAKING, STOPPED, RESUMING = "ok", "held", "braking", "stopped", "resuming"
-SUPPORTED = {"controller": TWINS, "velocity": ("raceline", "fbga"),    # TWINS: by name, live
-             "steering": ("kinematic", "msnn")}
+# the components this runtime runs, by slot and name: the registered twins (rrdeploy.twins),
+# read live (a team's registered twin is supported from then on)
+SUPPORTED = builtins()
 # the details of the stack this runtime implements (absent from older bundles: these)
 DETAILS = {"fbga_curvature": ("tracker+raceline",), "fbga_start": ("measured",),
            "fbga_end": ("free",), "speed_command": ("preview",),
@@ -156,30 +158,6 @@ class Line:
         return self.project_near(x, y, k * self.ds)
 
 
-def _gates(v, c):
-    n = c.shape[0]
-    if n == 1:
-        return np.ones(np.shape(v) + (1,))
-    gap = c[1:] - c[:-1]
-    gap = np.where(gap > 0, gap, 1.0)
-    rise = np.clip((np.asarray(v)[..., None] - c[:-1]) / gap, 0.0, 1.0)
-    one = np.ones(np.shape(v) + (1,))
-    return np.minimum(np.concatenate([one, rise], -1), np.concatenate([1.0 - rise, one], -1))
-
-
-def msnn_predict(hd, taps, centres, kind, L, rho, v, ay, ax):
-    """The MS-NN (rrjax.msnn.model.predict) on windows ``(w + 1,)``."""
-    if kind == "baseline":
-        phi = rho * L + hd[0] * ay
-        g = _gates(v[0], centres)
-        return float(np.einsum("j,i,ij->", phi, g, taps))
-    q = hd[0] + hd[1] * v + hd[2] * ax
-    s = hd[3] + hd[4] * v + hd[5] * ax
-    phi = rho * L + q * ay + s * ay * ay
-    g = _gates(v, centres)
-    return float(np.einsum("j,ji,ij->", phi, g, taps))
-
-
 RESIDUAL_PREVIEW_M = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0)   # rrjax.env.PREVIEW_M
 
 
@@ -201,23 +179,6 @@ def residual_action(w: dict, obs) -> float:
     h = np.tanh(x @ w["w0"] + w["b0"])
     h = np.tanh(h @ w["w1"] + w["b1"])
     return float(np.clip((h @ w["w2"] + w["b2"])[0], -1.0, 1.0))
-
-
-def _on_grid(x, h, fp):
-    n = fp.shape[-1]
-    u = np.clip(np.asarray(x) / h, 0.0, n - 1.0)
-    hat = np.maximum(0.0, 1.0 - np.abs(u[..., None] - np.arange(n, dtype=float)))
-    return np.sum(hat * fp, axis=-1)
-
-
-def _s_at_time(tq, t, s):
-    tq = np.asarray(tq, dtype=float)
-    dt = t[1:] - t[:-1]
-    ok = dt > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(ok, (tq[..., None] - t[:-1]) / np.where(ok, dt, 1.0),
-                        (tq[..., None] >= t[1:]).astype(float))
-    return s[0] + np.sum(np.clip(frac, 0.0, 1.0) * (s[1:] - s[:-1]), axis=-1)
 
 
 def _times(s, v):
@@ -244,10 +205,10 @@ class Controller:
     def __init__(self, manifest: dict, arrays: dict, hold_limit_s: float | None = None,
                  stop_decel: float | None = None):
         st = manifest["stack"]
-        for k, allowed in SUPPORTED.items():
-            if st.get(k) not in allowed:
-                raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
-                                  f"(supported: {tuple(allowed)})")
+        try:
+            check_supported(st, "rrdeploy")
+        except ValueError as e:
+            raise BundleError(str(e)) from None
         for k, allowed in DETAILS.items():
             if st.get(k, allowed[0]) not in allowed:
                 raise BundleError(f"stack {k} {st.get(k)!r} is not supported by this rrdeploy "
@@ -268,27 +229,14 @@ class Controller:
         self.s_grid = np.linspace(0.0, self.h_m, self.h_n)
         self.h = self.h_m / (self.h_n - 1)
         self.dt = float(st.get("dt", 1.0 / 150.0))
-        self.tracker = TWINS[st["controller"]]
-        try:
-            self.tracker.setup(self, arrays)
-        except (KeyError, ValueError) as e:
-            raise BundleError(f"bundle {st['controller']} tracker: {e}") from None
-        if st["velocity"] == "fbga":
+        self.tracker, self.speed, self.steering = (SUPPORTED[k][st[k]] for k in
+                                                   ("controller", "velocity", "steering"))
+        for k, twin in (("controller", self.tracker), ("velocity", self.speed),
+                        ("steering", self.steering)):
             try:
-                self.env = Envelope(arrays["ggv_v_grid"], arrays["ggv_ax_max"],
-                                    arrays["ggv_ax_min"], arrays["ggv_ay_max"],
-                                    [arrays[f"ggv_{k}"] for k in ("p_acc", "p_brk", "grip",
-                                                                  "ax_scale", "ay_scale",
-                                                                  "v_max")])
+                twin.setup(self, arrays)
             except (KeyError, ValueError) as e:
-                raise BundleError(f"bundle envelope: {e}") from None
-        if st["steering"] == "msnn":
-            self.hd = arrays["msnn_hd"].astype(float)
-            self.taps = arrays["msnn_taps"].astype(float)
-            self.centres = arrays["msnn_centres"].astype(float)
-            m = st["msnn"]
-            self.kind, self.ts, self.w = m["kind"], float(m["ts"]), int(m["w"])
-            self.L_nn = float(m["wheelbase"])
+                raise BundleError(f"bundle {k} {st[k]}: {e}") from None
         self.residual = None
         if st.get("residual") == "mlp":
             self.residual = {k: np.asarray(arrays[f"residual_{k}"], float) for k in
@@ -311,10 +259,7 @@ class Controller:
         """The fail-safe braking deceleration [m/s^2, > 0] at speed ``v``."""
         if self._stop_decel is not None:
             return self._stop_decel
-        if self.stack["velocity"] == "fbga":
-            d = -self.env.bounds(0.0, max(v, 0.0))[1]
-        else:
-            d = -float(np.min(self.line.ax)) * self.speed_scale ** 2
+        d = self.speed.braking(self, v)
         return d if (math.isfinite(d) and d > 0.1) else 0.1
 
     @classmethod
@@ -361,30 +306,11 @@ class Controller:
             s, n = line.project_near(x, y, self.s_est + v_est * self.dt)
         kappa, rho0, steer_own, info = self.tracker.track(self, x, y, psi, v, r, s)
         t1 = clock()
-        if self.stack["velocity"] == "fbga":
-            vp, axs, _ = plan(self.env, self.s_grid, kappa, v_est, self.env.v_max)
-            vh = np.where(np.isfinite(vp), vp, 0.0)
-            axh = np.concatenate([axs, axs[-1:]])
-            axh = np.where(np.isfinite(axh), axh, 0.0)
-        else:
-            vh = self.speed_scale * line._lin(line.v, s + self.s_grid)
-            axh = self.speed_scale ** 2 * line._lin(line.ax, s + self.s_grid)
+        vh, axh = self.speed.plan(self, s, kappa, v_est)
         th = _times(self.s_grid, vh)
         t2 = clock()
-        if self.stack["steering"] == "kinematic" and steer_own is not None:
-            steer = steer_own                   # the tracker's own law (Stanley, MAP, ...)
-        elif self.stack["steering"] == "kinematic":
-            rho_k = float(_on_grid(v_est * self.steer_preview, self.h, kappa))
-            steer = math.atan(rho_k * self.wheelbase)
-        else:
-            tj = self.ts * np.arange(self.w + 1, dtype=float)
-            sj = _s_at_time(tj, th, self.s_grid)
-            rw, vw, axw = (_on_grid(sj, self.h, f) for f in (kappa, vh, axh))
-            rw = rw.copy()
-            rw[0] = rho0
-            steer = msnn_predict(self.hd, self.taps, self.centres, self.kind, self.L_nn, rw, vw,
-                                 rw * vw * vw, axw)
-        speed = float(_on_grid(_s_at_time(self.speed_preview, th, self.s_grid), self.h, vh))
+        steer = self.steering.steer(self, SteerInputs(kappa, rho0, steer_own, vh, axh, th, v_est))
+        speed = float(on_grid(s_at_time(self.speed_preview, th, self.s_grid), self.h, vh))
         if self.residual is not None:
             if self.residual_cycle % self.residual_repeat == 0:
                 obs = residual_observation(line, self.speed_scale, s, n, psi, v, r, ax, ay,

@@ -20,8 +20,8 @@ SCHEMA_VERSION = 3
 
 # name: (unit, shape, present when, meaning). shape: "N" raceline knots, "N-1,4" cubic
 # segments, "G" envelope speed knots, "k" handling-diagram terms, "n,w+1" FIR taps, "n" gates,
-# "" a scalar. present: "always", or the stack choice that needs it (the trackers' own arrays
-# are added by their twins, rrdeploy.trackers: stanley_*, map_*).
+# "" a scalar. present: "always", or the stack choice that needs it (the components' own
+# arrays are added by their twins, rrdeploy.twins: stanley_*, map_*, mpc_*).
 ARRAYS = {
     "line_coef_x": ("m", "N,4", "always", "raceline x(s) cubic coefficients per knot interval"),
     "line_coef_y": ("m", "N,4", "always", "raceline y(s) cubic coefficients per knot interval"),
@@ -115,8 +115,10 @@ _V1_PACKED = {
 
 def expected(stack: dict) -> list:
     """The array names a bundle of ``stack`` (its ``controller``, ``velocity`` and
-    ``steering``) holds (a tracker's own arrays: its twin's, :mod:`rrdeploy.trackers`)."""
-    from rrdeploy import trackers  # noqa: F401  (registers the trackers' arrays)
+    ``steering``) holds (a component's own arrays: its twin's, :mod:`rrdeploy.twins`)."""
+    from rrdeploy.twins import builtins
+
+    builtins()                  # the built-in twins' arrays are in the schema
 
     on = {"always", stack.get("velocity"), stack.get("steering"), stack.get("controller"),
           stack.get("residual")}

@@ -8,8 +8,8 @@ cycle, returns the curvature horizon over the controller's node grid, the curvat
 kinematic law ``atan(rho(v steer_preview) L)`` off the horizon) and diagnostics. The
 arithmetic mirrors the rrjax component operation for operation.
 
-A team's own tracker: subclass :class:`Twin`, then :func:`register_twin` (its arrays join the
-schema) before loading a bundle that names it.
+A team's own tracker: subclass :class:`Twin`, then :func:`rrdeploy.twins.register_twin` (its
+arrays join the schema) before loading a bundle that names it.
 """
 
 from __future__ import annotations
@@ -18,40 +18,20 @@ import math
 
 import numpy as np
 
-from rrdeploy import schema
 from rrdeploy.clothoid import g2
+from rrdeploy.twins import REGISTRY, Component, register_twin
 
 
-class Twin:
-    """Base class (see the module)."""
+class Twin(Component):
+    """Base class of a tracker twin (see the module)."""
 
-    name = ""
-    # name: (unit, shape, meaning), each present in bundles of this tracker
-    arrays: dict = {}
-    ranges: dict = {}
-
-    def setup(self, ctrl, arrays: dict) -> None:
-        pass
+    slot = "controller"
 
     def track(self, ctrl, x, y, psi, v, r, s):
         raise NotImplementedError
 
 
-TWINS: dict[str, Twin] = {}
-
-
-def register_twin(twin: Twin, replace: bool = False) -> Twin:
-    """Register a tracker twin and its bundle arrays in the schema."""
-    if twin.name in TWINS and not replace:
-        raise ValueError(f"tracker twin {twin.name!r} is already registered")
-    for k, (unit, shape, meaning) in twin.arrays.items():
-        if k in schema.ARRAYS and schema.ARRAYS[k][2] != twin.name:
-            raise ValueError(f"array {k!r} is already in the schema for "
-                             f"{schema.ARRAYS[k][2]!r}")
-        schema.ARRAYS[k] = (unit, shape, twin.name, meaning)
-    schema.RANGES.update(twin.ranges)
-    TWINS[twin.name] = twin
-    return twin
+TWINS: dict[str, Twin] = REGISTRY["controller"]
 
 
 def lookahead(ctrl, v_est):

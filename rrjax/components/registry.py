@@ -7,8 +7,8 @@ and the docs' table. A choice's integer id is its position in its slot (registra
 the paper's come first, so ``pp`` = 0 and ``cl`` = 1 in every sweep database and bundle.
 
 An entry names its implementation as ``"module:attribute"`` (imported when the tick is built,
-so reading names costs no jax import) and, for a path tracker, its numpy twin in ``rrdeploy``
-(the car runtime, ``rrdeploy.trackers``) by the same name.
+so reading names costs no jax import); a tracker, speed source or steering law has its numpy
+twin in ``rrdeploy`` (the car runtime, ``rrdeploy.twins``) by the same name.
 
 Adding a method (docs/components.md): write the component (a subclass of
 :class:`rrjax.components.tracker.Tracker`, :class:`rrjax.components.steering.SteeringLaw` or

@@ -18,7 +18,9 @@ A speed source owns:
   at the car rather than ``speed_preview`` ahead;
 - ``compute_mean(vehicle, planning, own)``: its mean compute time [s] on a replanning tick
   (``planning``: the tracker's figure for FBGA over its horizon);
-- ``bundle_arrays(own)``: its numbers for the deploy bundle.
+- ``bundle_arrays(own)``: its numbers for the deploy bundle, read by its numpy twin in
+  ``rrdeploy`` of the same name (``rrdeploy.speed.SpeedTwin``);
+- ``tunable``: the fields of its parameters ``rrjax tune --params`` may reach.
 """
 
 from __future__ import annotations

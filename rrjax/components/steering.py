@@ -10,8 +10,9 @@ longitudinal acceleration, ``(w + 1,)`` each, at the MS-NN's sampling) and its o
 It returns the steering angle [rad].
 
 A steering law owns ``init_params``, ``steer(ctx)``, ``compute_mean(vehicle, own)`` (its mean
-compute time [s] per tick on the car's computer), ``bundle_arrays(own)`` and ``tunable``, as
-the other components do; its parameters are held in :attr:`rrjax.stack.StackParams.components`
+compute time [s] per tick on the car's computer), ``bundle_arrays(own)`` (read by its numpy
+twin in ``rrdeploy``, ``rrdeploy.steering.SteeringTwin``) and ``tunable`` (the fields
+``rrjax tune --params`` may reach), as the other components do; its parameters are held in :attr:`rrjax.stack.StackParams.components`
 under ``"steering.NAME"``.
 """
 

@@ -18,7 +18,7 @@ A tracker owns:
 - ``compute_means(vehicle, own)``: the mean compute times [s] of its tick on the car's computer
   (the tracking stage, and FBGA's over its horizon), for the overrun model;
 - ``bundle_arrays(own)``: its numbers for the deploy bundle (``{name: array}``, each name in
-  the rrdeploy schema with its unit: the twin registers them, ``rrdeploy.trackers``), read by
+  the rrdeploy schema with its unit: the twin registers them, ``rrdeploy.twins``), read by
   its numpy twin in ``rrdeploy`` of the same name;
 - ``tunable``: the fields of its parameters ``rrjax tune`` may reach.
 """

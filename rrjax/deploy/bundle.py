@@ -18,9 +18,10 @@ import numpy as np
 
 def bundle_arrays(ref, params, cfg, residual: dict | None = None) -> dict:
     """The arrays of a stack by their schema names (:mod:`rrdeploy.schema`; float64):
-    raceline, profile, look-ahead, vehicle, and the envelope / MS-NN where the stack uses
-    them; ``residual``: a learnt steering residual (:func:`residual_arrays`). Checked against
-    the schema before anything is written."""
+    raceline, profile, look-ahead, vehicle, the envelope / MS-NN where the stack uses them
+    and each component's own (its ``bundle_arrays``: its twin's in rrdeploy); ``residual``:
+    a learnt steering residual (:func:`residual_arrays`). Checked against the schema before
+    anything is written."""
     schema = _schema()
     f = lambda a: np.asarray(a, dtype=np.float64)
     line = ref.line
@@ -43,12 +44,15 @@ def bundle_arrays(ref, params, cfg, residual: dict | None = None) -> dict:
     if cfg.steering == "msnn":
         out.update(msnn_hd=f(params.msnn.hd), msnn_taps=f(params.msnn.taps),
                    msnn_centres=f(params.msnn.centres))
-    if isinstance(cfg.controller, str):          # the tracker's own numbers (none for PP, CL)
-        from rrjax.components import registry
+    from rrjax.components import registry
+    from rrjax.stack.config import component_key
 
-        comp = registry.component("controller", cfg.controller)
-        out.update({k: np.asarray(v, dtype=np.float64) for k, v in
-                    comp.bundle_arrays(params.components.get(cfg.controller)).items()})
+    for slot in ("controller", "velocity", "steering"):     # each component's own numbers
+        name = getattr(cfg, slot)
+        if isinstance(name, str):
+            own = params.components.get(component_key(slot, name))
+            out.update({k: f(v) for k, v in
+                        registry.component(slot, name).bundle_arrays(own).items()})
     if residual is not None:
         out.update({k: np.asarray(v, dtype=np.float64) for k, v in residual["arrays"].items()})
     schema.check(out, stack_description(cfg, residual), "bundle writer")
@@ -218,9 +222,8 @@ def export(out, track: str = "B", stack: str = "pp-msnn-raceline", from_dir=None
             v_grid = np.asarray(tuned["final"]["ggv_knots"]["v_grid"], dtype=float)
             table = speed_knots(p.ggv, v_grid.size)     # its speeds as recorded (float32 runs)
             p = p.replace(ggv=table.replace(v_grid=jnp.asarray(v_grid, table.v_grid.dtype)))
-        ctrl = tuned["controller"]
-        final = {k: v for k, v in tuned["final"].items() if k != ctrl or ctrl in p.components}
-        p = Tunables.from_final(final, groups, ctrl).apply(p)
+        keys = tuple(k for k in tuned["own"] if k in p.components)   # this stack's components
+        p = Tunables.from_final(tuned["final"], groups, keys).apply(p)
     return write_bundle(out, sc.ref, p, sc.config, meta)
 
 
@@ -261,13 +264,16 @@ def _read_tune(path: Path) -> dict:
                              f"tuned speed table): {e}") from None
     steering = str(st.get("steering", "msnn" if "msnn" in names else "kinematic"))
     controller = str(st.get("controller", "pp"))
-    own = final.get(controller)
-    if own is not None:
-        if not isinstance(own, dict):
-            raise ValueError(f"{path}: final.{controller} must be a mapping of its tuned fields")
-        for f, v in own.items():
+    velocity = str(st.get("velocity", "fbga"))
+    from rrjax.train.tune.settings import KNOWN
+
+    own = {k: v for k, v in final.items() if k not in KNOWN}    # the components' own fields
+    for key, fields in own.items():
+        if not isinstance(fields, dict):
+            raise ValueError(f"{path}: final.{key} must be a mapping of its tuned fields")
+        for f, v in fields.items():
             if not isinstance(v, (int, float)) or not np.isfinite(v) or not v > 0:
-                raise ValueError(f"{path}: final.{controller}.{f} must be a positive number, "
+                raise ValueError(f"{path}: final.{key}.{f} must be a positive number, "
                                  f"got {v!r}")
     envelope = ggv
     if ggv == "reproduce":              # the reproduce envelope the run resolved, as written
@@ -281,7 +287,7 @@ def _read_tune(path: Path) -> dict:
             raise ValueError(f"{path}: raceline_envelope (ax_max, ax_min, ay_max, v_max) is "
                              f"needed with settings.ggv 'reproduce': {err}") from None
     return {"track": track, "ggv": ggv, "envelope": envelope, "final": final, "params": names,
-            "stack": f"{controller}-{steering}-fbga", "controller": controller, "own": own,
+            "stack": f"{controller}-{steering}-{velocity}", "controller": controller, "own": own,
             "preset": str(st.get("preset", "paper")), "v_max": st.get("v_max")}
 
 

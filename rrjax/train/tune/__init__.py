@@ -178,7 +178,7 @@ def tune(out_dir, settings: TuneSettings, progress: bool = True, msnn=None) -> d
         msnn = None
     prob = problem_for(st, msnn)
     names = st.params
-    cf = (st.controller, st.component_fields())
+    cf = (st.component_fields(),)
     theta0, desc = prob.theta0, prob.t0.names()
     mode = gradient_mode(theta0.shape[0])
     say(f"tuning {len(desc)} parameters ({', '.join(names)}) by {mode}-mode gradients through "

@@ -82,7 +82,7 @@ class Problem:
         self.cfg_eval = sc.config
         self.cfg_train = dataclasses.replace(sc.config, n_laps=1, freeze_on_crash=False)
         self.base = sc.params
-        self.t0 = Tunables.of(self.base, st.params, st.controller, st.component_fields())
+        self.t0 = Tunables.of(self.base, st.params, st.component_fields())
         self.theta0, self.unravel = ravel_pytree(self.t0)
         self.sigma, _ = ravel_pytree(self.t0.step_scale())
         self.n_ticks = int(round(st.horizon_s / self.cfg_train.dt))

@@ -23,15 +23,15 @@ def ellipse_limits(g) -> dict:
 
 
 def reference_scenario(prob: Problem, track=None, plant: str | None = None):
-    """The hand-found extended stack (the tuned controller + MS-NN + FBGA, the reproduce
-    envelope, the paper's look-ahead or the controller's defaults, the supervised MS-NN) on ``track`` (default the tuning's) with ``plant``;
-    None where it is the start."""
+    """The hand-found extended stack (the tuned controller + MS-NN + speed source, the
+    reproduce envelope, the paper's look-ahead or the controller's defaults, the supervised
+    MS-NN) on ``track`` (default the tuning's) with ``plant``; None where it is the start."""
     st = prob.st
     if st.ggv == "reproduce" and st.steering == "msnn":
         return None
     return build(prob.track if track is None else track,
                  Stack(st.controller, "msnn" if prob.msnn is not None else "kinematic",
-                       "fbga"),
+                       st.velocity),
                  reference_envelope(st), st.preset, prob.msnn, plant=plant,
                  laps=st.eval_laps, v_max=st.v_max)
 

@@ -54,7 +54,7 @@ OUTSIDE_PROBLEM = ("steps", "baselines", "baseline_budget_s", "es_std", "search_
 class TuneSettings:
     track: str = "B"
     params: tuple = ("ggv", "lookahead", "msnn", "preview")
-    steering: str = "msnn"        # the stack is <controller> + <steering> + FBGA
+    steering: str = "msnn"        # the stack is <controller> + <steering> + <velocity>
     controller: str = "pp"        # a registered path tracker (rrjax.components.registry)
     ggv: str = "reproduce"        # the raceline's envelope and the starting FBGA envelope:
                                   # a name, a TUM ggv.csv, or "reproduce" (the reference's)
@@ -87,6 +87,7 @@ class TuneSettings:
     v_max: float | None = None    # envelope top speed (default 0.96 x the preset car's)
     track_options: tuple = ()     # map options of the track ((name, value) pairs)
     ggv_knots: int = 3            # speed knots of the ggv_knots group (0 to the top speed)
+    velocity: str = "fbga"        # a registered speed source
 
     @classmethod
     def make(cls, quick: bool, **kw) -> "TuneSettings":
@@ -98,22 +99,27 @@ class TuneSettings:
         return cls(**kw)
 
     def check(self) -> None:
-        if self.controller not in registry.names("controller"):
-            raise ValueError(f"tune: controller must be one of "
-                             f"{registry.names('controller')}, got {self.controller!r}")
-        groups = KNOWN + (self.controller,)
+        for slot in ("controller", "steering", "velocity"):
+            if getattr(self, slot) not in registry.names(slot):
+                raise ValueError(f"tune: {slot} must be one of {registry.names(slot)}, got "
+                                 f"{getattr(self, slot)!r}")
+        own = self.own_components()
+        groups = KNOWN + tuple(own)
         bad = [n for n in self.params if n.split(".")[0] not in groups]
         if bad or not self.params:
-            raise ValueError(f"tune: --params must be a comma list of {KNOWN}, the "
-                             f"controller's name {self.controller!r} (its tunable fields "
-                             f"{tunable_fields(self.controller)}) or {self.controller}.FIELD, "
+            raise ValueError(f"tune: --params must be a comma list of {KNOWN}, a component's "
+                             f"name (all its tunable fields; this stack's: "
+                             f"{ {n: tunable_fields(*own[n]) for n in own} }) or NAME.FIELD, "
                              f"got {','.join(self.params)}")
         for n in self.params:
-            if "." in n and n.split(".", 1)[1] not in tunable_fields(self.controller):
-                raise ValueError(f"tune: {n}: {self.controller}'s tunable fields are "
-                                 f"{tunable_fields(self.controller)}")
-        if self.controller in self.params and not tunable_fields(self.controller):
-            raise ValueError(f"tune: {self.controller} declares no tunable fields")
+            head, dot, field = n.partition(".")
+            if head in KNOWN:
+                continue
+            if not tunable_fields(*own[head]):
+                raise ValueError(f"tune: {own[head][0]} {head} declares no tunable fields")
+            if dot and field not in tunable_fields(*own[head]):
+                raise ValueError(f"tune: {n}: {head}'s tunable fields are "
+                                 f"{tunable_fields(*own[head])}")
         if "lookahead" in self.params and self.controller not in ("pp", "cl"):
             raise ValueError("tune: lookahead is PP's and CL's look-ahead schedule; "
                              f"{self.controller}'s own numbers are --params {self.controller}")
@@ -121,12 +127,13 @@ class TuneSettings:
                 "controller", self.controller).msnn:
             raise ValueError(f"tune: {self.controller} steers by its own law (no MS-NN): "
                              "use --steering kinematic")
+        if {"ggv", "ggv_knots"} & set(self.params) and self.velocity != "fbga":
+            raise ValueError(f"tune: ggv and ggv_knots are FBGA's envelope; the {self.velocity} "
+                             f"speed source's own numbers are --params {self.velocity}")
         if "ggv_knots" in self.params and self.ggv_knots < 2:
             raise ValueError(f"tune: ggv_knots needs >= 2 speed knots, got {self.ggv_knots}")
         if "msnn" in self.params and self.steering != "msnn":
             raise ValueError("tune: msnn in --params needs steering 'msnn'")
-        if self.steering not in ("msnn", "kinematic"):
-            raise ValueError(f"tune: steering must be msnn or kinematic, got {self.steering!r}")
         if self.spreads not in SPREADS:
             raise ValueError(f"tune: spreads must be one of {tuple(SPREADS)}, got "
                              f"{self.spreads!r}")
@@ -138,17 +145,34 @@ class TuneSettings:
             raise ValueError(f"tune: unknown baseline(s) {bad}, expected {search.METHODS}")
 
     def stack(self) -> Stack:
-        return Stack(self.controller, self.steering, "fbga")
+        return Stack(self.controller, self.steering, self.velocity)
 
-    def component_fields(self) -> tuple:
-        """The controller's fields tuned (``--params NAME`` all of its ``tunable``,
-        ``NAME.FIELD`` one)."""
-        out = []
+    def own_components(self) -> dict:
+        """``{name: (slot, name)}`` of the stack's three components (a name in two slots is
+        refused: ``--params NAME`` could not say which)."""
+        out = {}
+        for slot in ("controller", "steering", "velocity"):
+            name = getattr(self, slot)
+            if name in out:
+                raise ValueError(f"tune: {name!r} names both the {out[name][0]} and the {slot}"
+                                 "; rename one of them to tune its fields")
+            out[name] = (slot, name)
+        return out
+
+    def component_fields(self) -> dict:
+        """``{component key: fields}``: the components' fields tuned (``--params NAME`` all
+        of its ``tunable``, ``NAME.FIELD`` one), keyed as :attr:`StackParams.components`
+        keys them (:func:`rrjax.stack.config.component_key`)."""
+        from rrjax.stack.config import component_key
+
+        own, out = self.own_components(), {}
         for n in self.params:
             head, _, field = n.partition(".")
-            if head == self.controller:
-                out += [field] if field else list(tunable_fields(head))
-        return tuple(dict.fromkeys(out))
+            if head in own and head not in KNOWN:
+                slot, name = own[head]
+                got = out.setdefault(component_key(slot, name), [])
+                got += [field] if field else list(tunable_fields(slot, name))
+        return {k: tuple(dict.fromkeys(v)) for k, v in out.items()}
 
     def fingerprint(self) -> str:
         """Identifies the optimisation problem (``steps``, the baselines and the held-out
@@ -159,8 +183,8 @@ class TuneSettings:
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def tunable_fields(controller: str) -> tuple:
-    return tuple(registry.component("controller", controller).tunable)
+def tunable_fields(slot: str, name: str) -> tuple:
+    return tuple(registry.component(slot, name).tunable)
 
 
 @struct.dataclass
@@ -180,11 +204,12 @@ class Tunables:
     lookahead: dict | None = None
     msnn: dict | None = None
     preview: dict | None = None
-    components: dict | None = None     # {tracker: {field: log value}}
+    components: dict | None = None     # {component key: {field: log value}}
 
     @classmethod
-    def of(cls, p, names, controller: str = "pp", fields: tuple = ()) -> "Tunables":
-        """The current values of ``names`` (a subset of :data:`KNOWN`) in ``p``."""
+    def of(cls, p, names, fields: dict | None = None) -> "Tunables":
+        """The current values of ``names`` (a subset of :data:`KNOWN`) and of the components'
+        ``fields`` (``{component key: fields}``) in ``p``."""
         f32 = lambda a: jnp.asarray(a, jnp.float32)
         return cls(
             ggv={"ax_scale": jnp.log(f32(p.ggv.ax_scale)),
@@ -198,28 +223,28 @@ class Tunables:
             msnn={"hd": f32(p.msnn.hd), "taps": f32(p.msnn.taps)} if "msnn" in names else None,
             preview={"speed_preview": jnp.log(f32(p.speed_preview))} if "preview" in names
             else None,
-            components=component_logs(p, controller, fields) if fields else None)
+            components=component_logs(p, fields) if fields else None)
 
     @classmethod
-    def from_final(cls, final: dict, names, controller: str = "pp") -> "Tunables":
+    def from_final(cls, final: dict, names, keys: tuple = ()) -> "Tunables":
         """The values a ``tune.json`` records as ``final`` (:func:`describe`: natural units)
         back in these coordinates (float64 logs where x64 is on, so ``apply`` gives the
-        recorded numbers to ~1e-16), for the groups ``names`` and the tracker's own fields
-        under ``final[controller]``. With ``ggv_knots`` the parameters must already hold a
+        recorded numbers to ~1e-16), for the groups ``names`` and the components' own fields
+        under ``final[key]`` for each component key of ``keys`` there. With ``ggv_knots`` the parameters must already hold a
         speed table of the recorded length (:func:`rrjax.train.tune.problem.speed_knots`)."""
         def log(group, key):
             v = np.asarray(final[group][key], dtype=float)
             return jnp.asarray(np.log(np.abs(v)))
         pick = lambda group, keys: {k: log(group, k) for k in keys} if group in names else None
-        own = final.get(controller)
+        own = {k: final[k] for k in keys if final.get(k)}
         return cls(ggv=pick("ggv", ("ax_scale", "ay_scale")),
                    ggv_knots=pick("ggv_knots", ("ax_max", "ax_min", "ay_max")),
                    lookahead=pick("lookahead", ("l_min", "l_max")),
                    msnn={k: jnp.asarray(np.asarray(final["msnn"][k], dtype=float))
                          for k in ("hd", "taps")} if "msnn" in names else None,
                    preview=pick("preview", ("speed_preview",)),
-                   components={controller: {k: jnp.asarray(np.log(float(v)))
-                                            for k, v in own.items()}} if own else None)
+                   components={c: {k: jnp.asarray(np.log(float(v))) for k, v in f.items()}
+                               for c, f in own.items()} if own else None)
 
     def apply(self, p):
         """``p`` with these values."""
@@ -270,24 +295,27 @@ class Tunables:
         return out
 
 
-def component_logs(p, controller: str, fields: tuple) -> dict:
-    """The logs of a tracker's tuned fields (each must be > 0: tuned in log space)."""
-    own = p.components.get(controller)
-    vals = {}
-    for k in fields:
-        v = float(np.asarray(getattr(own, k)))
-        if not v > 0:
-            raise ValueError(f"tune: {controller}.{k} is {v:g}; tuned fields are moved in log "
-                             "space and must start > 0")
-        vals[k] = jnp.log(jnp.asarray(v, jnp.float32))
-    return {controller: vals}
-
-
-def describe(p, names, controller: str = "pp", fields: tuple = ()) -> dict:
+def component_logs(p, fields: dict) -> dict:
+    """The logs of the components' tuned fields (``{key: fields}``; each must be > 0:
+    tuned in log space)."""
     out = {}
-    if fields:
-        own = p.components[controller]
-        out[controller] = {k: float(np.asarray(getattr(own, k))) for k in fields}
+    for key, names in fields.items():
+        own, vals = p.components.get(key), {}
+        for k in names:
+            v = float(np.asarray(getattr(own, k)))
+            if not v > 0:
+                raise ValueError(f"tune: {key}.{k} is {v:g}; tuned fields are moved in log "
+                                 "space and must start > 0")
+            vals[k] = jnp.log(jnp.asarray(v, jnp.float32))
+        out[key] = vals
+    return out
+
+
+def describe(p, names, fields: dict | None = None) -> dict:
+    out = {}
+    for key, names_k in (fields or {}).items():
+        own = p.components[key]
+        out[key] = {k: float(np.asarray(getattr(own, k))) for k in names_k}
     if "ggv" in names:
         out["ggv"] = {"ax_scale": float(p.ggv.ax_scale), "ay_scale": float(p.ggv.ay_scale)}
     if "ggv_knots" in names:
