@@ -25,6 +25,10 @@ p.add_argument("--nodes", type=int, default=41, help="FBGA horizon nodes")
 p.add_argument("--reps", type=int, default=3)
 p.add_argument("--unroll", type=int, default=None,
                help="FBGA's unroll factor (StackConfig.fbga_unroll; default: the device's)")
+p.add_argument("--tick-unroll", dest="tick_unroll", type=int, default=1,
+               help="re-planning periods per scan iteration (StackConfig.tick_unroll)")
+p.add_argument("--no-one-car", dest="one_car", action="store_false",
+               help="skip the single-car run at the end")
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,7 +55,7 @@ env, ref64 = track_b_nominal(STACK, MS)
 def scenario(**config):
     """The benchmark's stack on the stored Track B reference (float32 loop)."""
     return build("B", STACK, env, msnn=MS, laps=3, ref=ref64, horizon_nodes=ARGS.nodes,
-                 fbga_unroll=ARGS.unroll, **config)
+                 fbga_unroll=ARGS.unroll, tick_unroll=ARGS.tick_unroll, **config)
 
 
 sc3 = scenario()
@@ -85,6 +89,8 @@ for k, b, r, t, c in rows:
     print(f"| {k} | {b} | {r:.3g} | {t:.4f} | {c:.1f} |")
 
 # one car, 3 laps, after compile
+if not ARGS.one_car:
+    sys.exit(0)
 cfg = sc3.config
 n = sc3.n_ticks(margin=1.0)
 p1 = sc3.params

@@ -17,6 +17,9 @@ p.add_argument("--controller", default="pp")
 p.add_argument("--steering", default="msnn")
 p.add_argument("--velocity", default="fbga")
 p.add_argument("--reps", type=int, default=3)
+p.add_argument("--as-cli", dest="as_cli", action="store_true",
+               help="as the rrjax simulate command runs it: this process's JAX on the CPU "
+                    "alone (rrjax.stack.drive.cpu_only_process)")
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,6 +32,9 @@ import jax  # noqa: E402
 from _timing import timeit, track_b_nominal  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)       # the raceline is solved in float64 ...
+if ARGS.as_cli:
+    from rrjax.stack.drive import cpu_only_process  # noqa: E402
+    print(f"CPU-only process (as rrjax simulate): {cpu_only_process()}")
 from rrjax.experiments.simulate import one_car_device, run  # noqa: E402
 from rrjax.msnn import MSNN  # noqa: E402
 from rrjax.scenario import Stack, build  # noqa: E402

@@ -207,9 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
                           "car, needs the mjx extra)")
     sim.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     sim.add_argument("--device", default="auto", choices=["auto", "cpu", "default"],
-                     help="where the one car runs: auto (default) takes the CPU when JAX's "
-                          "default device is a GPU (one car runs faster there), cpu, or "
-                          "default (JAX's)")
+                     help="where the one car runs: auto (default) and cpu run the command "
+                          "on the CPU alone (JAX_PLATFORMS=cpu unless set: one car runs "
+                          "faster there, and faster still with no GPU backend started), "
+                          "default: JAX's default device")
     sim.add_argument("--quiet", action="store_true", help="no progress output")
     sim.add_argument("--out", required=True, help="output directory")
     sim.set_defaults(func=C._cmd_simulate)
@@ -476,6 +477,10 @@ def main(argv: list[str] | None = None) -> int:
         import jax                  # (not rrjax.scenario.offline_precision: importing the
                                     # scenario package costs 2 s a `track info` never needs)
         jax.config.update("jax_enable_x64", True)    # offline work (tracks, racelines) in float64
+        if getattr(args, "device", None) in ("auto", "cpu"):       # simulate: one car
+            from rrjax.stack.drive import cpu_only_process
+
+            cpu_only_process()
         _compilation_cache()
         inspect_map(args)
         return args.func(args)

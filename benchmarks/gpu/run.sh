@@ -8,6 +8,9 @@
 #         Pure Pursuit and the clothoid tracker;
 #   car:  benchmarks/one_car.py, one car as rrjax simulate runs it, on the GPU and where
 #         --device auto puts it.
+#   knobs: why one car is slow on the GPU host's CPU (its cores, JAX_PLATFORMS=cpu, two cores),
+#         and the 4096 x 30 s loop with the scan unrolled (tick_unroll) and with command
+#         buffers over whole while loops (XLA_FLAGS), FBGA unrolled by $KU (default 10).
 # Fill the cache first, on the CPU machine (REFS defaults to .gpurun/refs, carried):
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax sweep benchmarks/gpu/sweep.yaml --out /tmp/s
 #   RRJAX_REFERENCE_CACHE=$PWD/.gpurun/refs rrjax tune --track B --quick --steering kinematic \
@@ -47,5 +50,21 @@ fi
 if [ "$1" = car ]; then
 nvidia-smi -L
 timeout 200 python benchmarks/one_car.py 2>&1 | grep -v Warn | tee $OUT/one_car.txt | tail -6
+echo "elapsed $(( $(date +%s) - T0 )) s"
+fi
+if [ "$1" = knobs ]; then
+nvidia-smi -L; nproc; lscpu | grep -E "Model name|^CPU\(s\)|Thread|MHz" | head -5
+echo "=== one car: default, JAX_PLATFORMS=cpu, JAX_PLATFORMS=cpu on 2 cores"
+timeout 150 python benchmarks/one_car.py --reps 2 2>&1 | grep -v Warn | tail -4
+JAX_PLATFORMS=cpu timeout 100 python benchmarks/one_car.py --reps 2 2>&1 | grep -v Warn | tail -3
+JAX_PLATFORMS=cpu taskset -c 0,1 timeout 100 python benchmarks/one_car.py --reps 2 2>&1 | grep -v Warn | tail -3
+echo "elapsed $(( $(date +%s) - T0 )) s"
+for tu in ${TICK_UNROLLS:-1 4}; do
+  echo "=== closed loop 4096 x 4500, FBGA unroll ${KU:-10}, tick_unroll $tu"
+  timeout 200 python benchmarks/closed_loop.py --batches 4096 --ticks 4500 --replan 1 --reps 2 --unroll ${KU:-10} --tick-unroll $tu --no-one-car 2>&1 | grep -E "^\||rror" | tail -3
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
+echo "=== the same, tick_unroll 1, command buffers over while loops"
+XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL" timeout 200 python benchmarks/closed_loop.py --batches 4096 --ticks 4500 --replan 1 --reps 2 --unroll ${KU:-10} --no-one-car 2>&1 | grep -E "^\||rror" | tail -3
 echo "elapsed $(( $(date +%s) - T0 )) s"
 fi

@@ -167,6 +167,10 @@ class StackConfig:
     # straight-line code; None: stack.speed.GPU_UNROLL on a GPU, 1 elsewhere (on a CPU
     # unrolling only costs: 4 ran 3.4x slower and compiled 1.3x longer, benchmarks/RESULTS.md)
     fbga_unroll: int | None = None
+    # re-planning periods per iteration of the rollout's scan (lax.scan's unroll): fewer loop
+    # iterations, each a longer straight-line body (results equal to float rounding: 1.8e-7
+    # in float32 steering over 200 ticks at 3; a GPU knob for benchmarks, +6 % at 4 on an H200)
+    tick_unroll: int = 1
     msnn: MSNNConfig = MSNNConfig()
     vehicle: VehicleConfig = VehicleConfig()
     n_laps: int = 3

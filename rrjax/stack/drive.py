@@ -48,6 +48,26 @@ def lap_rows(metrics: dict, n_laps: int) -> list[dict]:
 DEVICES = ("auto", "cpu", "default")
 
 
+def cpu_only_process() -> bool:
+    """Make this process's JAX CPU-only (``jax_platforms = "cpu"``) where that can still take
+    effect: JAX's backends not started, ``JAX_PLATFORMS`` not set by the user. True if set.
+
+    For one car on a GPU machine: the same compiled CPU rollout ran 2.7x slower in a process
+    that had also started the GPU (an H200 host, 16 cores: 5.0e3 against 1.3e4 car-steps/s
+    with the GPU backend absent; benchmarks/RESULTS.md, issue 42). ``rrjax simulate`` calls
+    it for ``--device auto`` and ``cpu``; a library user may call it first thing."""
+    import os
+    import sys
+
+    if os.environ.get("JAX_PLATFORMS"):
+        return False
+    xb = sys.modules.get("jax._src.xla_bridge")
+    if xb is not None and xb.backends_are_initialized():
+        return False
+    jax.config.update("jax_platforms", "cpu")
+    return True
+
+
 def one_car_device(choice: str = "auto"):
     """The device for a one-car rollout (see :data:`DEVICES`), or None for JAX's default."""
     if choice not in DEVICES:

@@ -514,7 +514,8 @@ def rollout(ref: Reference, p: StackParams, cfg: StackConfig, key, n_ticks: int,
 
     if checkpoint:
         period = jax.checkpoint(period)
-    final, logs = jax.lax.scan(period, st, None, length=n_periods)
+    final, logs = jax.lax.scan(period, st, None, length=n_periods,
+                               unroll=max(1, min(cfg.tick_unroll, n_periods)))
     if not keep_log:
         return final, None
     logs = jax.tree_util.tree_map(lambda a: a.reshape((-1,) + a.shape[2:])[cfg.log_every - 1::
