@@ -343,3 +343,24 @@ def drive_bundle(bundle, preset: str = "paper", laps: int = 1, seed: int = 0,
     laps_t = np.diff([0.0] + times)
     return {"lap_time_s": float(np.mean(laps_t)) if len(times) else None,
             "laps_done": len(times), "max_dev_m": max_dev, "crashed": crashed, "ticks": i + 1}
+
+
+ESTIMATES = ("est_x", "est_y", "est_psi", "est_v", "est_r", "est_ax", "est_ay")
+
+
+def replay(ctrl, log, s0: float, n: int | None = None):
+    """The car runtime's commands on a rollout's logged estimates: ``ctrl`` (an
+    ``rrdeploy.Controller``) computes each tick of ``log`` (a :class:`~rrjax.stack.TickLog`
+    logged every tick) from the estimate rrjax's stack saw, its foot point carried from its
+    own last projection, from ``s0``. Returns ``(steer (n,), speed (n,), infos)``: what to
+    compare with ``log.steer`` and ``log.v_cmd`` (a twin's parity check; no guards, no
+    timing)."""
+    est = [np.asarray(getattr(log, k), dtype=float) for k in ESTIMATES]
+    n = est[0].shape[0] if n is None else n
+    ctrl.reset(s0)
+    steer, speed, infos = np.empty(n), np.empty(n), []
+    for i in range(n):
+        steer[i], speed[i], info = ctrl.compute(*(float(e[i]) for e in est))
+        ctrl.s_est = info["s"]
+        infos.append(info)
+    return steer, speed, infos

@@ -1,7 +1,8 @@
 """A team's own speed source and steering law, from this file alone: registered with rrjax
 and rrdeploy (their numpy twins), run as a stack of their own and inside one compiled switch
-beside the paper's, their own parameters traced (vmap, grad) like every other component's,
-exported and driven by the car runtime with the same commands as rrjax's step.
+beside the paper's, their own parameters traced (vmap, jvp; the tuning's gradient) like every
+other component's, exported and driven by the car runtime with the same commands as rrjax's
+step.
 
 The toys: ``cruise`` plans a constant speed ``v`` over the horizon (an offline source with
 parameters of its own); ``damped`` sends the kinematic law's angle times a gain."""
@@ -156,15 +157,18 @@ def test_own_parameters_are_traced(own):
                            jax.random.PRNGKey(0), 150, sc.s0)
         return final.progress
 
-    g = jax.grad(progress)(jnp.asarray(1.5))
+    # values and derivatives at three cruise speeds in one forward-mode program
+    vs = jnp.asarray([1.0, 1.5, 2.0])
+    prog, dprog = jax.vmap(lambda v: jax.jvp(progress, (v,), (jnp.ones_like(v),)))(vs)
+    g = float(dprog[1])
     # 1 s of driving from a flying start: the speed loop follows the cruise speed
-    assert np.isfinite(float(g)) and 0.1 < float(g) < 1.5
-    fast = jax.vmap(progress)(jnp.asarray([1.0, 2.0]))
-    assert float(fast[1]) > float(fast[0]) + 0.25
+    assert np.isfinite(g) and 0.1 < g < 1.5
+    assert float(prog[2]) > float(prog[0]) + 0.25
+    assert float(prog[0]) < float(prog[1]) < float(prog[2])
 
 
 def test_own_speed_source_and_steering_law_exported_and_driven_by_rrdeploy(own, tmp_path):
-    from rrjax.deploy.bundle import write_bundle
+    from rrjax.deploy.bundle import replay, write_bundle
     from rrjax.stack import cast_floats
 
     sc = build("A", "pp-damped-cruise", "cautious", laps=1, dtype=jnp.float64)
@@ -180,18 +184,11 @@ def test_own_speed_source_and_steering_law_exported_and_driven_by_rrdeploy(own, 
     n = 300
     _, log = jax.jit(rollout, static_argnums=(2, 4))(sc.ref, p, cfg, jax.random.PRNGKey(0),
                                                      n, sc.s0)
+    steer, speed, _ = replay(ctrl, log, sc.s0)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
-    ctrl.reset(sc.s0)
-    got = []
-    for i in range(n):
-        c = ctrl.compute(*(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v",
-                                                   "est_r", "est_ax", "est_ay")))
-        ctrl.s_est = c[2]["s"]
-        got.append(c[:2])
-    got = np.array(got)
     assert np.abs(L["steer"]).max() > 0.05                 # it steered through a corner
-    np.testing.assert_allclose(got[:, 0], L["steer"], atol=1e-6, rtol=0)
-    np.testing.assert_allclose(got[:, 1], L["v_cmd"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
     # without the twins the car runtime refuses the bundle, naming what it runs
     unregister_twin("steering", "damped")
     try:

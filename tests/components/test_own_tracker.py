@@ -97,7 +97,7 @@ def test_own_tracker_exported_and_driven_by_rrdeploy(carrot, tmp_path):
     import dataclasses
 
     from rrjax.dynamics import preset
-    from rrjax.deploy.bundle import write_bundle
+    from rrjax.deploy.bundle import replay, write_bundle
     from rrjax.fbga_jax import GGV
     from rrjax.stack import StackConfig, cast_floats, make_params, rollout, straight_start
     from rrjax.stack.reference import cached_reference
@@ -116,17 +116,10 @@ def test_own_tracker_exported_and_driven_by_rrdeploy(carrot, tmp_path):
     s0 = straight_start(ref)
     n = 400
     _, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0), n, s0)
+    steer, speed, _ = replay(ctrl, log, s0)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
-    ctrl.reset(s0)
-    got = []
-    for i in range(n):
-        c = ctrl.compute(*(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v",
-                                                   "est_r", "est_ax", "est_ay")))
-        ctrl.s_est = c[2]["s"]
-        got.append(c[:2])
-    got = np.array(got)
-    np.testing.assert_allclose(got[:, 0], L["steer"], atol=1e-6, rtol=0)
-    np.testing.assert_allclose(got[:, 1], L["v_cmd"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
+    np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
 
 
 def test_every_tracker_laps_track_b_in_one_compiled_switch():

@@ -22,7 +22,7 @@ from rrdeploy import schema  # noqa: E402
 from rrdeploy.bundle import BundleError, array_sha256, load_bundle  # noqa: E402
 
 from rrjax.dynamics import plant, preset  # noqa: E402
-from rrjax.deploy.bundle import write_bundle  # noqa: E402
+from rrjax.deploy.bundle import replay, write_bundle  # noqa: E402
 from rrjax.fbga_jax import GGV  # noqa: E402
 from rrjax.msnn import MSNNConfig, MSNNParams  # noqa: E402
 from rrjax.stack import StackConfig, make_params, rollout  # noqa: E402
@@ -67,16 +67,8 @@ def test_commands_match_rrjax_step(tmp_path, controller, steering, velocity):
     s0 = straight_start(ref)
     _, log = jax.jit(rollout, static_argnums=(2, 4))(ref, p, cfg, jax.random.PRNGKey(0), 300, s0)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
-    ctrl.reset(s0)
-    steer, speed, fallbacks = [], [], 0
-    for i in range(300):
-        est = tuple(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v", "est_r",
-                                             "est_ax", "est_ay"))
-        c = ctrl.compute(*est)
-        ctrl.s_est = c[2]["s"]
-        fallbacks += bool(c[2].get("clothoid_failed"))
-        steer.append(c[0])
-        speed.append(c[1])
+    steer, speed, infos = replay(ctrl, log, s0)
+    fallbacks = sum(bool(i.get("clothoid_failed")) for i in infos)
     np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
     np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
     assert np.ptp(L["steer"]) > 0.01                 # the commands really vary
@@ -113,15 +105,7 @@ def test_new_trackers_match_rrjax_step_over_two_laps(tmp_path, controller, steer
     if steering == "kinematic":                  # (the MS-NN here is a random one)
         assert not bool(final.crashed)
     L = {k: np.asarray(v) for k, v in log._asdict().items()}
-    ctrl.reset(s0)
-    steer, speed = [], []
-    for i in range(n):
-        est = tuple(float(L[k][i]) for k in ("est_x", "est_y", "est_psi", "est_v", "est_r",
-                                             "est_ax", "est_ay"))
-        c = ctrl.compute(*est)
-        ctrl.s_est = c[2]["s"]
-        steer.append(c[0])
-        speed.append(c[1])
+    steer, speed, _ = replay(ctrl, log, s0)
     np.testing.assert_allclose(steer, L["steer"], atol=1e-6, rtol=0)
     np.testing.assert_allclose(speed, L["v_cmd"], atol=1e-6, rtol=0)
     assert np.ptp(L["steer"]) > 0.1
