@@ -287,7 +287,7 @@ def _read_tune(path: Path) -> dict:
             raise ValueError(f"{path}: raceline_envelope (ax_max, ax_min, ay_max, v_max) is "
                              f"needed with settings.ggv 'reproduce': {err}") from None
     return {"track": track, "ggv": ggv, "envelope": envelope, "final": final, "params": names,
-            "stack": f"{controller}-{steering}-{velocity}", "controller": controller, "own": own,
+            "stack": f"{controller}-{steering}-{velocity}", "own": own,
             "preset": str(st.get("preset", "paper")), "v_max": st.get("v_max")}
 
 
