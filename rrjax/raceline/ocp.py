@@ -300,9 +300,13 @@ def solve_min_time(track, ggv, *, car_width: float = 0.31, safety_margin: float 
         opti.set_initial(axn, np.minimum(ax0, 0))
         opti.set_initial(ayp, np.maximum(kappa * v0**2, 0))
         opti.set_initial(ayn, np.minimum(kappa * v0**2, 0))
-    opti.solver("ipopt", {"print_time": False},
+    # Bounds on single variables (the track's widths without a footprint, chi, v, the signs
+    # of the acceleration parts) go to IPOPT as variable bounds, not constraint rows, and
+    # MUMPS orders the KKT matrix by AMD: on Melbourne's 4000 nodes the same optimum (within
+    # tol) in 40 iterations and 3-4 s instead of 42 and 8-10 s (benchmarks/RESULTS.md).
+    opti.solver("ipopt", {"print_time": False, "detect_simple_bounds": True},
                 {"print_level": print_level, "max_iter": max_iter, "tol": 1e-8,
-                 "sb": "yes", "mu_strategy": "adaptive"})
+                 "sb": "yes", "mu_strategy": "adaptive", "mumps_pivot_order": 0})
     t0 = time.perf_counter()
     try:
         with _interrupts_noted() as interrupted:

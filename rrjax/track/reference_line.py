@@ -204,6 +204,9 @@ class Track:
 
     def position(self, s):
         """Position ``(x, y)`` [m] at arc length ``s`` (any shape, periodic)."""
+        return _position(self, jnp.asarray(s))
+
+    def _position(self, s):
         i, u = self._piece(s)
         return _horner(self.coef_x[i], u), _horner(self.coef_y[i], u)
 
@@ -212,6 +215,9 @@ class Track:
 
         ``psi = atan2(y', x')``, ``kappa = (x' y'' - y' x'') / |c'|^3``.
         """
+        return _evaluate(self, jnp.asarray(s))
+
+    def _evaluate(self, s) -> LinePoint:
         i, u = self._piece(s)
         cx, cy = self.coef_x[i], self.coef_y[i]
         x, y = _horner(cx, u), _horner(cy, u)
@@ -225,12 +231,18 @@ class Track:
     def curvature(self, s):
         """Curvature at ``s`` linear between the knots' exact values (periodic) [1/m]: the
         cheap read for long horizons; within O(ds^2) of :meth:`evaluate`'s."""
+        return _curvature(self, jnp.asarray(s))
+
+    def _curvature(self, s):
         i, u = self._piece(s)
         a = u / self.ds
         return (1 - a) * self.kappa[i] + a * self.kappa[jnp.mod(i + 1, self.n_knots)]
 
     def bounds_width(self, s):
         """``(w_left(s), w_right(s))`` [m], linear between knots, periodic."""
+        return _bounds_width(self, jnp.asarray(s))
+
+    def _bounds_width(self, s):
         i, u = self._piece(s)
         j = jnp.mod(i + 1, self.n_knots)
         a = u / self.ds
@@ -240,9 +252,11 @@ class Track:
 
     def bounds(self, s=None):
         """Left and right bound polylines: two ``(x, y)`` pairs at ``s`` (default: the knots)."""
-        s = self.s if s is None else s
-        p = self.evaluate(s)
-        wl, wr = self.bounds_width(s)
+        return _bounds(self, self.s if s is None else jnp.asarray(s))
+
+    def _bounds(self, s):
+        p = self._evaluate(s)
+        wl, wr = self._bounds_width(s)
         nx, ny = -jnp.sin(p.psi), jnp.cos(p.psi)
         return (p.x + wl * nx, p.y + wl * ny), (p.x - wr * nx, p.y - wr * ny)
 
@@ -314,8 +328,15 @@ class Track:
         return self.s[best]
 
 
-# Jitted once per shape, so eager calls are fast; inside an outer jit it simply inlines.
+# Jitted once per shape, so eager calls are fast (one compile for the whole read, not one per
+# array operation: ~40 ms each, 240 of them on a first `rrjax raceline`); inside an outer jit
+# they simply inline.
 _project = jax.jit(Track._project)
+_position = jax.jit(Track._position)
+_evaluate = jax.jit(Track._evaluate)
+_curvature = jax.jit(Track._curvature)
+_bounds_width = jax.jit(Track._bounds_width)
+_bounds = jax.jit(Track._bounds)
 
 
 def _horner(c, u):
