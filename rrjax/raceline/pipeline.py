@@ -165,15 +165,21 @@ def check_export(track, result: OCPResult, line, profile, *, lap_rtol: float = 0
             "max_kappa_err_1pm": float(err.max()), "problems": problems}
 
 
-def _warm(prev: Raceline, track) -> OCPResult | None:
-    """The previous line as the initial guess on a track re-based on it (its knots are the
-    line's: ``n = chi = 0``, the exported speed and acceleration)."""
-    if track.n_knots != len(prev.data.v):
-        return None
+def _warm(prev: Raceline, track) -> OCPResult:
+    """The previous line as the initial guess on a track re-based on it (``n = chi = 0``,
+    the exported speed and acceleration; read at the track's knots, periodic in arc length,
+    where the OCP grid is not the export's)."""
     v = np.asarray(prev.data.v, float)
+    ax = np.asarray(prev.data.ax, float)
+    if track.n_knots != len(v):
+        length = float(track.length)
+        s_prev = np.asarray(prev.data.s, float) * (length / max(float(prev.data.length), 1e-12))
+        s_new = np.asarray(track.s, float)
+        v = np.interp(s_new, s_prev, v, period=length)
+        ax = np.interp(s_new, s_prev, ax, period=length)
     z = np.zeros_like(v)
-    return OCPResult(s=np.asarray(track.s, float), n=z, chi=z, v=v,
-                     ax=np.asarray(prev.data.ax, float), ay=v * v * np.asarray(track.kappa, float),
+    return OCPResult(s=np.asarray(track.s, float), n=z, chi=z, v=v, ax=ax,
+                     ay=v * v * np.asarray(track.kappa, float),
                      lap_time=0.0, solve_time_s=0.0, status="warm", iterations=0)
 
 
