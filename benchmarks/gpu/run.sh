@@ -8,6 +8,9 @@
 #         Pure Pursuit and the clothoid tracker;
 #   car:  benchmarks/one_car.py, one car as rrjax simulate runs it, on the GPU and where
 #         --device auto puts it.
+#   floor: the tick's wall time against the batch (tick_profile.py, FBGA unrolled by $KU, default
+#         10, batches $BATCHES): flat where the tick is latency-bound (each car's FBGA is a
+#         chain of 2 x 41 dependent node steps), rising where the GPU's throughput binds;
 #   knobs: why one car is slow on the GPU host's CPU (its cores, JAX_PLATFORMS=cpu, two cores),
 #         and the 4096 x 30 s loop with the scan unrolled (tick_unroll) and with command
 #         buffers over whole while loops (XLA_FLAGS), FBGA unrolled by $KU (default 10).
@@ -67,4 +70,12 @@ done
 echo "=== the same, tick_unroll 1, command buffers over while loops"
 XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL" timeout 200 python benchmarks/closed_loop.py --batches 4096 --ticks 4500 --replan 1 --reps 2 --unroll ${KU:-10} --no-one-car 2>&1 | grep -E "^\||rror" | tail -3
 echo "elapsed $(( $(date +%s) - T0 )) s"
+fi
+if [ "$1" = floor ]; then
+nvidia-smi -L
+for b in ${BATCHES:-64 512 4096 32768}; do
+  echo "=== tick_profile batch $b, FBGA unroll ${KU:-10}"
+  timeout 150 python benchmarks/tick_profile.py --batch $b --ticks 30 --unroll ${KU:-10} --reps 2 --wall-reps 5 --top 3 2>&1 | grep -v Warn > $OUT/floor_b$b.txt; tail -8 $OUT/floor_b$b.txt
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
 fi
