@@ -329,8 +329,8 @@ class Track:
 
 
 # Jitted once per shape, so eager calls are fast (one compile for the whole read, not one per
-# array operation: ~40 ms each, 240 of them on a first `rrjax raceline`); inside an outer jit
-# they simply inline.
+# array operation: ~35 ms each, some 180 of them on a first `rrjax raceline`); inside an
+# outer jit they simply inline.
 _project = jax.jit(Track._project)
 _position = jax.jit(Track._position)
 _evaluate = jax.jit(Track._evaluate)
