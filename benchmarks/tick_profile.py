@@ -34,6 +34,8 @@ p.add_argument("--wall-reps", type=int, default=8, help="timed rollouts per vari
 p.add_argument("--controller", default="pp", choices=("pp", "cl"))
 p.add_argument("--unroll", type=int, default=None,
                help="FBGA's unroll factor (StackConfig.fbga_unroll; default: the device's)")
+p.add_argument("--dump-hlo", dest="dump_hlo", default=None,
+               help="write the compiled program's HLO (rrjax's settings) to this file")
 ARGS = p.parse_args()
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -144,7 +146,10 @@ if dev.platform == "cpu":
 names = {}
 for k, f in fns.items():
     jax.block_until_ready(f(P, keys))
-    names[k] = _scopes(f.lower(P, keys).compile().as_text())
+    hlo = f.lower(P, keys).compile().as_text()
+    names[k] = _scopes(hlo)
+    if k == "rrjax" and ARGS.dump_hlo:
+        Path(ARGS.dump_hlo).write_text(hlo)
 runs = {k: [] for k in fns}
 for _ in range(ARGS.reps):           # alternating: a shared machine's drift hits both
     for k, f in fns.items():

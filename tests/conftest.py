@@ -26,7 +26,8 @@ os.environ.setdefault("RRJAX_REFERENCE_CACHE", "off")
 # nor JAX's compiled programs (the CLI keeps them between runs; a test run compiles its own)
 os.environ.setdefault("RRJAX_COMPILATION_CACHE", "off")
 
-RSS_LIMIT = 2.5e9
+# two xdist workers share the 2-core machine's memory: each keeps less
+RSS_LIMIT = 1.8e9 if os.environ.get("PYTEST_XDIST_WORKER") else 2.5e9
 
 
 def _rss() -> float:
@@ -74,3 +75,19 @@ def _drop_compiled_programs(request):
     yield
     if _rss() >= RSS_LIMIT:
         _drop()
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """For ``pytest -n 2 --dist loadgroup`` (the README's command): a module's tests stay on
+    one worker (its module fixtures are built once), the :data:`HEAVY_MODULES` share one
+    worker (two of them at once would double the peak memory) and are handed out first, as
+    they are the longest (a whole quick reproduction, the tuning)."""
+    def group(item):
+        mod = item.module.__name__ if item.module is not None else item.nodeid.split("::")[0]
+        return "heavy" if mod.rsplit(".", 1)[-1] in HEAVY_MODULES else mod
+
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(group(item)))
+    if os.environ.get("PYTEST_XDIST_WORKER"):       # a plain run keeps the collection's order
+        items.sort(key=lambda item: group(item) != "heavy")     # stable: the rest keep theirs
