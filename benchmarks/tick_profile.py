@@ -34,6 +34,9 @@ p.add_argument("--wall-reps", type=int, default=8, help="timed rollouts per vari
 p.add_argument("--controller", default="pp", choices=("pp", "cl"))
 p.add_argument("--unroll", type=int, default=None,
                help="FBGA's unroll factor (StackConfig.fbga_unroll; default: the device's)")
+p.add_argument("--no-once", dest="no_once", action="store_true",
+               help="experiment: rrjax.numerics.once as the identity (XLA may then fuse or "
+                    "duplicate what once keeps as one kernel output)")
 p.add_argument("--dump-hlo", dest="dump_hlo", default=None,
                help="write the compiled program's HLO (rrjax's settings) to this file")
 ARGS = p.parse_args()
@@ -48,6 +51,10 @@ import jax.numpy as jnp  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)       # the raceline is solved in float64
 from rrjax.dynamics.randomize import sample_plants  # noqa: E402
+if ARGS.no_once:
+    import rrjax.dynamics.vehicle as _veh
+    import rrjax.fbga_jax.passes as _passes
+    _veh.once = _passes.once = lambda x, like=None: x
 from rrjax.msnn import MSNN  # noqa: E402
 from _timing import track_b_nominal  # noqa: E402
 from rrjax.scenario import Stack, build  # noqa: E402

@@ -14,7 +14,8 @@ command and the test suite do, importing rrjax alone does not). It appends
 ``--xla_cpu_experimental_ynn_fusion_type=-reduce`` to ``XLA_FLAGS``, which is XLA's default
 list less reductions, for the whole process. Three exceptions:
 
-* ``XLA_FLAGS`` already names the flag: that is your choice, and it is kept.
+* ``XLA_FLAGS`` already names the flag: that is your choice, and it is kept (``"set"`` where
+  it is rrjax's own value, inherited from a parent process that configured it).
 * ``RRJAX_XLA_DEFAULTS=1`` is set: XLA's defaults are kept.
 * JAX has already started its backends: XLA reads ``XLA_FLAGS`` once, so the flag cannot
   take effect. A ``RuntimeWarning`` says so. Import rrjax before the first JAX computation,
@@ -40,6 +41,8 @@ def configure() -> str:
     names it), ``"defaults"`` (``RRJAX_XLA_DEFAULTS`` is set) or ``"late"`` (JAX's backends
     were already running: warned)."""
     flags = os.environ.get("XLA_FLAGS", "")
+    if f"--{FLAG}={ENV_VALUE}" in flags.split():
+        return "set"            # rrjax's own setting, inherited (a test worker, a subprocess)
     if FLAG in flags:
         return "user"
     if os.environ.get("RRJAX_XLA_DEFAULTS", "") not in ("", "0"):

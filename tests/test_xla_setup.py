@@ -26,6 +26,9 @@ def test_import_set_the_flag_and_reductions_stay_in_xla():
 def test_configure_keeps_the_users_choice_and_warns_when_late(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", f"--{_xla.FLAG}=")
     assert _xla.configure() == "user"
+    # rrjax's own value, inherited from a parent that configured it (a pytest-xdist worker)
+    monkeypatch.setenv("XLA_FLAGS", f"--{_xla.FLAG}={_xla.ENV_VALUE}")
+    assert _xla.configure() == "set"
     monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
     monkeypatch.setenv("RRJAX_XLA_DEFAULTS", "1")
     assert _xla.configure() == "defaults"

@@ -11,6 +11,9 @@
 #   floor: the tick's wall time against the batch (tick_profile.py, FBGA unrolled by $KU, default
 #         10, batches $BATCHES): flat where the tick is latency-bound (each car's FBGA is a
 #         chain of 2 x 41 dependent node steps), rising where the GPU's throughput binds;
+#   diag: where the 4096-car tick goes: tick_profile.py with FBGA unrolled fully (41; the HLO
+#         written to $OUT, gzipped), the floor at batches 64 4096 65536 (unroll 10) and
+#         unroll 10 with numerics.once as the identity (--no-once);
 #   knobs: why one car is slow on the GPU host's CPU (its cores, JAX_PLATFORMS=cpu, two cores),
 #         and the 4096 x 30 s loop with the scan unrolled (tick_unroll) and with command
 #         buffers over whole while loops (XLA_FLAGS), FBGA unrolled by $KU (default 10).
@@ -78,4 +81,15 @@ for b in ${BATCHES:-64 512 4096 32768}; do
   timeout 150 python benchmarks/tick_profile.py --batch $b --ticks 30 --unroll ${KU:-10} --reps 2 --wall-reps 5 --top 3 2>&1 | grep -v Warn > $OUT/floor_b$b.txt; tail -8 $OUT/floor_b$b.txt
   echo "elapsed $(( $(date +%s) - T0 )) s"
 done
+fi
+if [ "$1" = diag ]; then
+nvidia-smi -L
+echo "=== tick_profile batch 4096, FBGA unrolled fully"
+timeout 280 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll 41 --reps 2 --wall-reps 5 --top 25 --dump-hlo /tmp/u41.hlo 2>&1 | grep -v Warn > $OUT/tick_u41.txt; tail -48 $OUT/tick_u41.txt
+gzip -c /tmp/u41.hlo > $OUT/u41_b4096.hlo.gz
+echo "elapsed $(( $(date +%s) - T0 )) s"
+BATCHES="64 4096 65536" KU=10 bash $0 floor
+echo "=== tick_profile batch 4096, unroll 10, numerics.once the identity"
+timeout 120 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll 10 --reps 2 --wall-reps 5 --top 3 --no-once 2>&1 | grep -v Warn > $OUT/tick_noonce.txt; tail -16 $OUT/tick_noonce.txt
+echo "elapsed $(( $(date +%s) - T0 )) s"
 fi
