@@ -27,7 +27,7 @@ os.environ.setdefault("RRJAX_REFERENCE_CACHE", "off")
 os.environ.setdefault("RRJAX_COMPILATION_CACHE", "off")
 
 # two xdist workers share the 2-core machine's memory: each keeps less
-RSS_LIMIT = 1.8e9 if os.environ.get("PYTEST_XDIST_WORKER") else 2.5e9
+RSS_LIMIT = 1.5e9 if os.environ.get("PYTEST_XDIST_WORKER") else 2.5e9
 
 
 def _rss() -> float:
