@@ -1,14 +1,13 @@
 """Parity tests run in float64 (docs/ARCHITECTURE.md, "Conventions"); float32 paths cast explicitly.
 
-Between test modules, once the process holds more than :data:`RSS_LIMIT` bytes, the compiled
+Between tests, once the process holds more than :data:`RSS_LIMIT` bytes, the compiled
 programs are dropped (JAX's caches and rrjax's runner and predictor caches): the suite
 otherwise keeps every program it ever compiled, and the 2-core CI machine crashed in XLA's
-compiler near the end. Below the limit they stay, so later modules reuse them; the modules
+compiler near the end. Below the limit they stay, so later tests reuse them; the modules
 of :data:`HEAVY_MODULES` start with them dropped. Solved references and loaded tracks
 (values, cheap to keep, slow to recompute) always stay.
 """
 
-import gc
 import os
 
 import jax
@@ -45,33 +44,19 @@ HEAVY_MODULES = ("test_reproduce", "test_tune")
 
 
 def _drop() -> None:
-    from rrjax.dynamics import identify
-    from rrjax.stack import batch
-    from rrjax.train import msnn_fit
+    from rrjax.stack.batch import drop_compiled
 
-    batch._RUNNERS.clear()
-    identify._PREDICTORS.clear()
-    msnn_fit._CHUNKS.clear()
-    jax.clear_caches()
-    gc.collect()
-    _trim()
-
-
-def _trim() -> None:
-    """Hand the memory freed above back to the system (glibc keeps freed blocks in its heap,
-    so the next module's programs would otherwise be counted on top of the last one's)."""
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):       # not glibc: nothing to trim
-        pass
+    drop_compiled()
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _drop_compiled_programs(request):
+def _heavy_modules_start_empty(request):
     if request.module.__name__.rsplit(".", 1)[-1] in HEAVY_MODULES:
         _drop()
+
+
+@pytest.fixture(autouse=True)
+def _drop_compiled_programs(_heavy_modules_start_empty):
     yield
     if _rss() >= RSS_LIMIT:
         _drop()

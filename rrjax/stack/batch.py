@@ -23,6 +23,30 @@ from rrjax.stack.metrics import lap_metrics
 _RUNNERS: dict = {}
 
 
+def drop_compiled() -> None:
+    """Forget every compiled program this process holds (JAX's caches and rrjax's runner,
+    predictor and training-chunk caches), and hand the freed memory back to the system.
+    Values (solved references, loaded tracks) stay. For long jobs whose parts compile
+    programs of their own (``rrjax reproduce`` between its stages, the test suite between
+    modules): otherwise every program compiled stays in memory until the process ends."""
+    import gc
+
+    from rrjax.dynamics import identify
+    from rrjax.train import msnn_fit
+
+    _RUNNERS.clear()
+    identify._PREDICTORS.clear()
+    msnn_fit._CHUNKS.clear()
+    jax.clear_caches()
+    gc.collect()
+    try:            # glibc keeps freed blocks in its heap: give them back
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):       # not glibc: nothing to trim
+        pass
+
+
 def batched_runner(cfg: StackConfig, n_ticks: int, ref_batched: bool = False):
     """``f(ref, params, keys, s0) -> (metrics, logs)``: metrics are :func:`lap_metrics` arrays
     ``(B, n_laps)`` plus ``crashed_any (B,)``, ``crash_time (B,)``, ``crash_reason (B,)``

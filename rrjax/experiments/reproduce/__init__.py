@@ -50,6 +50,7 @@ import json
 from rrjax.experiments.reproduce import execution, sensitivity, trackers
 from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
+from rrjax.stack.batch import drop_compiled
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
                                               Settings, json_default, base_envelope,
                                               run_batch, search)
@@ -93,18 +94,25 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     (the CLI does)."""
     ctx = Context(out, Settings.make(quick, preset, details, msnn_target), progress)
     ctx.check_settings()
-    env = stage_envelopes(ctx)
+    def run(stage, *args):
+        # each stage compiles programs of its own: drop them after it, or the process holds
+        # every program of the reproduction at its end (2.9 GB for --quick; ~1.5 GB now)
+        doc = stage(ctx, *args)
+        drop_compiled()
+        return doc
+
+    env = run(stage_envelopes)
     if ctx.msnn is None:
         ctx.msnn = load_msnn(ctx)
-    ms = stage_msnn(ctx)
-    t3 = stage_table3(ctx)
-    mt = stage_msnn_target(ctx)
-    t4 = stage_table4(ctx, env)
-    s2r = stage_sim_to_real(ctx, env)
-    sens = stage_sensitivity(ctx, env)
-    exe = stage_execution(ctx, env)
-    ct = stage_compute(ctx)
-    trk = stage_trackers(ctx, env)
+    ms = run(stage_msnn)
+    t3 = run(stage_table3)
+    mt = run(stage_msnn_target)
+    t4 = run(stage_table4, env)
+    s2r = run(stage_sim_to_real, env)
+    sens = run(stage_sensitivity, env)
+    exe = run(stage_execution, env)
+    ct = run(stage_compute)
+    trk = run(stage_trackers, env)
     res = {"table1": ms["table2"], "aic_grid": ms["aic_grid"], "table3": t3["rows"],
            "table4": t4["rows"], "sim_to_real": s2r, "sensitivity": sens, "execution": exe,
            "msnn_target": mt,
