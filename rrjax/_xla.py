@@ -60,3 +60,37 @@ def configure() -> str:
         return "late"
     os.environ["XLA_FLAGS"] = f"{flags} --{FLAG}={ENV_VALUE}".strip()
     return "set"
+
+
+# ---------------------------------------------------------------------- compiled programs
+_PROGRAM_CACHES: list = []
+
+
+def program_cache() -> dict:
+    """A module's dict of compiled programs (jitted functions by their static key), known to
+    :func:`drop_compiled`."""
+    cache: dict = {}
+    _PROGRAM_CACHES.append(cache)
+    return cache
+
+
+def drop_compiled() -> None:
+    """Forget every compiled program this process holds (JAX's caches and every
+    :func:`program_cache`), and hand the freed memory back to the system. Values (solved
+    references, loaded tracks) stay. For long jobs whose parts compile programs of their own
+    (``rrjax reproduce`` between its stages, the test suite): otherwise every program
+    compiled stays in memory until the process ends."""
+    import gc
+
+    import jax
+
+    for cache in _PROGRAM_CACHES:
+        cache.clear()
+    jax.clear_caches()
+    gc.collect()
+    try:            # glibc keeps freed blocks in its heap: give them back
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):       # not glibc: nothing to trim
+        pass

@@ -44,7 +44,7 @@ HEAVY_MODULES = ("test_reproduce", "test_tune")
 
 
 def _drop() -> None:
-    from rrjax.stack.batch import drop_compiled
+    from rrjax._xla import drop_compiled
 
     drop_compiled()
 

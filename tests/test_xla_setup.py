@@ -56,3 +56,19 @@ def test_importing_rrjax_leaves_xla_flags_alone_until_asked():
     assert out[0].strip() == "off"
     assert out[1].startswith("set ") and _xla.FLAG in out[1]
     assert out[2] == "set"            # a second call (the CLI's after a script's) keeps it
+
+
+def test_drop_compiled_forgets_every_program_cache_and_keeps_results():
+    """``drop_compiled`` (between reproduce's stages, between tests): every registered cache
+    of compiled programs is emptied and JAX recompiles on the next call, to the same value."""
+    cache = _xla.program_cache()
+    f = jax.jit(lambda x: jnp.sin(x) * 2.0)
+    cache["f"] = f
+    x = jnp.linspace(0.0, 1.0, 7)
+    before = f(x)
+    assert f._cache_size() == 1
+    from rrjax.stack import batch
+    assert batch._RUNNERS in _xla._PROGRAM_CACHES        # the stack's runners are registered
+    _xla.drop_compiled()
+    assert cache == {} and f._cache_size() == 0
+    assert jnp.array_equal(f(x), before)

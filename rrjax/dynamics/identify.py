@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rrjax._xla import program_cache
 from rrjax.dynamics import plant
 from rrjax.dynamics.vehicle import VehicleConfig, VehicleParams
 from rrjax.numerics import dense_jacobian, sqrt0
@@ -273,7 +274,7 @@ def predict_windows(p: VehicleParams, config: VehicleConfig, win: Windows, delay
     return f(p, jnp.asarray(delay), *(jnp.asarray(a) for a in win))
 
 
-_PREDICTORS: dict = {}
+_PREDICTORS: dict = program_cache()
 
 
 def _predictor(cfg0, H, W, Dmax):

@@ -16,35 +16,12 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from rrjax._xla import program_cache
 from rrjax.stack.config import StackConfig
 from rrjax.stack.loop import rollout
 from rrjax.stack.metrics import lap_metrics
 
-_RUNNERS: dict = {}
-
-
-def drop_compiled() -> None:
-    """Forget every compiled program this process holds (JAX's caches and rrjax's runner,
-    predictor and training-chunk caches), and hand the freed memory back to the system.
-    Values (solved references, loaded tracks) stay. For long jobs whose parts compile
-    programs of their own (``rrjax reproduce`` between its stages, the test suite between
-    modules): otherwise every program compiled stays in memory until the process ends."""
-    import gc
-
-    from rrjax.dynamics import identify
-    from rrjax.train import msnn_fit
-
-    _RUNNERS.clear()
-    identify._PREDICTORS.clear()
-    msnn_fit._CHUNKS.clear()
-    jax.clear_caches()
-    gc.collect()
-    try:            # glibc keeps freed blocks in its heap: give them back
-        import ctypes
-
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):       # not glibc: nothing to trim
-        pass
+_RUNNERS: dict = program_cache()
 
 
 def batched_runner(cfg: StackConfig, n_ticks: int, ref_batched: bool = False):

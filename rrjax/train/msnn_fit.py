@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from rrjax._xla import program_cache
 from rrjax.msnn.logs import Windows
 from rrjax.msnn.model import MSNNConfig, MSNNParams, features, init_params, predict
 
@@ -173,7 +174,7 @@ def _make_chunk(config: MSNNConfig, fit: FitConfig, n_train: int, has_val: bool,
     return jax.jit(chunk), opt
 
 
-_CHUNKS: dict = {}
+_CHUNKS: dict = program_cache()
 
 
 def _chunk_fn(config, fit, n_train, has_val, length):

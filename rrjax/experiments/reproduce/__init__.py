@@ -47,10 +47,10 @@ from __future__ import annotations
 import dataclasses
 import json
 
+from rrjax._xla import drop_compiled
 from rrjax.experiments.reproduce import execution, sensitivity, trackers
 from rrjax.experiments.reproduce.findings import findings
 from rrjax.experiments.reproduce.report import write_report
-from rrjax.stack.batch import drop_compiled
 from rrjax.experiments.reproduce.runs import (MAX_DEV_M, MAX_RMS_V_ERR, N_KNOTS, Context,  # noqa: F401
                                               Settings, json_default, base_envelope,
                                               run_batch, search)
