@@ -116,6 +116,19 @@ def once(x, like=None):
     return x / one
 
 
+def set_index(x, i: int, value, axis: int = -1):
+    """``x`` with entry ``i`` (static) of ``axis`` set to ``value``: ``x.at[..., i].set(value)``
+    to the bit, and the same gradient, as one elementwise select. (``.at[].set`` is a scatter;
+    XLA turns it into a dynamic-update-slice plus a bounds check of the constant index, and on a
+    GPU each is a kernel of its own in every tick of a loop.)"""
+    x = jnp.asarray(x)
+    n = x.shape[axis]
+    shape = [1] * x.ndim
+    shape[axis] = n
+    hit = (jnp.arange(n) == (i % n)).reshape(shape)
+    return jnp.where(hit, jnp.expand_dims(jnp.asarray(value, x.dtype), axis), x)
+
+
 def wrap_angle(x):
     """``x`` wrapped into ``[-pi, pi]``: ``x - 2 pi round(x / 2 pi)``, ``x`` itself (to the bit)
     where it is already there, and gradient 1. (``atan2(sin x, cos x)`` moves every angle by

@@ -170,3 +170,22 @@ def test_wrap_angle_keeps_angles_in_range_to_the_bit_and_wraps_the_rest(dtype):
     d = np.abs((w - ref + np.pi) % (2 * np.pi) - np.pi)  # the same angle, either end of the cut
     assert d.max() <= 8 * float(jnp.finfo(dtype).eps) * 20
     assert float(jax.grad(wrap_angle)(jnp.asarray(7.0, dtype))) == 1.0
+
+
+def test_set_index_is_at_set_without_a_scatter():
+    """``set_index(x, i, v, axis)`` equals ``x.at[..., i].set(v)`` (values, gradients w.r.t.
+    both, negative indices, any axis) and compiles to no scatter."""
+    from rrjax.numerics import set_index
+
+    x = jax.random.normal(jax.random.PRNGKey(0), (3, 5))
+    for axis, i in ((0, 1), (1, 3), (-1, -1), (0, -3)):
+        idx = (slice(None),) * (axis % 2) + (i,)
+        v = jnp.full(x.shape[:axis % 2] + x.shape[axis % 2 + 1:], 7.0)
+        assert jnp.array_equal(set_index(x, i, v, axis), x.at[idx].set(v))
+        loss = lambda x, v, f: jnp.sum(jnp.sin(f(x, v)) ** 2)
+        g_ours = jax.grad(loss, (0, 1))(x, v, lambda x, v: set_index(x, i, v, axis))
+        g_ref = jax.grad(loss, (0, 1))(x, v, lambda x, v: x.at[idx].set(v))
+        for a, b in zip(g_ours, g_ref):
+            assert jnp.array_equal(a, b)
+    hlo = jax.jit(lambda x: set_index(x, 2, x[:, 0] * 2.0)).lower(x).as_text()
+    assert "scatter" not in hlo and "dynamic_update_slice" not in hlo

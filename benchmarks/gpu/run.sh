@@ -14,6 +14,13 @@
 #   diag: where the 4096-car tick goes: tick_profile.py with FBGA unrolled fully (41; the HLO
 #         written to $OUT, gzipped), the floor at batches 64 4096 65536 (unroll 10) and
 #         unroll 10 with numerics.once as the identity (--no-once);
+#   graphs: the tick's kernels launched as CUDA graphs (XLA command buffers), batch 4096: unroll
+#         10 with and without command buffers of fusions, and unroll 41 with the whole tick
+#         loop as one command buffer (WHILE, CONDITIONAL);
+#   cmp:  the committed tree in .gpurun/base (git archive HEAD | tar -x -C .gpurun/base)
+#         against the working tree: wall ms per tick and launches per tick (thunks.py, from
+#         the compiled HLO) at batch 4096, FBGA unrolled by 10; then the working tree with
+#         FBGA unrolled fully (carry .gpurun and benchmarks/data);
 #   knobs: why one car is slow on the GPU host's CPU (its cores, JAX_PLATFORMS=cpu, two cores),
 #         and the 4096 x 30 s loop with the scan unrolled (tick_unroll) and with command
 #         buffers over whole while loops (XLA_FLAGS), FBGA unrolled by $KU (default 10).
@@ -92,4 +99,27 @@ BATCHES="64 4096 65536" KU=10 bash $0 floor
 echo "=== tick_profile batch 4096, unroll 10, numerics.once the identity"
 timeout 120 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll 10 --reps 2 --wall-reps 5 --top 3 --no-once 2>&1 | grep -v Warn > $OUT/tick_noonce.txt; tail -16 $OUT/tick_noonce.txt
 echo "elapsed $(( $(date +%s) - T0 )) s"
+fi
+if [ "$1" = graphs ]; then
+nvidia-smi -L
+CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL --xla_gpu_graph_min_graph_size=2"
+CBW="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
+for v in "10|" "10|$CB" "41|$CBW"; do
+  u=${v%%|*}; f=${v#*|}
+  echo "=== batch 4096, FBGA unroll $u, XLA_FLAGS='$f'"
+  XLA_FLAGS="$f" timeout 250 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 1 --wall-reps 5 --top 3 --dump-hlo /tmp/g.hlo 2>&1 | grep -v Warn | tail -4
+  echo "command buffers in the program: $(grep -c 'command_buffer' /tmp/g.hlo)"
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
+fi
+if [ "$1" = cmp ]; then
+nvidia-smi -L
+R=$PWD
+for v in "base|$R/.gpurun/base|10" "new|$R|10" "new|$R|41"; do
+  IFS='|' read name root u <<< "$v"
+  echo "=== $name, batch 4096, FBGA unroll $u"
+  PYTHONPATH=$root:$root/export timeout 260 python $root/benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 1 --wall-reps 9 --top 3 --dump-hlo /tmp/$name$u.hlo 2>&1 | grep -v Warn | tail -3
+  python $R/benchmarks/gpu/thunks.py /tmp/$name$u.hlo; gzip -c /tmp/$name$u.hlo > $OUT/$name$u.hlo.gz
+  echo "elapsed $(( $(date +%s) - T0 )) s"
+done
 fi

@@ -30,7 +30,7 @@ from flax import struct
 
 from rrjax.dynamics.vehicle import (VehicleConfig, VehicleParams, chassis_derivative, chassis_rates,
                                     rk4)
-from rrjax.numerics import wrap_angle
+from rrjax.numerics import set_index, wrap_angle
 
 
 class Command(NamedTuple):
@@ -181,7 +181,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
                 config.substeps)
     # Braking stops the car within the tick instead of reversing it.
     stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
-    q = q.at[3].set(jnp.where(stopped, 0.0, q[3]))
+    q = set_index(q, 3, jnp.where(stopped, 0.0, q[3]), axis=0)
     accel = jnp.where(stopped, 0.0, accel)
     if config.model == "mjx":
         # body-frame accelerations over the tick (heading frame, finite difference)
@@ -190,7 +190,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
         imu = jnp.stack([dv[0] - 0.5 * (q[4] + state.q[4]) * r_mid,
                          dv[1] + 0.5 * (q[3] + state.q[3]) * r_mid])
     else:
-        q = q.at[..., 2].set(wrap_angle(q[..., 2]))
+        q = set_index(q, 2, wrap_angle(q[..., 2]))
         qt = tuple(q[..., i] for i in range(6))
         dq = chassis_rates(params, config.model, qt, delta, accel)
         imu = jnp.stack([dq[3] - qt[4] * qt[5], dq[4] + qt[3] * qt[5]])  # body-frame accelerations

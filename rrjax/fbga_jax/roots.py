@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from rrjax.fbga_jax.common import K_SMALL, TOL, V_TOP
 from rrjax.fbga_jax.ggv import GGV
-from rrjax.numerics import implicit_root, sqrt0 as _sqrt0
+from rrjax.numerics import implicit_root, set_index, sqrt0 as _sqrt0
 
 def _square_conversion(a, amin, amax):
     """C++ ``square_conversion``: ``2 (a - amin) / max(amax - amin, 1e-6) - 1`` clamped +-10."""
@@ -209,7 +209,7 @@ def compute_vmax(ggv: GGV, kappa, v_end, solver: str = "cpp"):
     if solver == "exact":
         v = _lateral_speed_root(ggv, jnp.abs(k_safe), TOL, 1.0)
         vmax = jnp.where(small | ~(v <= top), top, v)
-        return vmax.at[-1].set(jnp.minimum(v_end, vmax[-1]))
+        return set_index(vmax, -1, jnp.minimum(v_end, vmax[-1]), axis=0)
 
     def f(v, p):
         g, k = p
@@ -219,4 +219,4 @@ def compute_vmax(ggv: GGV, kappa, v_end, solver: str = "cpp"):
     zero = jnp.zeros((), dtype=kappa.dtype)
     ok, v = jax.vmap(lambda k: bracket_root(f, (ggv, k), zero, top + zero))(k_safe)
     vmax = jnp.where(small | ~ok, top, jnp.minimum(v, top))
-    return vmax.at[-1].set(jnp.minimum(v_end, vmax[-1]))
+    return set_index(vmax, -1, jnp.minimum(v_end, vmax[-1]), axis=0)

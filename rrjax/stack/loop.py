@@ -54,6 +54,7 @@ from rrjax.stack.config import (StackConfig, StackParams, candidates, component_
 from rrjax.stack.metrics import (NON_FINITE, OFF_TRACK, SPAWN_SETTLE_S, STEER_LP_HZ, LapStats,
                                  lowpass_init, lowpass_step)
 from rrjax.stack.reference import Reference
+from rrjax.stack.speed import fbga_unrolled
 from rrjax.stack.steering import kinematic_angle
 
 
@@ -278,7 +279,7 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("project"):
         fe = ref.line.project_near(est.x, est.y, st.s_est + v_est * dt, est.psi)
     with jax.named_scope("track"):
-        s_grid = jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
+        s_grid = _horizon_grid(cfg, dtype)
         tracked = _track(ref, p, cfg, est, fe.s, s_grid)
         hor = tracked.horizon
 
@@ -320,6 +321,21 @@ def tick(ref: Reference, p: StackParams, cfg: StackConfig, st: LoopState,
     with jax.named_scope("account"):
         new, log = _account(ref, p, cfg, st, new_plant, fe, key, plan, age, steer, v_cmd, est)
     return new.replace(late=late, pending=pending), log
+
+
+def _horizon_grid(cfg: StackConfig, dtype):
+    """The horizon's arc lengths, the same every tick. Where FBGA's passes are unrolled fully
+    they are a constant of the program: traced, they and FBGA's segment lengths are kernels
+    of every tick (on an H100 at batch 4096 with the scatters of ``numerics.set_index``:
+    68 -> 60 launches a tick, 0.29 -> 0.25 ms). Where the passes are loops the grid stays
+    traced: XLA sinks a constant into the loops' bodies, and there it splits their fusions
+    (FBGA unrolled by 10: 132 -> 200 launches, 0.39 -> 0.45 ms; benchmarks/RESULTS.md)."""
+    grid = lambda: jnp.linspace(0.0, cfg.horizon_m, cfg.horizon_nodes, dtype=dtype)
+    unrolled = fbga_unrolled(cfg) >= cfg.horizon_nodes - 1
+    if not (unrolled and "fbga" in candidates(cfg.velocity, "velocity")):
+        return grid()           # as measured: only the unrolled FBGA's tick takes the constant
+    with jax.ensure_compile_time_eval():
+        return grid()
 
 
 def _speed_lead(p: StackParams, cfg: StackConfig):

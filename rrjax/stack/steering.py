@@ -8,6 +8,7 @@ import jax.numpy as jnp
 from rrjax.components.speed import on_grid
 from rrjax.components.steering import SteerContext, SteeringLaw
 from rrjax.msnn.model import predict
+from rrjax.numerics import set_index
 
 
 def kinematic_angle(p, cfg, hor, v_est):
@@ -37,7 +38,7 @@ class MSNN(SteeringLaw):
 
     def steer(self, ctx: SteerContext):
         rho_w, v_w, _, ax_w = ctx.windows
-        rho_m = rho_w.at[0].set(ctx.tracked.horizon.rho0)
+        rho_m = set_index(rho_w, 0, ctx.tracked.horizon.rho0, axis=0)
         return predict(ctx.p.msnn, ctx.cfg.msnn, rho_m, v_w, rho_m * v_w * v_w, ax_w)
 
     def compute_mean(self, vehicle, own):
