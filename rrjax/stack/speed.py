@@ -12,7 +12,7 @@ from rrjax.fbga_jax.planner import solve_profile
 
 
 # FBGA's unroll factor on a GPU where StackConfig.fbga_unroll is None: 5 ran 1.54x faster than
-# the loops on an H200 (181 -> 67 kernel launches per tick; benchmarks/RESULTS.md, issue 42)
+# the loops on an H200 (benchmarks/RESULTS.md, issue 42)
 GPU_UNROLL = 5
 
 
