@@ -157,6 +157,17 @@ def speed_loop(params: VehicleParams, vx, accel, integral, v_ref, dt):
     return accel, integral
 
 
+def _set_component(q, i: int, value):
+    """``q`` with its component ``i`` (last axis) set. On a GPU one select
+    (:func:`rrjax.numerics.set_index`: a scatter there is two kernel launches a tick); on the
+    CPU the scatter, which ends the integrator's kernel: a car's state is the same to the bit
+    in any batch (tests/dynamics/test_plant.py) only with that boundary, and a select fused
+    into the integrator moved car 0 of a batch of 2 by one ulp."""
+    if jax.default_backend() == "gpu":
+        return set_index(q, i, value)
+    return q.at[..., i].set(value)
+
+
 def step(params: VehicleParams, state: PlantState, command: Command, key=None,
          config: VehicleConfig = VehicleConfig()) -> PlantState:
     """Advance one control tick ``config.dt``. ``key`` is unused (the plant is deterministic;
@@ -181,7 +192,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
                 config.substeps)
     # Braking stops the car within the tick instead of reversing it.
     stopped = (accel < 0) & (state.q[3] >= 0) & (q[3] < 0)
-    q = set_index(q, 3, jnp.where(stopped, 0.0, q[3]), axis=0)
+    q = _set_component(q, 3, jnp.where(stopped, 0.0, q[3]))
     accel = jnp.where(stopped, 0.0, accel)
     if config.model == "mjx":
         # body-frame accelerations over the tick (heading frame, finite difference)
@@ -190,7 +201,7 @@ def step(params: VehicleParams, state: PlantState, command: Command, key=None,
         imu = jnp.stack([dv[0] - 0.5 * (q[4] + state.q[4]) * r_mid,
                          dv[1] + 0.5 * (q[3] + state.q[3]) * r_mid])
     else:
-        q = set_index(q, 2, wrap_angle(q[..., 2]))
+        q = _set_component(q, 2, wrap_angle(q[..., 2]))
         qt = tuple(q[..., i] for i in range(6))
         dq = chassis_rates(params, config.model, qt, delta, accel)
         imu = jnp.stack([dq[3] - qt[4] * qt[5], dq[4] + qt[3] * qt[5]])  # body-frame accelerations
