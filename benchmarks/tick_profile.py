@@ -57,6 +57,8 @@ if ARGS.no_once:
     _veh.once = _passes.once = lambda x, like=None: x
 from rrjax.msnn import MSNN  # noqa: E402
 from _timing import track_b_nominal  # noqa: E402
+sys.path.insert(0, str(ROOT / "benchmarks" / "gpu"))
+from thunks import tick_launches  # noqa: E402
 from rrjax.scenario import Stack, build  # noqa: E402
 from rrjax.stack import cast_floats, rollout  # noqa: E402
 
@@ -74,21 +76,6 @@ P = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)), s
 P = P.replace(vehicle=cast_floats(cars, jnp.float32))
 keys = jax.random.split(jax.random.PRNGKey(1), B)
 prog = jax.vmap(lambda q, k: rollout(ref, q, cfg, k, T, s0)[0].progress)
-
-
-def hlo_launches(hlo: str) -> str:
-    """The tick loop body's launches, each inner loop times its trip count: the trace's count
-    below misses kernels without op_name metadata (on an H100, 19 counted of 68)."""
-    sys.path.insert(0, str(ROOT / "benchmarks" / "gpu"))
-    import thunks
-
-    comps = thunks.computations(hlo)
-    loops = [re.search(r"body=%([\w.\-]+)", line).group(1)
-             for line in comps["__entry__"] if re.search(r"= .*? while\(", line)]
-    if not loops:
-        return "no loop"
-    n, kinds = max((thunks.launches(comps, b) for b in loops), key=lambda t: t[0])
-    return f"{n} ({dict(kinds)})"
 
 
 def _events(trace_dir: Path) -> list:
@@ -170,8 +157,10 @@ for k, f in fns.items():
     jax.block_until_ready(f(P, keys))
     hlo = f.lower(P, keys).compile().as_text()
     names[k] = _scopes(hlo)
+    # the trace's count below misses kernels without op_name metadata (H100: 19 of 68)
+    t = tick_launches(hlo)
     print(f"{k}: launches per tick from the compiled HLO (gpu/thunks.py): "
-          f"{hlo_launches(hlo)}")
+          f"{t.get('launches_per_tick', 'no loop')} {t.get('by_kind', '')}")
     if k == "rrjax" and ARGS.dump_hlo:
         Path(ARGS.dump_hlo).write_text(hlo)
 runs = {k: [] for k in fns}

@@ -14,6 +14,7 @@ import jax
 import pytest
 
 import rrjax  # noqa: E402  (first: its XLA setting before any test computes, rrjax/_xla.py)
+from rrjax._xla import drop_compiled  # noqa: E402
 
 rrjax.use_fast_cpu_reductions()
 
@@ -43,23 +44,17 @@ def _rss() -> float:
 HEAVY_MODULES = ("test_reproduce", "test_tune")
 
 
-def _drop() -> None:
-    from rrjax._xla import drop_compiled
-
-    drop_compiled()
-
-
 @pytest.fixture(autouse=True, scope="module")
 def _heavy_modules_start_empty(request):
     if request.module.__name__.rsplit(".", 1)[-1] in HEAVY_MODULES:
-        _drop()
+        drop_compiled()
 
 
 @pytest.fixture(autouse=True)
 def _drop_compiled_programs(_heavy_modules_start_empty):
     yield
     if _rss() >= RSS_LIMIT:
-        _drop()
+        drop_compiled()
 
 
 @pytest.hookimpl(tryfirst=True)

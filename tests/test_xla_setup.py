@@ -68,7 +68,7 @@ def test_drop_compiled_forgets_every_program_cache_and_keeps_results():
     before = f(x)
     assert f._cache_size() == 1
     from rrjax.stack import batch
-    assert batch._RUNNERS in _xla._PROGRAM_CACHES        # the stack's runners are registered
+    assert any(c is batch._RUNNERS for c in _xla._PROGRAM_CACHES)   # the stack's are registered
     _xla.drop_compiled()
     assert cache == {} and f._cache_size() == 0
     assert jnp.array_equal(f(x), before)

@@ -107,8 +107,7 @@ CBW="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,WHILE,CO
 for v in "10|" "10|$CB" "41|$CBW"; do
   u=${v%%|*}; f=${v#*|}
   echo "=== batch 4096, FBGA unroll $u, XLA_FLAGS='$f'"
-  XLA_FLAGS="$f" timeout 250 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 1 --wall-reps 5 --top 3 --dump-hlo /tmp/g.hlo 2>&1 | grep -v Warn | tail -4
-  echo "command buffers in the program: $(grep -c 'command_buffer' /tmp/g.hlo)"
+  XLA_FLAGS="$f" timeout 250 python benchmarks/tick_profile.py --batch 4096 --ticks 30 --unroll $u --reps 1 --wall-reps 5 --top 3 2>&1 | grep -v Warn | tail -4
   echo "elapsed $(( $(date +%s) - T0 )) s"
 done
 fi

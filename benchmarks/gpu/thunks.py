@@ -59,19 +59,26 @@ def launches(comps: dict, name: str) -> tuple:
     return n, kinds
 
 
+def tick_launches(text: str) -> dict:
+    """The tick loop (the entry's while loop with the most launches per run of its body):
+    ``{"tick_body", "launches_per_tick", "by_kind"}``; ``{}`` when the entry has no loop."""
+    comps = computations(text)
+    loops = [re.search(r"body=%([\w.\-]+)", line).group(1)
+             for line in comps["__entry__"] if re.search(r"= .*? while\(", line)]
+    if not loops:
+        return {}
+    best = max(loops, key=lambda b: launches(comps, b)[0])
+    n, kinds = launches(comps, best)
+    return {"tick_body": best, "launches_per_tick": n, "by_kind": dict(kinds)}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("hlo")
     a = p.parse_args()
     opener = gzip.open if a.hlo.endswith(".gz") else open
     with opener(a.hlo, "rt") as f:
-        comps = computations(f.read())
-    # the tick loop: the entry's while loop with the largest body
-    loops = [re.search(r"body=%([\w.\-]+)", line).group(1)
-             for line in comps["__entry__"] if re.search(r"= .*? while\(", line)]
-    best = max(loops, key=lambda b: launches(comps, b)[0])
-    n, kinds = launches(comps, best)
-    print(json.dumps({"tick_body": best, "launches_per_tick": n, "by_kind": dict(kinds)}))
+        print(json.dumps(tick_launches(f.read())))
 
 
 if __name__ == "__main__":

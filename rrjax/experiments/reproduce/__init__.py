@@ -94,9 +94,10 @@ def reproduce(out, quick: bool = False, progress: bool = True, preset: str = "pa
     (the CLI does)."""
     ctx = Context(out, Settings.make(quick, preset, details, msnn_target), progress)
     ctx.check_settings()
+
     def run(stage, *args):
         # each stage compiles programs of its own: drop them after it, or the process holds
-        # every program of the reproduction at its end (2.9 GB for --quick; ~1.5 GB now)
+        # every program of the reproduction at its end (--quick peaked at 2.9 GB; now 1.6 GB)
         doc = stage(ctx, *args)
         drop_compiled()
         return doc
